@@ -1,0 +1,43 @@
+# The two commands: `make demo` and `make test`. Both set up .venv when it is missing.
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+# Debian packages the stack needs at run time (open3d-cpu loads libusb).
+SYSTEM_PACKAGES := libusb-1.0-0
+
+.PHONY: demo test test-all bench lint sysdeps clean
+
+$(STAMP): pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	@touch $(STAMP)
+
+# Install missing Debian packages when we can (root with apt); otherwise say what is missing.
+sysdeps:
+	@missing=""; for p in $(SYSTEM_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    echo "installing$$missing"; (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing) >/dev/null \
+	      || echo "warning: could not install$$missing"; \
+	  else echo "warning: missing Debian packages:$$missing (sudo apt-get install$$missing)"; fi; \
+	fi
+
+demo: $(STAMP) sysdeps
+	$(VENV)/bin/causalnav demo
+
+test: $(STAMP) sysdeps
+	$(PY) -m pytest
+
+test-all: $(STAMP) sysdeps
+	$(PY) -m pytest -m ''
+
+bench: $(STAMP)
+	$(PY) -m bench.bus
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check shared services bench tests
+
+clean:
+	rm -rf $(VENV) .pytest_cache .hypothesis *.egg-info

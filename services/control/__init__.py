@@ -1,0 +1,1 @@
+"""The control service: NMPC with control barrier functions, and the watchdog."""

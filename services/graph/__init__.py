@@ -1,0 +1,1 @@
+"""The graph service: the Embodied Graph: construction, filtering, hierarchy, memory."""

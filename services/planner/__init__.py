@@ -1,0 +1,1 @@
+"""The planner service: global routes and local trajectories."""

@@ -1,0 +1,1 @@
+"""Retrieval: natural-language goals over the Embodied Graph, and the HTTP API."""

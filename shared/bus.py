@@ -1,0 +1,519 @@
+"""An asyncio face on zenoh-python (which has none): typed publish, `async for` subscribe,
+queryables, get, liveliness and matching status.
+
+How a sample reaches a coroutine: Zenoh calls our callback on its own network thread
+(`Callback(..., indirect=False)`: no extra Python thread hop, about half the latency of the
+default). The callback only copies the payload out and hands it to the event loop with
+`loop.call_soon_threadsafe`; it never decodes, never waits and never takes a lock, so a slow
+consumer cannot stall Zenoh. Each subscription has a bounded queue: when it is full the oldest
+sample is dropped (a planner wants the newest scan, not a backlog) and counted. Decoding happens
+when the consumer takes a sample; one that fails to decode is counted, logged at most once per
+interval, and skipped, and the subscription carries on.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import logging
+import time
+from collections.abc import AsyncIterator, Awaitable, Callable
+from dataclasses import dataclass, field
+from typing import Any, Generic, TypeVar
+
+from shared.codec import CodecError, PayloadTooLarge, decode, encode
+from shared.config import BusSettings, ZenohSettings
+from shared.messages import Message
+
+log = logging.getLogger("causalnav.bus")
+
+M = TypeVar("M", bound=Message)
+
+
+class BusClosed(RuntimeError):
+    pass
+
+
+class RateLimitedLog:
+    """Log a repeated problem once per interval, with how many times it happened since."""
+
+    def __init__(self, logger: logging.Logger, interval_s: float) -> None:
+        self._logger = logger
+        self._interval = interval_s
+        self._last: dict[str, float] = {}
+        self._suppressed: collections.Counter[str] = collections.Counter()
+
+    def warning(self, topic: str, message: str) -> None:
+        now = time.monotonic()
+        last = self._last.get(topic)
+        if last is not None and now - last < self._interval:
+            self._suppressed[topic] += 1
+            return
+        extra = f" ({self._suppressed.pop(topic)} more since last report)" if self._suppressed[topic] else ""
+        self._last[topic] = now
+        self._logger.warning("%s%s", message, extra)
+
+
+@dataclass
+class Stats:
+    """Counters of one subscription or queryable; health messages are built from these."""
+
+    received: int = 0
+    delivered: int = 0
+    dropped: int = 0  # queue overflow: the consumer was slower than the publisher
+    malformed: int = 0  # failed to decode (garbage, unknown type/version, invalid, oversized)
+    errors: collections.Counter[str] = field(default_factory=collections.Counter)
+    bytes: int = 0
+
+
+@dataclass
+class Received(Generic[M]):
+    key: str
+    message: M
+    size: int
+    received_at: float  # time.monotonic() when the sample reached the event loop
+
+
+@dataclass
+class RawSample:
+    key: str
+    payload: bytes | None  # None when the payload was over the size limit
+    size: int
+    received_at: float
+
+
+class Subscription(Generic[M]):
+    """`async for received in subscription:` yields decoded messages until closed."""
+
+    def __init__(self, bus: Bus, key: str, message_type: type[M] | None, queue_size: int) -> None:
+        self.key = key
+        self.message_type = message_type
+        self.stats = Stats()
+        self._bus = bus
+        self._queue: collections.deque[RawSample] = collections.deque()
+        self._queue_size = queue_size
+        self._wakeup = asyncio.Event()
+        self._closed = False
+        self._zenoh_sub: Any = None
+
+    # --- Zenoh thread -----------------------------------------------------------------
+    def _on_sample(self, sample: Any) -> None:
+        import zenoh
+
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        size = len(sample.payload)
+        payload = sample.payload.to_bytes() if size <= self._bus.max_payload else None
+        self._bus._to_loop(self._push, RawSample(str(sample.key_expr), payload, size, 0.0))
+
+    # --- event loop ---------------------------------------------------------------------
+    def _push(self, raw: RawSample) -> None:
+        raw.received_at = time.monotonic()
+        self.stats.received += 1
+        self.stats.bytes += raw.size
+        if raw.payload is None:
+            self._count_malformed(raw, PayloadTooLarge(f"{raw.size} bytes exceeds the limit of {self._bus.max_payload}"))
+            return
+        if len(self._queue) >= self._queue_size:
+            self._queue.popleft()
+            self.stats.dropped += 1
+        self._queue.append(raw)
+        self._wakeup.set()
+
+    def _count_malformed(self, raw: RawSample, error: Exception) -> None:
+        self.stats.malformed += 1
+        self.stats.errors[type(error).__name__] += 1
+        self._bus._malformed_log.warning(
+            f"malformed:{self.key}", f"dropped a malformed payload on {raw.key} ({raw.size} B): {error}"
+        )
+
+    @property
+    def depth(self) -> int:
+        return len(self._queue)
+
+    async def next_raw(self) -> RawSample:
+        while not self._queue:
+            if self._closed:
+                raise StopAsyncIteration
+            self._wakeup.clear()
+            await self._wakeup.wait()
+        return self._queue.popleft()
+
+    async def __anext__(self) -> Received[M]:
+        while True:
+            raw = await self.next_raw()
+            try:
+                message = decode(raw.payload, self.message_type, self._bus.max_payload)
+            except CodecError as exc:
+                self._count_malformed(raw, exc)
+                continue
+            self.stats.delivered += 1
+            return Received(raw.key, message, raw.size, raw.received_at)
+
+    def __aiter__(self) -> Subscription[M]:
+        return self
+
+    async def recv(self, timeout: float | None = None) -> Received[M]:
+        return await asyncio.wait_for(self.__anext__(), timeout)
+
+    def latest(self) -> Received[M] | None:
+        """Take the newest decodable sample without waiting, discarding older ones."""
+        while self._queue:
+            raw = self._queue.pop()
+            self._queue.clear()
+            try:
+                message = decode(raw.payload, self.message_type, self._bus.max_payload)
+            except CodecError as exc:
+                self._count_malformed(raw, exc)
+                continue
+            self.stats.delivered += 1
+            return Received(raw.key, message, raw.size, raw.received_at)
+        return None
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._wakeup.set()
+        if self._zenoh_sub is not None:
+            try:
+                self._zenoh_sub.undeclare()
+            except Exception:  # the session may already be closed
+                pass
+            self._zenoh_sub = None
+
+
+class Publisher(Generic[M]):
+    """Typed publisher. `await wait_for_subscribers()` before a put that must not be lost:
+    a put right after a remote subscriber appears can miss it."""
+
+    def __init__(self, bus: Bus, key: str, message_type: type[M], zenoh_pub: Any) -> None:
+        self.key = key
+        self.message_type = message_type
+        self.sent = 0
+        self.bytes = 0
+        self._bus = bus
+        self._pub = zenoh_pub
+        self._matched = asyncio.Event()
+        self._listener: Any = None
+
+    def put(self, message: M) -> int:
+        if not isinstance(message, self.message_type):
+            raise TypeError(f"{self.key} carries {self.message_type.__name__}, not {type(message).__name__}")
+        payload = encode(message)
+        self._pub.put(payload)
+        self.sent += 1
+        self.bytes += len(payload)
+        return len(payload)
+
+    @property
+    def has_subscribers(self) -> bool:
+        return bool(self._pub.matching_status)
+
+    async def wait_for_subscribers(self, timeout: float = 5.0) -> bool:
+        import zenoh
+
+        if self.has_subscribers:
+            return True
+        if self._listener is None:
+            def on_status(status: Any) -> None:
+                if status.matching:
+                    self._bus._to_loop(self._matched.set)
+                else:
+                    self._bus._to_loop(self._matched.clear)
+
+            self._listener = self._pub.declare_matching_listener(zenoh.handlers.Callback(on_status, None, indirect=False))
+            if self.has_subscribers:  # matched between the check and the listener
+                return True
+        try:
+            await asyncio.wait_for(self._matched.wait(), timeout)
+            return True
+        except TimeoutError:
+            return self.has_subscribers
+
+    def close(self) -> None:
+        for thing in (self._listener, self._pub):
+            try:
+                if thing is not None:
+                    thing.undeclare()
+            except Exception:
+                pass
+        self._listener = self._pub = None
+
+
+@dataclass
+class QueryRequest(Generic[M]):
+    key: str
+    parameters: dict[str, str]
+    message: M | None
+
+
+@dataclass
+class Reply(Generic[M]):
+    key: str | None
+    message: M | None
+    error: str | None
+
+
+def parse_parameters(text: str) -> dict[str, str]:
+    """Zenoh selector parameters `a=1;b=2` → {'a': '1', 'b': '2'}."""
+    out: dict[str, str] = {}
+    for item in filter(None, text.split(";")):
+        name, _, value = item.partition("=")
+        out[name] = value
+    return out
+
+
+class Queryable(Generic[M]):
+    def __init__(self, bus: Bus, key: str, handler: Callable[[QueryRequest[M]], Awaitable[Message | None]], request_type: type[M] | None) -> None:
+        self.key = key
+        self.stats = Stats()
+        self._bus = bus
+        self._handler = handler
+        self._request_type = request_type
+        self._zenoh_q: Any = None
+        self._tasks: set[asyncio.Task[None]] = set()
+
+    def _on_query(self, query: Any) -> None:  # Zenoh thread
+        self._bus._to_loop(self._spawn, query)
+
+    def _spawn(self, query: Any) -> None:
+        task = asyncio.ensure_future(self._serve(query))
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    async def _serve(self, query: Any) -> None:
+        self.stats.received += 1
+        try:
+            request_message = None
+            payload = query.payload
+            if payload is not None and len(payload) > 0:
+                request_message = decode(payload.to_bytes(), self._request_type, self._bus.max_payload)
+            request = QueryRequest(str(query.key_expr), parse_parameters(str(query.parameters)), request_message)
+            result = await self._handler(request)
+            if result is not None:
+                query.reply(self.key, encode(result))
+            self.stats.delivered += 1
+        except CodecError as exc:
+            self.stats.malformed += 1
+            self.stats.errors[type(exc).__name__] += 1
+            query.reply_err(f"malformed request: {exc}".encode())
+        except Exception as exc:
+            log.exception("queryable %s failed", self.key)
+            self.stats.errors[type(exc).__name__] += 1
+            query.reply_err(f"{type(exc).__name__}: {exc}".encode())
+        finally:
+            query.drop()  # finalise now: the querier waits for every queryable's final reply
+
+    def close(self) -> None:
+        if self._zenoh_q is not None:
+            try:
+                self._zenoh_q.undeclare()
+            except Exception:
+                pass
+            self._zenoh_q = None
+        for task in self._tasks:
+            task.cancel()
+
+
+class Bus:
+    """One Zenoh session, used from one asyncio event loop."""
+
+    def __init__(self, zenoh_settings: ZenohSettings | None = None, bus_settings: BusSettings | None = None) -> None:
+        self.zenoh_settings = zenoh_settings or ZenohSettings()
+        self.settings = bus_settings or BusSettings()
+        self.max_payload = self.settings.max_payload_bytes
+        self.session: Any = None
+        self.subscriptions: list[Subscription[Any]] = []
+        self.publishers: list[Publisher[Any]] = []
+        self.queryables: list[Queryable[Any]] = []
+        self._tokens: list[Any] = []
+        self._other: list[Any] = []
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._malformed_log = RateLimitedLog(log, self.settings.malformed_log_interval_s)
+
+    # --- lifecycle --------------------------------------------------------------------
+    async def open(self) -> Bus:
+        import zenoh
+
+        self._loop = asyncio.get_running_loop()
+        config = self.zenoh_settings.to_zenoh()
+        self.session = await asyncio.to_thread(zenoh.open, config)
+        return self
+
+    async def __aenter__(self) -> Bus:
+        return await self.open()
+
+    async def __aexit__(self, *exc: Any) -> None:
+        await self.close()
+
+    async def close(self) -> None:
+        """Undeclare everything, then close the session. Skipping this hangs the process at exit
+        when a callback subscriber is still declared."""
+        if self.session is None:
+            return
+        for sub in self.subscriptions:
+            sub.close()
+        for pub in self.publishers:
+            pub.close()
+        for q in self.queryables:
+            q.close()
+        for thing in self._tokens + self._other:
+            try:
+                thing.undeclare()
+            except Exception:
+                pass
+        session, self.session = self.session, None
+        await asyncio.to_thread(session.close)
+
+    @property
+    def zid(self) -> str:
+        return str(self._session().zid())
+
+    def _session(self) -> Any:
+        if self.session is None:
+            raise BusClosed("the bus is not open")
+        return self.session
+
+    def _to_loop(self, fn: Callable[..., Any], *args: Any) -> None:
+        """From a Zenoh thread into the event loop; silently nothing once the loop is gone."""
+        loop = self._loop
+        if loop is None or loop.is_closed():
+            return
+        try:
+            loop.call_soon_threadsafe(fn, *args)
+        except RuntimeError:  # loop closed between the check and the call
+            pass
+
+    # --- pub/sub ------------------------------------------------------------------------
+    def publisher(self, key: str, message_type: type[M], *, block_when_congested: bool = False, express: bool = False) -> Publisher[M]:
+        import zenoh
+
+        congestion = zenoh.CongestionControl.BLOCK if block_when_congested else zenoh.CongestionControl.DROP
+        zpub = self._session().declare_publisher(key, congestion_control=congestion, express=express)
+        pub = Publisher(self, key, message_type, zpub)
+        self.publishers.append(pub)
+        return pub
+
+    def subscribe(self, key: str, message_type: type[M] | None = None, *, queue_size: int | None = None) -> Subscription[M]:
+        """Subscribe to `key` (a key expression). With no type, any registered message decodes.
+        `async for` yields decoded messages; `next_raw()` yields payload bytes (for tools)."""
+        import zenoh
+
+        sub = Subscription(self, key, message_type, queue_size or self.settings.queue_size)
+        sub._zenoh_sub = self._session().declare_subscriber(
+            key, zenoh.handlers.Callback(sub._on_sample, None, indirect=False)
+        )
+        self.subscriptions.append(sub)
+        return sub
+
+    # --- query ---------------------------------------------------------------------------
+    def queryable(
+        self,
+        key: str,
+        handler: Callable[[QueryRequest[M]], Awaitable[Message | None]],
+        request_type: type[M] | None = None,
+    ) -> Queryable[M]:
+        import zenoh
+
+        q = Queryable(self, key, handler, request_type)
+        q._zenoh_q = self._session().declare_queryable(key, zenoh.handlers.Callback(q._on_query, None, indirect=False))
+        self.queryables.append(q)
+        return q
+
+    async def get(
+        self,
+        selector: str,
+        reply_type: type[M] | None = None,
+        request: Message | None = None,
+        timeout: float = 2.0,
+    ) -> list[Reply[M]]:
+        """Ask every matching queryable; returns their replies (an error reply carries `error`)."""
+        import zenoh
+
+        assert self._loop is not None
+        raw: list[tuple[str | None, bytes | None, str | None]] = []
+        done = self._loop.create_future()
+
+        def on_reply(reply: Any) -> None:  # Zenoh thread
+            ok = reply.ok
+            if ok is not None:
+                item = (str(ok.key_expr), ok.payload.to_bytes(), None)
+            else:
+                item = (None, None, reply.err.payload.to_bytes().decode("utf-8", "replace"))
+            self._to_loop(raw.append, item)
+
+        def on_done() -> None:  # Zenoh thread, after the last reply or the timeout
+            self._to_loop(lambda: done.done() or done.set_result(None))
+
+        self._session().get(
+            selector,
+            zenoh.handlers.Callback(on_reply, on_done, indirect=False),
+            payload=encode(request) if request is not None else None,
+            timeout=timeout,
+        )
+        try:
+            await asyncio.wait_for(done, timeout + 1.0)
+        except TimeoutError:
+            log.warning("get %s: Zenoh never finished the query", selector)
+        replies: list[Reply[M]] = []
+        for key, payload, error in raw:
+            if error is not None or payload is None:
+                replies.append(Reply(key, None, error))
+                continue
+            try:
+                replies.append(Reply(key, decode(payload, reply_type, self.max_payload), None))
+            except CodecError as exc:
+                replies.append(Reply(key, None, f"malformed reply: {exc}"))
+        return replies
+
+    # --- liveliness -----------------------------------------------------------------------
+    def declare_token(self, key: str) -> Any:
+        token = self._session().liveliness().declare_token(key)
+        self._tokens.append(token)
+        return token
+
+    async def alive(self, pattern: str, timeout: float = 1.0) -> list[str]:
+        """Keys of the liveliness tokens alive now that match `pattern`."""
+        import zenoh
+
+        assert self._loop is not None
+        keys: list[str] = []
+        done = self._loop.create_future()
+
+        def on_reply(reply: Any) -> None:
+            if reply.ok is not None:
+                self._to_loop(keys.append, str(reply.ok.key_expr))
+
+        def on_done() -> None:
+            self._to_loop(lambda: done.done() or done.set_result(None))
+
+        self._session().liveliness().get(pattern, zenoh.handlers.Callback(on_reply, on_done, indirect=False), timeout=timeout)
+        try:
+            await asyncio.wait_for(done, timeout + 1.0)
+        except TimeoutError:
+            pass
+        return sorted(set(keys))
+
+    async def watch_liveliness(self, pattern: str, history: bool = True) -> AsyncIterator[tuple[str, bool]]:
+        """Yields (key, alive) as tokens appear (True) and disappear (False)."""
+        import zenoh
+
+        queue: asyncio.Queue[tuple[str, bool]] = asyncio.Queue()
+
+        def on_sample(sample: Any) -> None:
+            self._to_loop(queue.put_nowait, (str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+
+        sub = self._session().liveliness().declare_subscriber(
+            pattern, zenoh.handlers.Callback(on_sample, None, indirect=False), history=history
+        )
+        self._other.append(sub)
+        try:
+            while True:
+                yield await queue.get()
+        finally:
+            try:
+                sub.undeclare()
+                self._other.remove(sub)
+            except Exception:
+                pass

@@ -1,0 +1,171 @@
+"""The `causalnav` command line."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from shared.config import DEFAULT_HUB, ConfigError, ServiceSettings, load_settings
+
+app = typer.Typer(help="CausalNav: language-goal navigation over Eclipse Zenoh.", no_args_is_help=True, add_completion=False)
+
+HubOption = Annotated[str | None, typer.Option("--hub", help=f"hub endpoint (default from config, else {DEFAULT_HUB})")]
+ConfigOption = Annotated[Path | None, typer.Option("--config", help="YAML config file (also CAUSALNAV_CONFIG)")]
+
+
+def tool_settings(hub: str | None, config: Path | None) -> ServiceSettings:
+    """Settings for a command-line tool: a Zenoh client of the hub (it routes for us)."""
+    try:
+        settings = load_settings(ServiceSettings, config)
+    except ConfigError as exc:
+        raise typer.BadParameter(str(exc)) from None
+    settings.zenoh.mode = "client"
+    settings.zenoh.listen = []
+    if hub:
+        settings.zenoh.connect = [hub]
+    return settings
+
+
+@app.command()
+def router(
+    listen: Annotated[list[str] | None, typer.Option("--listen", help="endpoint(s) to listen on")] = None,
+) -> None:
+    """Run the Zenoh hub (zenoh-python in router mode) until Ctrl-C."""
+    from shared.router import run_router
+
+    logging.basicConfig(level=logging.INFO)
+    run_router(listen or [DEFAULT_HUB])
+
+
+@app.command()
+def up(
+    sim: Annotated[bool, typer.Option("--sim", help="also start the simulator")] = False,
+    only: Annotated[str | None, typer.Option("--only", help="comma-separated services to start")] = None,
+    hub: Annotated[str, typer.Option("--hub", help="hub endpoint")] = DEFAULT_HUB,
+    no_router: Annotated[bool, typer.Option("--no-router", help="use a hub that is already running")] = False,
+    config: ConfigOption = None,
+    grace: Annotated[float, typer.Option(help="seconds a service gets to stop before SIGKILL")] = 8.0,
+) -> None:
+    """Start the hub and every service as its own process; restart crashed ones; Ctrl-C stops all."""
+    from shared.launcher import DEFAULT_SERVICES, Supervisor, service_specs
+
+    names = [s.strip() for s in only.split(",") if s.strip()] if only else list(DEFAULT_SERVICES)
+    if sim and "sim" not in names:
+        names.insert(0, "sim")
+    try:
+        specs = service_specs(names, hub=hub, config_file=str(config) if config else None, with_router=not no_router)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from None
+    raise typer.Exit(asyncio.run(Supervisor(specs, grace_s=grace).run_until_signalled()))
+
+
+async def _status(settings: ServiceSettings, robot: str | None, wait: float) -> list[dict[str, Any]]:
+    from shared.bus import Bus
+    from shared.keys import ROOT, alive_pattern, parse_alive
+    from shared.messages import Health
+
+    async with Bus(settings.zenoh, settings.bus) as bus:
+        health_sub = bus.subscribe(f"{ROOT}/{robot or '*'}/*/health", Health)
+        alive = [parse_alive(k) for k in await bus.alive(alive_pattern(robot), timeout=1.0)]
+        latest: dict[tuple[str, str], Health] = {}
+        deadline = time.monotonic() + wait
+        while len(latest) < len(alive) and time.monotonic() < deadline:
+            try:
+                got = await health_sub.recv(timeout=deadline - time.monotonic())
+            except TimeoutError:
+                break
+            latest[(got.message.robot, got.message.service)] = got.message
+    rows = []
+    for robot_id, service in alive:
+        h = latest.get((robot_id, service))
+        row: dict[str, Any] = {"robot": robot_id, "service": service, "alive": True}
+        if h is not None:
+            row.update(
+                pid=h.pid,
+                uptime_s=h.uptime_s,
+                state=h.state,
+                loop_lag_ms=h.loop_lag_ms,
+                dropped=sum(h.dropped.values()),
+                malformed=sum(h.malformed.values()),
+            )
+        rows.append(row)
+    return rows
+
+
+@app.command()
+def status(
+    hub: HubOption = None,
+    config: ConfigOption = None,
+    robot: Annotated[str | None, typer.Option(help="only this robot")] = None,
+    wait: Annotated[float, typer.Option(help="seconds to wait for health reports")] = 1.5,
+    as_json: Annotated[bool, typer.Option("--json", help="JSON lines instead of a table")] = False,
+) -> None:
+    """List the live services (from their liveliness tokens) with their latest health."""
+    rows = asyncio.run(_status(tool_settings(hub, config), robot, wait))
+    if as_json:
+        for row in rows:
+            typer.echo(json.dumps(row))
+        return
+    if not rows:
+        typer.echo("no live services (is `causalnav up` running and the hub reachable?)")
+        raise typer.Exit(1)
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table("robot", "service", "pid", "uptime s", "loop lag ms", "dropped", "malformed")
+    for r in rows:
+        table.add_row(r["robot"], r["service"], *(str(r.get(k, "?")) for k in ("pid", "uptime_s", "loop_lag_ms", "dropped", "malformed")))
+    Console().print(table)
+
+
+@app.command()
+def monitor(
+    keyexpr: Annotated[str, typer.Argument(help="key expression to watch")] = "causalnav/**",
+    count: Annotated[int | None, typer.Option("--count", "-n", help="exit after N messages")] = None,
+    rate: Annotated[bool, typer.Option("--rate", help="per-key rates each second instead of messages")] = False,
+    duration: Annotated[float | None, typer.Option("--duration", help="exit after this many seconds")] = None,
+    hub: HubOption = None,
+    config: ConfigOption = None,
+) -> None:
+    """Subscribe and print decoded messages as JSON lines (arrays summarised)."""
+    from shared.bus import Bus
+    from shared.monitor import monitor as run_monitor
+
+    settings = tool_settings(hub, config)
+
+    async def go() -> int:
+        async with Bus(settings.zenoh, settings.bus) as bus:
+            return await run_monitor(bus, keyexpr, count=count, rate=rate, duration_s=duration)
+
+    try:
+        seen = asyncio.run(go())
+    except KeyboardInterrupt:
+        return
+    if count is not None and seen < count:
+        raise typer.Exit(1)
+
+
+@app.command()
+def demo(
+    seconds: Annotated[float, typer.Option(help="how long to watch the bus")] = 4.0,
+    hub: Annotated[str, typer.Option("--hub", help="hub endpoint for the demo stack")] = "tcp/127.0.0.1:7457",
+) -> None:
+    """Start the whole stack with the simulator, show it alive and messages flowing, stop."""
+    from shared.demo import run_demo
+
+    raise typer.Exit(asyncio.run(run_demo(hub, seconds)))
+
+
+def main() -> None:  # pragma: no cover - console entry point
+    app()
+
+
+if __name__ == "__main__":
+    sys.exit(app())

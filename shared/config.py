@@ -1,0 +1,152 @@
+"""Configuration, layered: defaults < YAML file < environment < explicit overrides.
+
+Every service has a settings class deriving from `ServiceSettings`. The fields every service
+shares sit at the top level; a service's own options sit in a section named after it:
+
+    # causalnav.yaml
+    robot: r1
+    zenoh:
+      connect: ["tcp/10.0.0.2:7447"]     # multi-host: endpoints come from config
+    retrieval:
+      http_port: 8080
+
+The same through the environment: `CAUSALNAV_ROBOT=r1`,
+`CAUSALNAV_ZENOH__CONNECT='["tcp/10.0.0.2:7447"]'`, `CAUSALNAV_RETRIEVAL__HTTP_PORT=8080`.
+The YAML file is `--config FILE` on the command line or `CAUSALNAV_CONFIG`.
+
+Zenoh defaults keep everything on this host: multicast scouting off, listen and connect on
+127.0.0.1 only. (Zenoh's own defaults listen on every interface and scout over multicast.)
+"""
+
+from __future__ import annotations
+
+import contextvars
+import json
+import os
+from pathlib import Path
+from typing import Any, Literal, TypeVar
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field
+from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
+
+from shared.codec import DEFAULT_MAX_PAYLOAD
+
+DEFAULT_HUB = "tcp/127.0.0.1:7447"
+CONFIG_ENV = "CAUSALNAV_CONFIG"
+
+_config_file: contextvars.ContextVar[Path | None] = contextvars.ContextVar("config_file", default=None)
+
+
+class ConfigError(ValueError):
+    pass
+
+
+class ZenohSettings(BaseModel):
+    """How a process joins the bus."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    mode: Literal["peer", "client", "router"] = "peer"
+    connect: list[str] = Field(default_factory=lambda: [DEFAULT_HUB])
+    # Port 0: the OS picks one; peers learn it from the hub (gossip) and mesh directly.
+    listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:0"])
+    multicast_scouting: bool = False
+    gossip: bool = True
+    extra: dict[str, Any] = Field(
+        default_factory=dict, description="any other zenoh config path → JSON value"
+    )
+
+    def to_zenoh(self) -> Any:
+        import zenoh  # the cores never import zenoh; only shells reach this
+
+        conf = zenoh.Config()
+        conf.insert_json5("mode", json.dumps(self.mode))
+        conf.insert_json5("connect/endpoints", json.dumps(self.connect))
+        conf.insert_json5("listen/endpoints", json.dumps(self.listen))
+        conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+        conf.insert_json5("scouting/gossip/enabled", json.dumps(self.gossip))
+        for path, value in self.extra.items():
+            conf.insert_json5(path, json.dumps(value))
+        return conf
+
+
+class BusSettings(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    max_payload_bytes: int = Field(DEFAULT_MAX_PAYLOAD, gt=0)
+    queue_size: int = Field(64, gt=0, description="per-subscription queue; oldest dropped when full")
+    malformed_log_interval_s: float = Field(10.0, gt=0)
+
+
+class ClockSettings(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    source: Literal["wall", "sim"] = "wall"
+
+
+class _YamlSource(PydanticBaseSettingsSource):
+    """The YAML layer: the file named by `load_settings(config_file=...)` or CAUSALNAV_CONFIG."""
+
+    def __init__(self, settings_cls: type[BaseSettings]) -> None:
+        super().__init__(settings_cls)
+        path = _config_file.get() or (Path(os.environ[CONFIG_ENV]) if os.environ.get(CONFIG_ENV) else None)
+        self._data = read_yaml(path) if path else {}
+        known = set(settings_cls.model_fields)
+        self._data = {k: v for k, v in self._data.items() if k in known}
+
+    def get_field_value(self, field: Any, field_name: str) -> tuple[Any, str, bool]:
+        return self._data.get(field_name), field_name, False
+
+    def __call__(self) -> dict[str, Any]:
+        return dict(self._data)
+
+
+def read_yaml(path: Path) -> dict[str, Any]:
+    try:
+        data = yaml.safe_load(Path(path).read_text()) or {}
+    except FileNotFoundError:
+        raise ConfigError(f"config file {path} does not exist") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"config file {path} is not valid YAML: {exc}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file {path} must hold a mapping at the top level")
+    return data
+
+
+class ServiceSettings(BaseSettings):
+    """What every service shares. Subclass and add one field named after the service."""
+
+    model_config = SettingsConfigDict(
+        env_prefix="CAUSALNAV_", env_nested_delimiter="__", extra="ignore", validate_default=True
+    )
+
+    robot: str = "r1"
+    zenoh: ZenohSettings = Field(default_factory=ZenohSettings)
+    bus: BusSettings = Field(default_factory=BusSettings)
+    clock: ClockSettings = Field(default_factory=ClockSettings)
+    health_period_s: float = Field(1.0, gt=0)
+    log_level: str = "INFO"
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        # first wins: explicit overrides, then the environment, then the YAML file
+        return (init_settings, env_settings, _YamlSource(settings_cls))
+
+
+S = TypeVar("S", bound=ServiceSettings)
+
+
+def load_settings(cls: type[S], config_file: Path | str | None = None, **overrides: Any) -> S:
+    token = _config_file.set(Path(config_file) if config_file else None)
+    try:
+        return cls(**overrides)
+    finally:
+        _config_file.reset(token)

@@ -1,0 +1,67 @@
+"""`make demo` for now: the whole stack with the simulator, alive and talking, then a clean stop.
+It becomes the language-goal navigation demo once the services have their algorithms."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+import urllib.request
+
+from shared.bus import Bus
+from shared.config import ZenohSettings
+from shared.keys import SERVICES, alive_pattern, parse_alive
+from shared.launcher import Supervisor, service_specs
+from shared.monitor import RateMeter, describe
+
+
+def _http_get(url: str) -> str:
+    with urllib.request.urlopen(url, timeout=2) as reply:  # loopback only
+        return reply.read().decode()
+
+
+async def run_demo(hub: str, seconds: float, http_port: int = 8088) -> int:
+    env = {"CAUSALNAV_RETRIEVAL__HTTP_PORT": str(http_port)}
+    supervisor = Supervisor(service_specs(list(SERVICES), hub=hub, extra_env=env), grace_s=8.0)
+    print(f"== starting the hub on {hub} and {len(SERVICES)} services", flush=True)
+    await supervisor.start()
+    ok = False
+    try:
+        async with Bus(ZenohSettings(mode="client", connect=[hub], listen=[])) as bus:
+            deadline = time.monotonic() + 30
+            alive: set[str] = set()
+            while time.monotonic() < deadline and alive != set(SERVICES):
+                alive = {parse_alive(k)[1] for k in await bus.alive(alive_pattern(), timeout=0.5)}
+                await asyncio.sleep(0.3)
+            print(f"== alive: {', '.join(sorted(alive))}", flush=True)
+            missing = set(SERVICES) - alive
+            if missing:
+                print(f"== NOT alive after 30 s: {', '.join(sorted(missing))}", flush=True)
+                return 1
+
+            print(f"== the bus for {seconds:.0f} s (causalnav monitor --rate shows the same)", flush=True)
+            sub = bus.subscribe("causalnav/**", queue_size=4096)
+            meter = RateMeter()
+            shown: set[str] = set()
+            end = time.monotonic() + seconds
+            while (left := end - time.monotonic()) > 0:
+                try:
+                    raw = await asyncio.wait_for(sub.next_raw(), left)
+                except TimeoutError:
+                    break
+                record = describe(raw, bus.max_payload)
+                meter.add(raw.key, raw.size, record.get("type"))
+                if record.get("type") == "Health" and raw.key not in shown:
+                    shown.add(raw.key)
+                    h = record["message"]
+                    print(f"   health {h['service']:<10} pid {h['pid']:<7} uptime {h['uptime_s']:6.1f} s  loop lag {h['loop_lag_ms']:.1f} ms", flush=True)
+            for line in meter.report(seconds):
+                print(f"   {line['key']:<40} {line['type'] or '?':<10} {line['hz']:7.1f} Hz {line['bytes_per_s']:9.0f} B/s", flush=True)
+            reply = await asyncio.to_thread(_http_get, f"http://127.0.0.1:{http_port}/v1/services")
+            print(f"== GET /v1/services on the retrieval API: {len(json.loads(reply))} services listed", flush=True)
+            ok = True
+    finally:
+        print("== stopping", flush=True)
+        codes = await supervisor.stop()
+    print(f"== exit statuses: {codes}", flush=True)
+    return 0 if ok else 1

@@ -1,0 +1,395 @@
+"""Every message that travels on the bus, in one place.
+
+Conventions shared by all messages:
+
+* `stamp` is seconds in the time base of `shared.clock` (simulator time in simulation, Unix
+  time on a robot). It is the time the data describes (the sensor's capture time), not the
+  time the message was sent.
+* `frame` names the coordinate frame of any position in the message: `map` is the local ENU
+  frame of the offline map (x east, y north, z up, metres, origin documented by the map
+  loader), `base_link` is the robot body, `lidar` and `camera` the sensors.
+* Angles are radians, yaw counter-clockwise from east (ENU x).
+* Numpy arrays are fields of type `Array(...)`: they travel as raw bytes + dtype + shape and
+  come back from the codec as read-only views into the received payload (no copy). Call
+  `.copy()` before writing into one.
+* Every message class has a `SCHEMA_VERSION`; bump it when a field changes meaning or type,
+  and the codec will refuse payloads of a version it does not know instead of misreading them.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from typing import Annotated, Any, ClassVar
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, PlainSerializer, PlainValidator, WithJsonSchema
+
+# --------------------------------------------------------------------------------------------
+# Arrays
+
+
+def Array(dtype: str | None = None, shape: tuple[int | None, ...] | None = None) -> Any:
+    """A numpy array field, optionally with a dtype and a shape (None = any length)."""
+    np_dtype = np.dtype(dtype) if dtype is not None else None
+
+    def validate(value: Any) -> np.ndarray:
+        if np_dtype is not None and isinstance(value, np.ndarray) and value.dtype != np_dtype:
+            if not np.can_cast(value.dtype, np_dtype, casting="same_kind"):
+                raise ValueError(f"array of dtype {value.dtype} cannot be {np_dtype}")
+        array = np.asarray(value, dtype=np_dtype)
+        if array.dtype == object:
+            raise ValueError("object arrays cannot travel on the bus")
+        if shape is not None:
+            if array.ndim != len(shape) or any(
+                want is not None and got != want for got, want in zip(array.shape, shape, strict=True)
+            ):
+                raise ValueError(f"array of shape {array.shape}, expected {shape}")
+        return array
+
+    return Annotated[
+        np.ndarray,
+        PlainValidator(validate),
+        PlainSerializer(lambda a: a.tolist(), when_used="json"),
+        WithJsonSchema({"type": "array", "description": f"array dtype={dtype} shape={shape}"}),
+    ]
+
+
+# --------------------------------------------------------------------------------------------
+# Base
+
+
+class Message(BaseModel):
+    """Base of every bus message. Subclasses are registered by name for the codec."""
+
+    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
+
+    SCHEMA_VERSION: ClassVar[int] = 1
+    registry: ClassVar[dict[str, type[Message]]] = {}
+
+    stamp: float = 0.0
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if cls.__name__ in Message.registry:
+            raise TypeError(f"two message types named {cls.__name__}")
+        Message.registry[cls.__name__] = cls
+
+    @classmethod
+    def type_name(cls) -> str:
+        return cls.__name__
+
+
+class Vec3(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    x: float = 0.0
+    y: float = 0.0
+    z: float = 0.0
+
+
+class Pose(BaseModel):
+    """Position and heading of a ground robot (roll and pitch are small; the IMU has them)."""
+
+    model_config = ConfigDict(extra="forbid")
+    x: float = 0.0
+    y: float = 0.0
+    z: float = 0.0
+    yaw: float = 0.0
+
+
+class Box3D(BaseModel):
+    """An oriented box: centre, size (length along yaw, width, height), yaw about z."""
+
+    model_config = ConfigDict(extra="forbid")
+    center: Vec3 = Field(default_factory=Vec3)
+    size: Vec3 = Field(default_factory=Vec3)
+    yaw: float = 0.0
+
+
+class MotionState(StrEnum):
+    UNKNOWN = "unknown"
+    STATIC = "static"
+    QUASI_STATIC = "quasi_static"
+    DYNAMIC = "dynamic"
+
+
+# --------------------------------------------------------------------------------------------
+# Sensors
+
+
+class PointCloud(Message):
+    """One LiDAR sweep. `points` is (N, 3) x, y, z in `frame`; `intensity` is (N,) or empty."""
+
+    frame: str = "lidar"
+    points: Array("float32", (None, 3)) = Field(default_factory=lambda: np.zeros((0, 3), np.float32))
+    intensity: Array("float32", (None,)) = Field(default_factory=lambda: np.zeros(0, np.float32))
+
+
+class CameraInfo(Message):
+    """Pinhole intrinsics and the camera's pose relative to the LiDAR (p = K·H·P)."""
+
+    frame: str = "camera"
+    width: int
+    height: int
+    K: Array("float64", (3, 3))
+    T_camera_lidar: Array("float64", (4, 4))
+
+
+class Detection2D(BaseModel):
+    """One open-vocabulary detection: box in pixels (x1, y1, x2, y2), optional mask."""
+
+    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
+    label: str
+    score: float
+    box: tuple[float, float, float, float]
+    mask: Array("bool", (None, None)) | None = None
+    track_id: int | None = None
+
+
+class Detections2D(Message):
+    frame: str = "camera"
+    width: int
+    height: int
+    detections: list[Detection2D] = Field(default_factory=list)
+
+
+class FixQuality(StrEnum):
+    NO_FIX = "no_fix"
+    SINGLE = "single"
+    RTK_FLOAT = "rtk_float"
+    RTK_FIXED = "rtk_fixed"
+
+
+class GnssFix(Message):
+    frame: str = "gnss"
+    lat: float
+    lon: float
+    alt: float = 0.0
+    quality: FixQuality = FixQuality.SINGLE
+    std_enu: tuple[float, float, float] = (1.0, 1.0, 2.0)
+
+
+class Imu(Message):
+    frame: str = "imu"
+    angular_velocity: Vec3 = Field(default_factory=Vec3)
+    linear_acceleration: Vec3 = Field(default_factory=Vec3)
+    orientation: tuple[float, float, float, float] | None = None  # quaternion x, y, z, w
+
+
+class WheelOdometry(Message):
+    frame: str = "base_link"
+    linear: float = 0.0
+    angular: float = 0.0
+
+
+# --------------------------------------------------------------------------------------------
+# Perception
+
+
+class EgoState(Message):
+    """The robot's fused state: pose and velocity in `frame`, WGS84 position, 4x4 covariance
+    of (x, y, z, yaw), and which sources fed it (so consumers see a GNSS dropout)."""
+
+    frame: str = "map"
+    pose: Pose = Field(default_factory=Pose)
+    velocity: Vec3 = Field(default_factory=Vec3)
+    yaw_rate: float = 0.0
+    lat: float | None = None
+    lon: float | None = None
+    covariance: Array("float64", (4, 4)) = Field(default_factory=lambda: np.eye(4))
+    sources: list[str] = Field(default_factory=list)
+
+
+class ObjectObservation(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    track_id: int
+    label: str
+    score: float
+    box: Box3D
+    position: Vec3
+    lat: float | None = None
+    lon: float | None = None
+
+
+class ObjectObservations(Message):
+    frame: str = "map"
+    observations: list[ObjectObservation] = Field(default_factory=list)
+
+
+class StampedBox(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    stamp: float
+    box: Box3D
+
+
+class MoverTrack(BaseModel):
+    """A LiDAR track with its velocity, motion state and recent boxes (oldest first)."""
+
+    model_config = ConfigDict(extra="forbid")
+    track_id: int
+    label: str = "unknown"
+    box: Box3D
+    velocity: Vec3 = Field(default_factory=Vec3)
+    motion_state: MotionState = MotionState.UNKNOWN
+    history: list[StampedBox] = Field(default_factory=list)
+
+
+class MoverTracks(Message):
+    frame: str = "map"
+    tracks: list[MoverTrack] = Field(default_factory=list)
+
+
+# --------------------------------------------------------------------------------------------
+# Graph
+
+Scalar = str | int | float | bool | None
+
+
+class NodeKind(StrEnum):
+    OBJECT = "object"
+    EGO = "ego"
+    BUILDING = "building"
+    CLUSTER = "cluster"
+    STREET = "street"
+    INTERSECTION = "intersection"
+    PLACE = "place"
+
+
+class GraphNode(BaseModel):
+    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
+    id: str
+    kind: NodeKind
+    label: str = ""
+    level: int = 0
+    position: Vec3 = Field(default_factory=Vec3)
+    lat: float | None = None
+    lon: float | None = None
+    first_seen: float | None = None
+    last_seen: float | None = None
+    observations: int = 0
+    motion_state: MotionState = MotionState.UNKNOWN
+    embedding: Array("float32", (None,)) | None = None
+    attributes: dict[str, Scalar | list[Scalar]] = Field(default_factory=dict)
+
+
+class GraphEdge(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    source: str
+    target: str
+    kind: str
+    weight: float = 1.0
+
+
+class GraphDelta(Message):
+    """Changes since sequence number `seq - 1`. A replica that sees a gap fetches a snapshot."""
+
+    frame: str = "map"
+    seq: int
+    upserted_nodes: list[GraphNode] = Field(default_factory=list)
+    removed_nodes: list[str] = Field(default_factory=list)
+    upserted_edges: list[GraphEdge] = Field(default_factory=list)
+    removed_edges: list[tuple[str, str, str]] = Field(default_factory=list)
+
+
+class GraphSnapshot(Message):
+    frame: str = "map"
+    seq: int
+    nodes: list[GraphNode] = Field(default_factory=list)
+    edges: list[GraphEdge] = Field(default_factory=list)
+
+
+# --------------------------------------------------------------------------------------------
+# Navigation
+
+
+class NavGoal(Message):
+    """A resolved goal: where to go, and the instruction it came from."""
+
+    frame: str = "map"
+    goal_id: str
+    instruction: str = ""
+    target_node: str | None = None
+    target: Vec3
+    lat: float | None = None
+    lon: float | None = None
+    tolerance_m: float = 2.0
+    cancel: bool = False
+
+
+class NavState(StrEnum):
+    IDLE = "idle"
+    PLANNING = "planning"
+    NAVIGATING = "navigating"
+    REACHED = "reached"
+    FAILED = "failed"
+    CANCELLED = "cancelled"
+
+
+class NavStatus(Message):
+    goal_id: str | None = None
+    state: NavState = NavState.IDLE
+    reason: str = ""
+    distance_remaining_m: float | None = None
+
+
+class GlobalPlan(Message):
+    """Waypoints (N, 3) in `frame`, and which router produced them."""
+
+    frame: str = "map"
+    goal_id: str
+    waypoints: Array("float64", (None, 3))
+    source: str = "road_network"
+    length_m: float = 0.0
+
+
+class LocalTrajectory(Message):
+    """Reference states (N, 4) x, y, z, heading, at times `stamp + times[i]`."""
+
+    frame: str = "map"
+    goal_id: str | None = None
+    states: Array("float64", (None, 4))
+    times: Array("float64", (None,))
+
+
+class ControlCommand(Message):
+    """Unicycle command. `reason` says why it is what it is (tracking, estop, stale input...)."""
+
+    frame: str = "base_link"
+    linear: float = 0.0
+    angular: float = 0.0
+    reason: str = "tracking"
+
+
+class EmergencyStop(Message):
+    engaged: bool = True
+    source: str = ""
+    reason: str = ""
+
+
+class ClockTick(Message):
+    """Simulator time. `stamp` is the simulated time of tick `tick`."""
+
+    tick: int
+    dt: float
+    lockstep: bool = False
+
+
+class Health(Message):
+    """Periodic self-report of a service (rates in messages per second)."""
+
+    robot: str
+    service: str
+    pid: int
+    uptime_s: float
+    state: str = "ok"
+    loop_lag_ms: float = 0.0
+    rates_hz: dict[str, float] = Field(default_factory=dict)
+    queue_depths: dict[str, int] = Field(default_factory=dict)
+    dropped: dict[str, int] = Field(default_factory=dict)
+    malformed: dict[str, int] = Field(default_factory=dict)
+    extra: dict[str, Scalar] = Field(default_factory=dict)
+
+
+class Text(Message):
+    """A plain note, for tools and tests (e.g. `causalnav monitor` smoke checks)."""
+
+    text: str = ""

@@ -1,0 +1,222 @@
+"""The service shell: what every `services/<name>/__main__.py` runs.
+
+    from shared.service import run
+    async def main(ctx): ...          # subscribe, publish, loop; the algorithm lives in core.py
+    if __name__ == "__main__":
+        run("graph", main, GraphSettings)
+
+`run` does the rest: loads settings (defaults < YAML < environment), opens the bus, declares
+the liveliness token `causalnav/<robot>/alive/<service>`, feeds the simulator clock when the
+clock source is `sim`, publishes a health message every `health_period_s` (message rates,
+queue depths, dropped and malformed counts, event-loop lag), and on SIGTERM/SIGINT cancels the
+service's tasks and closes the Zenoh session before exiting 0. A task that dies with an
+exception ends the process with status 1, so the launcher restarts it: a service that lost
+its footing is better restarted than limping.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import logging
+import os
+import signal
+import sys
+import time
+from collections.abc import Awaitable, Callable, Coroutine
+from dataclasses import dataclass, field
+from typing import Any
+
+from shared.bus import Bus
+from shared.clock import Clock, SimClock, WallClock
+from shared.config import ServiceSettings, load_settings
+from shared.keys import KeySpace
+from shared.messages import ClockTick, Health, Scalar
+
+EXIT_OK = 0
+EXIT_CRASH = 1
+
+
+@dataclass
+class ServiceContext:
+    name: str
+    settings: Any
+    bus: Bus
+    clock: Clock
+    keys: KeySpace
+    log: logging.Logger
+    started_at: float = field(default_factory=time.monotonic)
+    # A service may report its own figures in its health message (e.g. graph size).
+    health_extra: dict[str, Scalar] = field(default_factory=dict)
+    loop_lag_ms: float = 0.0
+    _tasks: set[asyncio.Task[Any]] = field(default_factory=set)
+    _failure: asyncio.Future[BaseException] | None = None
+
+    def spawn(self, coro: Coroutine[Any, Any, Any], name: str | None = None) -> asyncio.Task[Any]:
+        """Run a background task; if it raises, the whole service stops with status 1."""
+        task = asyncio.create_task(coro, name=name)
+        self._tasks.add(task)
+        task.add_done_callback(self._task_done)
+        return task
+
+    def _task_done(self, task: asyncio.Task[Any]) -> None:
+        self._tasks.discard(task)
+        if task.cancelled() or task.exception() is None:
+            return
+        if self._failure is not None and not self._failure.done():
+            self._failure.set_result(task.exception())
+
+
+def configure_logging(level: str, name: str) -> None:
+    logging.basicConfig(
+        level=getattr(logging, level.upper(), logging.INFO),
+        format=f"%(asctime)s %(levelname)s {name} %(name)s: %(message)s",
+        stream=sys.stderr,
+        force=True,
+    )
+
+
+def build_health(ctx: ServiceContext, previous: dict[str, int], dt: float) -> Health:
+    """Health from the bus counters; `previous` holds last period's totals (updated in place)."""
+    rates: dict[str, float] = {}
+    depths: dict[str, int] = {}
+    dropped: dict[str, int] = {}
+    malformed: dict[str, int] = {}
+    for sub in ctx.bus.subscriptions:
+        name = f"sub:{sub.key}"
+        rates[name] = round((sub.stats.received - previous.get(name, 0)) / dt, 3) if dt > 0 else 0.0
+        previous[name] = sub.stats.received
+        depths[sub.key] = sub.depth
+        dropped[sub.key] = sub.stats.dropped
+        malformed[sub.key] = sub.stats.malformed
+    for pub in ctx.bus.publishers:
+        if pub.key == ctx.keys.health(ctx.name):
+            continue
+        name = f"pub:{pub.key}"
+        rates[name] = round((pub.sent - previous.get(name, 0)) / dt, 3) if dt > 0 else 0.0
+        previous[name] = pub.sent
+    for q in ctx.bus.queryables:
+        malformed[q.key] = q.stats.malformed
+    return Health(
+        stamp=ctx.clock.now(),
+        robot=ctx.keys.robot,
+        service=ctx.name,
+        pid=os.getpid(),
+        uptime_s=round(time.monotonic() - ctx.started_at, 3),
+        state="ok",
+        loop_lag_ms=round(ctx.loop_lag_ms, 3),
+        rates_hz=rates,
+        queue_depths=depths,
+        dropped=dropped,
+        malformed=malformed,
+        extra=dict(ctx.health_extra),
+    )
+
+
+async def _health_loop(ctx: ServiceContext, period: float) -> None:
+    pub = ctx.bus.publisher(ctx.keys.health(ctx.name), Health)
+    previous: dict[str, int] = {}
+    last = time.monotonic()
+    while True:
+        # Health is paced by the wall clock: a paused simulator must not look like a dead service.
+        await asyncio.sleep(period)
+        now = time.monotonic()
+        pub.put(build_health(ctx, previous, now - last))
+        last = now
+
+
+async def _lag_loop(ctx: ServiceContext, period: float) -> None:
+    """Event-loop lag: how late a short sleep wakes up (the worst of each health period)."""
+    interval = 0.05
+    worst, window_start = 0.0, time.monotonic()
+    while True:
+        before = time.monotonic()
+        await asyncio.sleep(interval)
+        worst = max(worst, (time.monotonic() - before - interval) * 1000.0)
+        if time.monotonic() - window_start >= period:
+            ctx.loop_lag_ms, worst, window_start = worst, 0.0, time.monotonic()
+
+
+async def _feed_sim_clock(ctx: ServiceContext, clock: SimClock) -> None:
+    async for received in ctx.bus.subscribe(ctx.keys.sim_clock, ClockTick, queue_size=256):
+        clock.advance(received.message.stamp, received.message.tick)
+
+
+async def serve(name: str, main: Callable[[ServiceContext], Awaitable[Any]], settings: ServiceSettings) -> int:
+    """Run one service until it is signalled or fails; returns the exit status."""
+    log = logging.getLogger(f"causalnav.{name}")
+    keys = KeySpace(settings.robot)
+    loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+
+    bus = Bus(settings.zenoh, settings.bus)
+    await bus.open()
+    clock: Clock = SimClock() if settings.clock.source == "sim" else WallClock()
+    ctx = ServiceContext(name, settings, bus, clock, keys, log)
+    ctx._failure = loop.create_future()
+    status = EXIT_OK
+    try:
+        bus.declare_token(keys.alive(name))
+        if isinstance(clock, SimClock):
+            ctx.spawn(_feed_sim_clock(ctx, clock), "sim-clock")
+        ctx.spawn(_health_loop(ctx, settings.health_period_s), "health")
+        ctx.spawn(_lag_loop(ctx, settings.health_period_s), "loop-lag")
+        main_task = ctx.spawn(main(ctx), "main")
+        log.info("%s up (robot %s, zenoh %s)", name, settings.robot, bus.zid)
+        stopper = asyncio.ensure_future(stop.wait())
+        done, _ = await asyncio.wait({stopper, ctx._failure, main_task}, return_when=asyncio.FIRST_COMPLETED)
+        if ctx._failure in done:
+            error = ctx._failure.result()
+            log.error("%s failed: %s: %s", name, type(error).__name__, error, exc_info=error)
+            status = EXIT_CRASH
+        elif main_task in done and not stop.is_set():
+            log.info("%s finished", name)
+        else:
+            log.info("%s stopping", name)
+        stopper.cancel()
+    finally:
+        for task in list(ctx._tasks):
+            task.cancel()
+        await asyncio.gather(*ctx._tasks, return_exceptions=True)
+        await bus.close()
+    return status
+
+
+def run(
+    name: str,
+    main: Callable[[ServiceContext], Awaitable[Any]],
+    settings_cls: type[ServiceSettings] = ServiceSettings,
+    argv: list[str] | None = None,
+) -> None:
+    parser = argparse.ArgumentParser(prog=f"python -m services.{name}")
+    parser.add_argument("--config", help="YAML config file (also CAUSALNAV_CONFIG)")
+    args = parser.parse_args(argv)
+    settings = load_settings(settings_cls, args.config)
+    configure_logging(settings.log_level, name)
+    sys.exit(asyncio.run(serve(name, main, settings)))
+
+
+async def serve_http(ctx: ServiceContext, app: Any, host: str, port: int) -> None:
+    """Run a uvicorn server inside the service's event loop, stopped with the service."""
+    import uvicorn
+
+    config = uvicorn.Config(app, host=host, port=port, log_level="warning", lifespan="on")
+    server = uvicorn.Server(config)
+    # The service shell owns SIGTERM/SIGINT; uvicorn must not replace our handlers.
+    server.capture_signals = contextlib.nullcontext  # type: ignore[method-assign]
+    task = asyncio.ensure_future(server.serve())
+    ctx.log.info("HTTP on http://%s:%d", host, port)
+    try:
+        await asyncio.shield(task)
+    except asyncio.CancelledError:
+        server.should_exit = True  # finish in-flight requests, then return
+        with contextlib.suppress(BaseException):
+            await task
+        raise
+    except SystemExit as exc:  # uvicorn exits the process when it cannot bind
+        raise RuntimeError(f"HTTP server could not start on {host}:{port}") from exc
+    if not server.started:
+        raise RuntimeError(f"HTTP server could not start on {host}:{port}")
