@@ -208,28 +208,24 @@ class Publisher(Generic[M]):
 
     @property
     def has_subscribers(self) -> bool:
-        return bool(self._pub.matching_status)
+        return self._pub.matching_status.matching
 
     async def wait_for_subscribers(self, timeout: float = 5.0) -> bool:
+        """True once a subscriber matches; False on timeout."""
         import zenoh
 
-        if self.has_subscribers:
-            return True
-        if self._listener is None:
-            def on_status(status: Any) -> None:
-                if status.matching:
-                    self._bus._to_loop(self._matched.set)
-                else:
-                    self._bus._to_loop(self._matched.clear)
+        if not self.has_subscribers:
+            if self._listener is None:
+                def on_status(status: Any) -> None:
+                    self._bus._to_loop(self._matched.set if status.matching else self._matched.clear)
 
-            self._listener = self._pub.declare_matching_listener(zenoh.handlers.Callback(on_status, None, indirect=False))
-            if self.has_subscribers:  # matched between the check and the listener
-                return True
-        try:
-            await asyncio.wait_for(self._matched.wait(), timeout)
-            return True
-        except TimeoutError:
-            return self.has_subscribers
+                self._listener = self._pub.declare_matching_listener(zenoh.handlers.Callback(on_status, None, indirect=False))
+            if not self.has_subscribers:  # it may have matched while the listener was declared
+                try:
+                    await asyncio.wait_for(self._matched.wait(), timeout)
+                except TimeoutError:
+                    return self.has_subscribers
+        return True
 
     def close(self) -> None:
         for thing in (self._listener, self._pub):

@@ -54,6 +54,10 @@ class UnexpectedMessageType(CodecError):
     pass
 
 
+class EncodeError(CodecError):
+    """A message holding a value msgpack cannot carry (an int over 64 bits, a lone surrogate)."""
+
+
 def _to_wire(value: Any) -> Any:
     """Model fields → msgpack-able values. Arrays stay numpy until the packer's hook."""
     if isinstance(value, BaseModel):
@@ -100,7 +104,10 @@ def encode(message: Message) -> bytes:
     if not isinstance(message, Message):
         raise TypeError(f"only Message subclasses travel on the bus, not {type(message).__name__}")
     body = [type(message).type_name(), type(message).SCHEMA_VERSION, _to_wire(message)]
-    return msgpack.packb(body, default=_pack_array, use_bin_type=True)
+    try:
+        return msgpack.packb(body, default=_pack_array, use_bin_type=True)
+    except (OverflowError, UnicodeEncodeError, TypeError, ValueError) as exc:
+        raise EncodeError(f"cannot encode {type(message).type_name()}: {exc}") from None
 
 
 def decode_envelope(payload: bytes | bytearray | memoryview, max_size: int = DEFAULT_MAX_PAYLOAD) -> tuple[str, int, dict]:

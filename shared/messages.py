@@ -18,6 +18,7 @@ Conventions shared by all messages:
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from enum import StrEnum
 from typing import Annotated, Any, ClassVar
 
@@ -26,6 +27,14 @@ from pydantic import BaseModel, ConfigDict, Field, PlainSerializer, PlainValidat
 
 # --------------------------------------------------------------------------------------------
 # Arrays
+
+
+@dataclass(frozen=True)
+class ArraySpec:
+    """What an `Array(...)` field accepts; kept in the annotation so tools can read it."""
+
+    dtype: str | None
+    shape: tuple[int | None, ...] | None
 
 
 def Array(dtype: str | None = None, shape: tuple[int | None, ...] | None = None) -> Any:
@@ -48,6 +57,7 @@ def Array(dtype: str | None = None, shape: tuple[int | None, ...] | None = None)
 
     return Annotated[
         np.ndarray,
+        ArraySpec(dtype, shape),
         PlainValidator(validate),
         PlainSerializer(lambda a: a.tolist(), when_used="json"),
         WithJsonSchema({"type": "array", "description": f"array dtype={dtype} shape={shape}"}),

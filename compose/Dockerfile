@@ -1,0 +1,29 @@
+# One image for every CausalNav service; compose picks the service with its command
+# (`python -m services.<name>`). Build context: the repository root.
+#
+#   docker build -f compose/Dockerfile -t causalnav .
+FROM python:3.11-slim
+
+ENV PYTHONUNBUFFERED=1 \
+    PYTHONDONTWRITEBYTECODE=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1
+
+# Run-time Debian packages (the same list as SYSTEM_PACKAGES in the Makefile).
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends libusb-1.0-0 \
+    && rm -rf /var/lib/apt/lists/*
+
+WORKDIR /src
+COPY pyproject.toml README.md ./
+COPY shared/ shared/
+COPY services/ services/
+COPY bench/ bench/
+# A regular (non-editable) install of the project, without the dev extras.
+RUN pip install . && rm -rf /src
+
+RUN useradd --create-home --uid 10001 --shell /usr/sbin/nologin causalnav
+USER causalnav
+WORKDIR /home/causalnav
+
+CMD ["causalnav", "--help"]
