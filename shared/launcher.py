@@ -177,6 +177,9 @@ class Supervisor:
         for group in (services, hubs):
             await self._terminate(group)
         await asyncio.gather(*self._tasks, return_exceptions=True)
+        # asyncio closes a finished child's pipe transports in a callback of the next loop
+        # iterations; let them run so nothing is left for the garbage collector to close
+        await asyncio.sleep(0.05)
         return {c.spec.name: (c.process.returncode if c.process else None) for c in ordered}
 
     async def _terminate(self, group: list[ChildState]) -> None:

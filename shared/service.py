@@ -28,14 +28,17 @@ from collections.abc import Awaitable, Callable, Coroutine
 from dataclasses import dataclass, field
 from typing import Any
 
+from pydantic import ValidationError
+
 from shared.bus import Bus
 from shared.clock import Clock, SimClock, WallClock
-from shared.config import ServiceSettings, load_settings
+from shared.config import ConfigError, ServiceSettings, load_settings
 from shared.keys import KeySpace
 from shared.messages import ClockTick, Health, Scalar
 
 EXIT_OK = 0
 EXIT_CRASH = 1
+EXIT_CONFIG = 2  # the launcher restarts it too, in case the file is being fixed
 
 
 @dataclass
@@ -194,7 +197,11 @@ def run(
     parser = argparse.ArgumentParser(prog=f"python -m services.{name}")
     parser.add_argument("--config", help="YAML config file (also CAUSALNAV_CONFIG)")
     args = parser.parse_args(argv)
-    settings = load_settings(settings_cls, args.config)
+    try:
+        settings = load_settings(settings_cls, args.config)
+    except (ConfigError, ValidationError) as exc:
+        print(f"{name}: bad configuration: {exc}", file=sys.stderr)
+        sys.exit(EXIT_CONFIG)
     configure_logging(settings.log_level, name)
     sys.exit(asyncio.run(serve(name, main, settings)))
 

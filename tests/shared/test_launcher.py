@@ -1,0 +1,61 @@
+"""The supervisor with plain child processes (no Zenoh): restart with back-off, ordered stop."""
+
+from __future__ import annotations
+
+import asyncio
+import sys
+
+import pytest
+
+from shared.launcher import Backoff, ProcessSpec, Supervisor, service_specs
+
+
+def test_backoff_doubles_up_to_the_cap():
+    b = Backoff(initial_s=0.5, factor=2, max_s=4)
+    assert [b.delay(n) for n in range(1, 6)] == [0.5, 1.0, 2.0, 4.0, 4.0]
+
+
+def test_service_specs_point_every_child_at_the_hub():
+    specs = service_specs(["graph", "control"], hub="tcp/127.0.0.1:7999", config_file="/x.yaml")
+    assert [s.name for s in specs] == ["router", "graph", "control"]
+    assert specs[0].ready_endpoint == "tcp/127.0.0.1:7999"
+    assert specs[1].argv[-2:] == ["-m", "services.graph"]
+    assert all(s.env["CAUSALNAV_ZENOH__CONNECT"] == '["tcp/127.0.0.1:7999"]' for s in specs)
+    assert all(s.env["CAUSALNAV_CONFIG"] == "/x.yaml" for s in specs)
+    with pytest.raises(ValueError, match="unknown service"):
+        service_specs(["navigator"])
+
+
+async def test_a_crashing_child_is_restarted_with_backoff_and_logs_are_prefixed():
+    lines: list[str] = []
+    crash = ProcessSpec("crasher", [sys.executable, "-c", "print('hello'); raise SystemExit(3)"])
+    steady = ProcessSpec("steady", [sys.executable, "-c", "import time; print('up', flush=True); time.sleep(60)"])
+    sup = Supervisor([crash, steady], backoff=Backoff(initial_s=0.05, max_s=0.2), grace_s=2, out=lines.append, colour=False)
+    await sup.start()
+    for _ in range(100):
+        if sup.children["crasher"].restarts >= 3:
+            break
+        await asyncio.sleep(0.05)
+    codes = await sup.stop()
+    assert sup.children["crasher"].restarts >= 3
+    crasher_codes = sup.children["crasher"].exit_codes
+    assert crasher_codes.count(3) >= 3 and set(crasher_codes) <= {3, -15}  # -15: stopped mid-restart
+    assert sup.children["steady"].restarts == 0
+    assert codes["steady"] == -15  # SIGTERM
+    assert any(line.startswith("crasher | hello") for line in lines)
+    assert any(line.startswith("steady  | up") for line in lines)
+    assert any("crasher exited with status 3" in line for line in lines)
+
+
+async def test_a_child_that_ignores_sigterm_is_killed_after_the_grace_period():
+    stubborn = ProcessSpec(
+        "stubborn",
+        [sys.executable, "-c", "import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); print('x', flush=True); time.sleep(60)"],
+    )
+    lines: list[str] = []
+    sup = Supervisor([stubborn], grace_s=0.5, out=lines.append, colour=False)
+    await sup.start()
+    await asyncio.sleep(0.5)  # let it install its handler
+    codes = await sup.stop()
+    assert codes["stubborn"] == -9
+    assert any("ignored SIGTERM" in line for line in lines)

@@ -1,0 +1,59 @@
+"""The service shell in-process: token, health with rates, failure → status 1, clean stop."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+
+from shared.config import ServiceSettings
+from shared.messages import Health, Text
+from shared.service import EXIT_CRASH, EXIT_OK, serve
+from tests.conftest import free_port, peer_settings
+
+
+def settings_for(hub: str, robot: str) -> ServiceSettings:
+    return ServiceSettings(robot=robot, zenoh=peer_settings(hub), health_period_s=0.2)
+
+
+async def test_service_reports_health_holds_a_token_and_stops_cleanly(hub, make_bus):
+    robot = f"svc{free_port()}"
+    observer = await make_bus()
+    health = observer.subscribe(f"causalnav/{robot}/echo/health", Health)
+    feed = observer.publisher(f"causalnav/{robot}/test/in", Text)
+    stopped = asyncio.Event()
+
+    async def main(ctx):
+        ctx.health_extra["answer"] = 42
+        async for got in ctx.bus.subscribe(f"causalnav/{ctx.keys.robot}/test/in", Text):
+            if got.message.text == "stop":
+                stopped.set()
+
+    service = asyncio.create_task(serve("echo", main, settings_for(hub, robot)))
+    assert await feed.wait_for_subscribers(10)
+    for _ in range(30):
+        feed.put(Text(text="tick"))
+        await asyncio.sleep(0.02)
+    report = None
+    for _ in range(20):
+        report = (await health.recv(timeout=5)).message
+        if report.rates_hz.get(f"sub:causalnav/{robot}/test/in", 0) > 0:
+            break
+    assert report.service == "echo" and report.robot == robot and report.pid == os.getpid()
+    assert report.extra == {"answer": 42}
+    assert report.dropped == {f"causalnav/{robot}/test/in": 0}
+    assert report.rates_hz[f"sub:causalnav/{robot}/test/in"] > 0
+    assert await observer.alive(f"causalnav/{robot}/alive/*") == [f"causalnav/{robot}/alive/echo"]
+    os.kill(os.getpid(), __import__("signal").SIGTERM)  # the shell's own handler catches it
+    assert await asyncio.wait_for(service, 10) == EXIT_OK
+
+
+async def test_a_failing_task_ends_the_service_with_status_1(hub):
+    async def main(ctx):
+        async def boom():
+            await asyncio.sleep(0.05)
+            raise RuntimeError("lost my footing")
+
+        ctx.spawn(boom())
+        await asyncio.Event().wait()
+
+    assert await asyncio.wait_for(serve("fragile", main, settings_for(hub, f"f{free_port()}")), 10) == EXIT_CRASH
