@@ -1,14 +1,18 @@
-"""The one wire format: msgpack of a message, arrays as raw bytes.
+"""The one wire format: a msgpack envelope, then the arrays' raw bytes.
 
-A payload is a msgpack array `[type_name, schema_version, fields]`, where `fields` is the
-message's fields as a msgpack map. A numpy array is a msgpack extension (code 1) holding a
-2-byte little-endian header length, a msgpack header `[dtype.str, shape]` and the array's
-C-ordered bytes; decoding wraps those bytes with `np.frombuffer`: no per-element work either
-way, so a 1.2 MB point cloud costs a memory copy, not a Python loop.
+    payload = b"CNV1" | u32 envelope length (little-endian) | envelope | array bodies
 
-Decoding checks, in order: the payload size against the limit, that it is msgpack, that the
-type is known, that the version is one this build understands, and that the fields validate.
-Each failure is its own `CodecError` subclass so a subscriber can count them apart.
+The envelope is msgpack `[type_name, schema_version, fields]`, `fields` the message's fields as
+a map. A numpy array inside it is a msgpack extension (code 1) holding only
+`[dtype.str, shape, offset, nbytes]`; its C-ordered bytes follow the envelope at `offset`.
+Encoding joins the envelope and the array buffers in one copy; decoding wraps the bytes with
+`np.frombuffer` (no copy: the array is a read-only view into the payload). So a 1.2 MB point
+cloud costs one memory copy out and none in, and never a per-element loop.
+
+Decoding checks, in order: the payload size against the limit, the framing, that the envelope
+is msgpack, that the type is known, that the schema version is one this build reads, and that
+the fields validate. Each failure is its own `CodecError` subclass so a subscriber can count
+them apart.
 """
 
 from __future__ import annotations
@@ -25,7 +29,8 @@ from shared.messages import Message
 
 DEFAULT_MAX_PAYLOAD = 16 * 1024 * 1024
 _ARRAY_EXT = 1
-_HEADER_LEN = struct.Struct("<H")
+MAGIC = b"CNV1"
+_PREFIX = struct.Struct("<4sI")
 
 M = TypeVar("M", bound=Message)
 
@@ -58,57 +63,110 @@ class EncodeError(CodecError):
     """A message holding a value msgpack cannot carry (an int over 64 bits, a lone surrogate)."""
 
 
-def _pack_array(obj: Any) -> Any:
-    if isinstance(obj, np.ndarray):
-        if obj.dtype.hasobject:
-            raise TypeError("object arrays cannot be encoded")
-        array = np.ascontiguousarray(obj)
-        header = msgpack.packb([array.dtype.str, list(array.shape)])
-        return msgpack.ExtType(_ARRAY_EXT, _HEADER_LEN.pack(len(header)) + header + array.tobytes())
-    if isinstance(obj, np.generic):
-        return obj.item()
-    raise TypeError(f"cannot encode {type(obj).__name__}")
-
-
-def _unpack_ext(code: int, data: bytes) -> Any:
-    if code != _ARRAY_EXT:
-        raise MalformedPayload(f"unknown msgpack extension {code}")
-    view = memoryview(data)
-    (header_len,) = _HEADER_LEN.unpack_from(view)
-    dtype_str, shape = msgpack.unpackb(view[2 : 2 + header_len])
-    dtype = np.dtype(dtype_str)
-    if dtype.hasobject:
-        raise MalformedPayload("object arrays are not accepted")
-    body = view[2 + header_len :]
-    count = int(np.prod(shape, dtype=np.int64)) if shape else 1
-    if count * dtype.itemsize != len(body):
-        raise MalformedPayload(f"array body is {len(body)} bytes, header says {shape} of {dtype}")
-    return np.frombuffer(body, dtype=dtype).reshape(shape)
-
-
 def encode(message: Message) -> bytes:
     """Message → payload bytes."""
     if not isinstance(message, Message):
         raise TypeError(f"only Message subclasses travel on the bus, not {type(message).__name__}")
+    bodies: list[np.ndarray] = []
+    offset = 0
+
+    def pack_array(obj: Any) -> Any:
+        nonlocal offset
+        if isinstance(obj, np.ndarray):
+            if obj.dtype.hasobject:
+                raise TypeError("object arrays cannot be encoded")
+            array = np.ascontiguousarray(obj)
+            header = msgpack.packb([array.dtype.str, list(array.shape), offset, array.nbytes])
+            bodies.append(array)
+            offset += array.nbytes
+            return msgpack.ExtType(_ARRAY_EXT, header)
+        if isinstance(obj, np.generic):
+            return obj.item()
+        raise TypeError(f"cannot encode {type(obj).__name__}")
+
     # model_dump runs in pydantic's compiled core (10x a Python walk); arrays stay numpy until
     # the packer's hook, and str-valued enums pack as their strings
     body = [type(message).type_name(), type(message).SCHEMA_VERSION, message.model_dump()]
     try:
-        return msgpack.packb(body, default=_pack_array, use_bin_type=True)
+        envelope = msgpack.packb(body, default=pack_array, use_bin_type=True)
     except (OverflowError, UnicodeEncodeError, TypeError, ValueError) as exc:
         raise EncodeError(f"cannot encode {type(message).type_name()}: {exc}") from None
+    return b"".join([_PREFIX.pack(MAGIC, len(envelope)), envelope, *bodies])
+
+
+def frame(envelope: bytes, bodies: bytes = b"") -> bytes:
+    """Frame an already-packed envelope (for tools and tests that build payloads by hand)."""
+    return _PREFIX.pack(MAGIC, len(envelope)) + envelope + bodies
+
+
+_DTYPES: dict[str, np.dtype] = {}
+
+
+def _dtype(name: str) -> np.dtype:
+    dtype = _DTYPES.get(name)
+    if dtype is None:
+        dtype = np.dtype(name)
+        if dtype.hasobject:
+            raise MalformedPayload("object arrays are not accepted")
+        if len(_DTYPES) < 256:  # names come from the wire: keep the cache bounded
+            _DTYPES[name] = dtype
+    return dtype
+
+
+def _array_hook(payload: bytes | bytearray | memoryview, bodies_start: int) -> Any:
+    """The msgpack ext hook: array headers → views into the payload's body section."""
+    payload_len = len(payload)
+
+    def hook(code: int, data: bytes) -> Any:
+        if code != _ARRAY_EXT:
+            raise MalformedPayload(f"unknown msgpack extension {code}")
+        try:
+            dtype_str, shape, offset, nbytes = msgpack.unpackb(data)
+            dtype = _dtype(dtype_str)
+            shape = tuple(shape)
+            count = 1
+            for d in shape:
+                if type(d) is not int or d < 0:
+                    raise ValueError
+                count *= d
+        except CodecError:
+            raise
+        except Exception:
+            raise MalformedPayload("bad array header") from None
+        start = bodies_start + offset
+        if type(offset) is not int or offset < 0 or count * dtype.itemsize != nbytes or start + nbytes > payload_len:
+            raise MalformedPayload(f"array body of {nbytes} B at {offset} does not fit {shape} of {dtype}")
+        if count == 0:
+            array = np.empty(shape, dtype)
+            array.flags.writeable = False
+            return array
+        # a read-only view: no copy, the payload stays alive as long as the array does
+        return np.ndarray(shape, dtype, buffer=payload, offset=start)
+
+    return hook
 
 
 def decode_envelope(payload: bytes | bytearray | memoryview, max_size: int = DEFAULT_MAX_PAYLOAD) -> tuple[str, int, dict]:
     """Payload → (type name, schema version, raw fields), without validating the fields."""
     if len(payload) > max_size:
         raise PayloadTooLarge(f"payload of {len(payload)} bytes exceeds the limit of {max_size}")
+    if len(payload) < _PREFIX.size or bytes(payload[:4]) != MAGIC:
+        raise MalformedPayload("not a CausalNav payload (bad framing)")
+    _, envelope_len = _PREFIX.unpack_from(payload)
+    bodies_start = _PREFIX.size + envelope_len
+    if bodies_start > len(payload):
+        raise MalformedPayload(f"envelope of {envelope_len} B overruns a {len(payload)} B payload")
     try:
-        envelope = msgpack.unpackb(payload, ext_hook=_unpack_ext, raw=False, strict_map_key=False)
+        envelope = msgpack.unpackb(
+            memoryview(payload)[_PREFIX.size : bodies_start],
+            ext_hook=_array_hook(payload, bodies_start),
+            raw=False,
+            strict_map_key=False,
+        )
     except CodecError:
         raise
     except Exception as exc:  # msgpack raises several unrelated types for garbage
-        raise MalformedPayload(f"not msgpack: {exc}") from None
+        raise MalformedPayload(f"envelope is not msgpack: {exc}") from None
     if (
         not isinstance(envelope, list)
         or len(envelope) != 3

@@ -77,6 +77,9 @@ class BusSettings(BaseModel):
     max_payload_bytes: int = Field(DEFAULT_MAX_PAYLOAD, gt=0)
     queue_size: int = Field(64, gt=0, description="per-subscription queue; oldest dropped when full")
     malformed_log_interval_s: float = Field(10.0, gt=0)
+    retain_freed_memory_mb: int = Field(
+        64, ge=0, description="freed heap a process keeps for the next payloads (glibc); 0 = allocator defaults"
+    )
 
 
 class ClockSettings(BaseModel):

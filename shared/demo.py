@@ -46,7 +46,7 @@ async def run_demo(hub: str, seconds: float, http_port: int = 8088) -> int:
             end = time.monotonic() + seconds
             while (left := end - time.monotonic()) > 0:
                 try:
-                    raw = await asyncio.wait_for(sub.next_raw(), left)
+                    raw = await sub.next_raw(left)
                 except TimeoutError:
                     break
                 record = describe(raw, bus.max_payload)

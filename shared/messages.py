@@ -42,11 +42,14 @@ def Array(dtype: str | None = None, shape: tuple[int | None, ...] | None = None)
     np_dtype = np.dtype(dtype) if dtype is not None else None
 
     def validate(value: Any) -> np.ndarray:
-        if np_dtype is not None and isinstance(value, np.ndarray) and value.dtype != np_dtype:
-            if not np.can_cast(value.dtype, np_dtype, casting="same_kind"):
-                raise ValueError(f"array of dtype {value.dtype} cannot be {np_dtype}")
-        array = np.asarray(value, dtype=np_dtype)
-        if array.dtype == object:
+        if type(value) is np.ndarray and (np_dtype is None or value.dtype == np_dtype):
+            array = value  # the common case (and every decoded payload): no conversion
+        else:
+            if np_dtype is not None and isinstance(value, np.ndarray):
+                if not np.can_cast(value.dtype, np_dtype, casting="same_kind"):
+                    raise ValueError(f"array of dtype {value.dtype} cannot be {np_dtype}")
+            array = np.asarray(value, dtype=np_dtype)
+        if array.dtype.hasobject:
             raise ValueError("object arrays cannot travel on the bus")
         if shape is not None:
             if array.ndim != len(shape) or any(

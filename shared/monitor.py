@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
 import json
 import sys
 import time
@@ -83,7 +82,7 @@ async def monitor(
         if deadline is not None:
             wait = min(wait, deadline - now) if wait is not None else deadline - now
         try:
-            raw = await asyncio.wait_for(sub.next_raw(), wait) if wait is not None else await sub.next_raw()
+            raw = await sub.next_raw(wait)
         except TimeoutError:
             raw = None
         except StopAsyncIteration:

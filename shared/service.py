@@ -30,6 +30,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from shared import aio
 from shared.bus import Bus
 from shared.clock import Clock, SimClock, WallClock
 from shared.config import ConfigError, ServiceSettings, load_settings
@@ -203,7 +204,7 @@ def run(
         print(f"{name}: bad configuration: {exc}", file=sys.stderr)
         sys.exit(EXIT_CONFIG)
     configure_logging(settings.log_level, name)
-    sys.exit(asyncio.run(serve(name, main, settings)))
+    sys.exit(aio.run(serve(name, main, settings)))
 
 
 async def serve_http(ctx: ServiceContext, app: Any, host: str, port: int) -> None:
