@@ -5,7 +5,9 @@
 1. Round-trip latency, 1 kB payload: a ping process publishes, an echo process subscribes and
    publishes it back on a pong key; ping waits for the pong before sending the next one.
    Through the bus the echo decodes the `Text` and encodes a new one; bare, it copies the bytes
-   out and puts them back from the Zenoh callback (as zenoh-python's z_pong does).
+   out and puts them back from the Zenoh callback (as zenoh-python's z_pong does). A third
+   run, the hand-off floor, is bare zenoh plus one Zenoh-thread → event-loop hop per side
+   (what any asyncio face must pay), so the bus's own cost reads as bus − floor.
 2. Throughput of 1.2 MB point clouds (100000x3 float32): the publisher (congestion control
    BLOCK) sends for a fixed time; the subscriber counts messages delivered to it, fully decoded
    into a `PointCloud` through the bus, copied out with `payload.to_bytes()` bare.
@@ -320,6 +322,93 @@ def _bare_wait_pong(pongs: queue.SimpleQueue[bytes], tag: bytes, timeout: float)
             return False
         if pong.startswith(tag):
             return True
+
+
+# latency, hand-off floor ------------------------------------------------------------------
+# Bare zenoh-python plus the one thing any asyncio face must add: each side hands the sample
+# from the Zenoh thread to an event loop (call_soon_threadsafe) and answers from there. No
+# codec, no queue bookkeeping. The bus can approach this, not beat it.
+
+FLOOR_PING_KEY = "bench/floor/ping"
+FLOOR_PONG_KEY = "bench/floor/pong"
+
+
+def floor_echo(hub: str, max_s: float, stop: Any) -> dict[str, Any]:
+    return aio_run(_floor_echo(hub, max_s, stop))
+
+
+async def _floor_echo(hub: str, max_s: float, stop: Any) -> dict[str, Any]:
+    import zenoh
+
+    loop = asyncio.get_running_loop()
+    session = zenoh.open(peer_settings(hub).to_zenoh())
+    pub = sub = None
+    try:
+        pub = session.declare_publisher(FLOOR_PONG_KEY)
+        inbox: asyncio.Queue[bytes] = asyncio.Queue()
+
+        def on_ping(sample: Any) -> None:  # Zenoh thread
+            loop.call_soon_threadsafe(inbox.put_nowait, sample.payload.to_bytes())
+
+        sub = session.declare_subscriber(FLOOR_PING_KEY, zenoh.handlers.Callback(on_ping, None, indirect=False))
+        echoed = 0
+        deadline = time.monotonic() + max_s
+        while not stop.is_set() and time.monotonic() < deadline:
+            try:
+                payload = await asyncio.wait_for(inbox.get(), 0.2)
+            except TimeoutError:
+                continue
+            pub.put(payload)
+            echoed += 1
+        return {"echoed": echoed}
+    finally:
+        close_session(session, *(e for e in (sub, pub) if e is not None))
+
+
+def floor_ping(hub: str, roundtrips: int, warmup: int, size: int, max_s: float, stop: Any) -> dict[str, Any]:
+    return aio_run(_floor_ping(hub, roundtrips, warmup, size, max_s))
+
+
+async def _floor_ping(hub: str, roundtrips: int, warmup: int, size: int, max_s: float) -> dict[str, Any]:
+    import zenoh
+
+    loop = asyncio.get_running_loop()
+    deadline = time.monotonic() + max_s
+    session = zenoh.open(peer_settings(hub).to_zenoh())
+    pub = sub = None
+    try:
+        waiting: dict[str, Any] = {}
+
+        def deliver(payload: bytes) -> None:
+            future = waiting.get("future")
+            if future is not None and not future.done() and payload.startswith(waiting["tag"]):
+                future.set_result(None)
+
+        def on_pong(sample: Any) -> None:  # Zenoh thread
+            loop.call_soon_threadsafe(deliver, sample.payload.to_bytes())
+
+        sub = session.declare_subscriber(FLOOR_PONG_KEY, zenoh.handlers.Callback(on_pong, None, indirect=False))
+        pub = session.declare_publisher(FLOOR_PING_KEY)
+        wait_until(zpub_matched(pub), MATCH_TIMEOUT_S, "the echo's subscriber")
+        filler = b"x" * (size - SEQ_DIGITS)
+        rtt_ns: list[int] = []
+        lost = seq = 0
+        while len(rtt_ns) < warmup + roundtrips:
+            if time.monotonic() > deadline:
+                raise BenchError(f"floor ping: only {len(rtt_ns)} round trips in {max_s:.0f} s ({lost} lost)")
+            tag = b"%0*d" % (SEQ_DIGITS, seq)
+            seq += 1
+            waiting["tag"], waiting["future"] = tag, loop.create_future()
+            t0 = time.perf_counter_ns()
+            pub.put(tag + filler)
+            try:
+                await asyncio.wait_for(waiting["future"], ROUNDTRIP_TIMEOUT_S)
+                rtt_ns.append(time.perf_counter_ns() - t0)
+            except TimeoutError:
+                lost += 1
+        return {"rtt_ns": rtt_ns[warmup:], "lost": lost, "payload_bytes": size, "direct_peers": direct_peers(session)}
+    finally:
+        close_session(session, *(e for e in (sub, pub) if e is not None))
 
 
 # throughput, bus --------------------------------------------------------------------------
@@ -685,6 +774,7 @@ def main(argv: list[str] | None = None) -> int:
         if not wait_for_port(hub, timeout=15.0):
             raise BenchError(f"the router did not come up on {hub}")
         bare_lat = latency(ctx, hub, "bare", args)
+        floor_lat = latency(ctx, hub, "floor", args)
         bus_lat = latency(ctx, hub, "bus", args)
         bare_tp = throughput(ctx, hub, "bare", args)
         bus_tp = throughput(ctx, hub, "bus", args)
@@ -711,6 +801,11 @@ def main(argv: list[str] | None = None) -> int:
         f"{'PASS' if latency_ok else 'FAIL'} added p50 latency {added:.1f} us (target <= {TARGET_ADDED_P50_US:g} us)",
         flush=True,
     )
+    print(
+        f"     the asyncio hand-off alone (bare + one thread-to-loop hop per side) adds "
+        f"{floor_lat['p50'] - bare_lat['p50']:.1f} us; the bus adds {bus_lat['p50'] - floor_lat['p50']:.1f} us on top",
+        flush=True,
+    )
     print(f"done in {time.monotonic() - started:.1f} s", flush=True)
     result = {
         "throughput_ratio": round(ratio, 4),
@@ -721,6 +816,8 @@ def main(argv: list[str] | None = None) -> int:
         "bus_p99_us": round(bus_lat["p99"], 1),
         "bare_p50_us": round(bare_lat["p50"], 1),
         "bare_p99_us": round(bare_lat["p99"], 1),
+        "handoff_floor_p50_us": round(floor_lat["p50"], 1),
+        "bus_over_floor_p50_us": round(bus_lat["p50"] - floor_lat["p50"], 1),
         "latency_payload_bytes": bus_lat["payload_bytes"],
         "bare_latency_payload_bytes": bare_lat["payload_bytes"],
         "pointcloud_payload_bytes": bus_tp["payload_bytes"],

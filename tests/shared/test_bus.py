@@ -8,7 +8,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from shared.codec import encode
+from shared.codec import decode_envelope, encode, frame
 from shared.messages import Health, PointCloud, Text
 from tests.conftest import free_port
 
@@ -44,12 +44,11 @@ async def test_malformed_and_oversized_payloads_are_dropped_counted_and_survived
     sub = b.subscribe(key, Text)
     pub = a.publisher(key, Text)
     assert await pub.wait_for_subscribers(5)
-    future_version = msgpack.unpackb(encode(Text(text="from the future")))
-    future_version[1] = 99
+    name, _, fields = decode_envelope(encode(Text(text="from the future")))
     bad_payloads = [
-        b"\xc1 not msgpack",
-        msgpack.packb(["Text", 1, {"text": 42}]),
-        msgpack.packb(future_version),
+        b"\xc1 not a payload",
+        frame(msgpack.packb(["Text", 1, {"text": 42}])),
+        frame(msgpack.packb([name, 99, fields])),
         encode(Health(robot="r1", service="x", pid=1, uptime_s=0)),  # a different type
         encode(Text(text="x" * 10_000)),  # over this subscriber's limit
     ]

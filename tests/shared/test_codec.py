@@ -22,7 +22,9 @@ from shared.codec import (
     UnknownMessageType,
     UnknownSchemaVersion,
     decode,
+    decode_envelope,
     encode,
+    frame,
     summarize,
 )
 from shared.messages import ArraySpec, Detection2D, Detections2D, Message, PointCloud, Text
@@ -130,6 +132,7 @@ def test_arrays_travel_as_raw_bytes_and_come_back_as_views():
     payload = encode(PointCloud(stamp=1.5, points=points))
     # raw bytes + a small header, not one msgpack element per float
     assert points.nbytes < len(payload) < points.nbytes + 200
+    assert payload.endswith(points.tobytes())
     back = decode(payload, PointCloud)
     assert back.points.dtype == np.float32 and back.points.shape == (100_000, 3)
     assert np.array_equal(back.points, points)
@@ -154,10 +157,9 @@ def test_oversized_payload_is_a_typed_error():
 
 
 def test_unknown_schema_version_is_a_typed_error():
-    envelope = msgpack.unpackb(encode(Text(text="hi")))
-    envelope[1] = Text.SCHEMA_VERSION + 1
+    name, version, fields = decode_envelope(encode(Text(text="hi")))
     with pytest.raises(UnknownSchemaVersion, match="version 2"):
-        decode(msgpack.packb(envelope))
+        decode(frame(msgpack.packb([name, version + 1, fields])))
 
 
 @pytest.mark.parametrize(
@@ -165,12 +167,17 @@ def test_unknown_schema_version_is_a_typed_error():
     [
         (b"", MalformedPayload),
         (b"\xc1garbage", MalformedPayload),
-        (msgpack.packb({"not": "an envelope"}), MalformedPayload),
-        (msgpack.packb(["Nope", 1, {}]), UnknownMessageType),
-        (msgpack.packb(["Text", 1, {"text": 5}]), MalformedPayload),
-        (msgpack.packb(["Text", 1, {"text": "a", "surprise": 1}]), MalformedPayload),
-        (msgpack.packb(["PointCloud", 1, {"points": msgpack.ExtType(1, b"\x05\x00junk")}]), MalformedPayload),
-        (msgpack.packb(["PointCloud", 1, {"points": msgpack.ExtType(7, b"")}]), MalformedPayload),
+        (frame(b"\xc1"), MalformedPayload),
+        (frame(msgpack.packb({"not": "an envelope"})), MalformedPayload),
+        (frame(msgpack.packb(["Nope", 1, {}])), UnknownMessageType),
+        (frame(msgpack.packb(["Text", 1, {"text": 5}])), MalformedPayload),
+        (frame(msgpack.packb(["Text", 1, {"text": "a", "surprise": 1}])), MalformedPayload),
+        (frame(msgpack.packb(["PointCloud", 1, {"points": msgpack.ExtType(1, b"junk")}])), MalformedPayload),
+        (frame(msgpack.packb(["PointCloud", 1, {"points": msgpack.ExtType(7, b"")}])), MalformedPayload),
+        (frame(msgpack.packb(["PointCloud", 1, {"points": msgpack.ExtType(1, msgpack.packb(["<f4", [2, 3], 0, 24]))}]), b"\0" * 23), MalformedPayload),
+        (frame(msgpack.packb(["PointCloud", 1, {"points": msgpack.ExtType(1, msgpack.packb(["|O", [1], 0, 8]))}]), b"\0" * 8), MalformedPayload),
+        (frame(msgpack.packb(["PointCloud", 1, {"points": msgpack.ExtType(1, msgpack.packb(["<f4", [-1, 3], 0, 0]))}])), MalformedPayload),
+        (encode(Text(text="hi"))[:-1], MalformedPayload),  # the envelope overruns the payload
     ],
 )
 def test_malformed_payloads_are_typed_errors(payload, error):
