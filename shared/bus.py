@@ -92,7 +92,7 @@ class Stats:
     bytes: int = 0
 
 
-@dataclass
+@dataclass(slots=True)
 class Received(Generic[M]):
     key: str
     message: M
@@ -100,7 +100,7 @@ class Received(Generic[M]):
     received_at: float  # time.monotonic() when the sample reached the event loop
 
 
-@dataclass
+@dataclass(slots=True)
 class RawSample:
     key: str
     payload: bytes | None  # None when the payload was over the size limit
@@ -211,9 +211,14 @@ class Subscription(Generic[M]):
 
     async def recv(self, timeout: float | None = None) -> Received[M]:
         """The next decodable message; TimeoutError after `timeout` seconds."""
-        deadline = None if timeout is None else time.monotonic() + timeout
+        deadline = None if timeout is None or self._queue else time.monotonic() + timeout
         while True:
-            raw = await self.next_raw(None if deadline is None else max(0.0, deadline - time.monotonic()))
+            if self._queue:
+                raw = self._queue.popleft()
+            else:
+                if timeout is not None and deadline is None:
+                    deadline = time.monotonic() + timeout
+                raw = await self.next_raw(None if deadline is None else max(0.0, deadline - time.monotonic()))
             try:
                 message = decode(raw.payload, self.message_type, self._bus.max_payload)
             except CodecError as exc:

@@ -91,7 +91,8 @@ def encode(message: Message) -> bytes:
         envelope = msgpack.packb(body, default=pack_array, use_bin_type=True)
     except (OverflowError, UnicodeEncodeError, TypeError, ValueError) as exc:
         raise EncodeError(f"cannot encode {type(message).type_name()}: {exc}") from None
-    return b"".join([_PREFIX.pack(MAGIC, len(envelope)), envelope, *bodies])
+    prefix = _PREFIX.pack(MAGIC, len(envelope))
+    return b"".join([prefix, envelope, *bodies]) if bodies else prefix + envelope
 
 
 def frame(envelope: bytes, bodies: bytes = b"") -> bytes:
