@@ -345,22 +345,20 @@ async def _floor_echo(hub: str, max_s: float, stop: Any) -> dict[str, Any]:
     pub = sub = None
     try:
         pub = session.declare_publisher(FLOOR_PONG_KEY)
-        inbox: asyncio.Queue[bytes] = asyncio.Queue()
+        echoed = [0]
 
-        def on_ping(sample: Any) -> None:  # Zenoh thread
-            loop.call_soon_threadsafe(inbox.put_nowait, sample.payload.to_bytes())
+        def answer(payload: bytes) -> None:  # on the loop
+            pub.put(payload)
+            echoed[0] += 1
+
+        def on_ping(sample: Any) -> None:  # Zenoh thread: the hop, nothing else
+            loop.call_soon_threadsafe(answer, sample.payload.to_bytes())
 
         sub = session.declare_subscriber(FLOOR_PING_KEY, zenoh.handlers.Callback(on_ping, None, indirect=False))
-        echoed = 0
         deadline = time.monotonic() + max_s
         while not stop.is_set() and time.monotonic() < deadline:
-            try:
-                payload = await asyncio.wait_for(inbox.get(), 0.2)
-            except TimeoutError:
-                continue
-            pub.put(payload)
-            echoed += 1
-        return {"echoed": echoed}
+            await asyncio.sleep(0.05)
+        return {"echoed": echoed[0]}
     finally:
         close_session(session, *(e for e in (sub, pub) if e is not None))
 
@@ -398,13 +396,17 @@ async def _floor_ping(hub: str, roundtrips: int, warmup: int, size: int, max_s: 
                 raise BenchError(f"floor ping: only {len(rtt_ns)} round trips in {max_s:.0f} s ({lost} lost)")
             tag = b"%0*d" % (SEQ_DIGITS, seq)
             seq += 1
-            waiting["tag"], waiting["future"] = tag, loop.create_future()
+            future = loop.create_future()
+            waiting["tag"], waiting["future"] = tag, future
+            timer = loop.call_later(ROUNDTRIP_TIMEOUT_S, lambda f=future: f.done() or f.set_result(False))
             t0 = time.perf_counter_ns()
             pub.put(tag + filler)
-            try:
-                await asyncio.wait_for(waiting["future"], ROUNDTRIP_TIMEOUT_S)
-                rtt_ns.append(time.perf_counter_ns() - t0)
-            except TimeoutError:
+            ok = await future is None  # deliver() sets None, the timer False
+            t1 = time.perf_counter_ns()
+            timer.cancel()
+            if ok:
+                rtt_ns.append(t1 - t0)
+            else:
                 lost += 1
         return {"rtt_ns": rtt_ns[warmup:], "lost": lost, "payload_bytes": size, "direct_peers": direct_peers(session)}
     finally:
