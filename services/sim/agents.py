@@ -1,0 +1,252 @@
+"""People, vehicles and quasi-static things that move: the world's dynamic part.
+
+* Pedestrians walk the footpath network between random destinations at their own speed, a
+  little off the centre line, pausing now and then (and so crossing roads where paths do).
+* Vehicles drive the road network and stop at every intersection for a while: the
+  intermittent motion that makes a velocity threshold call a stopped car "static".
+* Quasi-static objects (parked cars, carts, scooters) stay put for minutes, then move a short
+  way and settle again: the objects a graph built earlier must let go of.
+
+Pure: graphs and a seeded numpy Generator in, positions out; `step(dt)` advances time.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Hashable
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import networkx as nx
+import numpy as np
+
+
+class AgentKind(StrEnum):
+    PEDESTRIAN = "pedestrian"
+    VEHICLE = "vehicle"
+    QUASI_STATIC = "quasi_static"
+
+
+# label, footprint radius (m), height (m) of what each kind looks like to the sensors
+QUASI_STATIC_TYPES = [("parked car", 1.1, 1.5), ("shopping cart", 0.45, 1.0), ("scooter", 0.35, 1.1)]
+
+
+@dataclass
+class CrowdConfig:
+    pedestrians: int = 40
+    vehicles: int = 8
+    quasi_static: int = 10
+    pedestrian_speed: tuple[float, float] = (1.3, 0.25)  # mean, std (m/s)
+    pedestrian_pause_probability: float = 0.15  # at each waypoint reached
+    pedestrian_pause_s: tuple[float, float] = (2.0, 10.0)
+    lateral_offset_m: float = 1.0
+    vehicle_speed: tuple[float, float] = (6.0, 1.5)
+    intersection_stop_s: tuple[float, float] = (1.0, 6.0)
+    quasi_static_dwell_s: tuple[float, float] = (60.0, 600.0)
+    quasi_static_move_m: tuple[float, float] = (5.0, 25.0)
+    quasi_static_speed: float = 1.0
+
+
+@dataclass
+class Agent:
+    id: int
+    kind: AgentKind
+    label: str
+    radius: float
+    height: float
+    x: float
+    y: float
+    yaw: float = 0.0
+    speed: float = 0.0  # cruising speed when moving
+    vx: float = 0.0
+    vy: float = 0.0
+    # the route ahead: (graph node, its position), nearest first
+    waypoints: list[tuple[Hashable, np.ndarray]] = field(default_factory=list)
+    node: Hashable | None = None  # the last graph node reached
+    wait_s: float = 0.0  # paused (pedestrian), stopped (vehicle) or parked (quasi-static)
+    offset: float = 0.0  # lateral offset from the path centre line
+
+    @property
+    def moving(self) -> bool:
+        return self.vx != 0.0 or self.vy != 0.0
+
+
+class Crowd:
+    """All dynamic agents. Graph nodes are placed by `node_xy(node) -> (x, y)`; edges weigh
+    their `weight` attribute (default: straight-line length)."""
+
+    def __init__(
+        self,
+        walk_graph: nx.Graph,
+        road_graph: nx.Graph | None,
+        node_xy: Callable[[Hashable], tuple[float, float]],
+        config: CrowdConfig,
+        rng: np.random.Generator,
+        first_id: int = 1_000_000,
+    ) -> None:
+        self.config = config
+        self.rng = rng
+        self._node_xy = node_xy
+        self._walk = self._largest_component(walk_graph)
+        self._road = self._largest_component(road_graph) if road_graph is not None and len(road_graph) > 1 else None
+        self._walk_nodes = list(self._walk.nodes)
+        self._road_nodes = list(self._road.nodes) if self._road is not None else []
+        self.agents: list[Agent] = []
+        self.time = 0.0
+        next_id = first_id
+        for _ in range(config.pedestrians):
+            self.agents.append(self._spawn_pedestrian(next_id))
+            next_id += 1
+        if self._road is not None:
+            for _ in range(config.vehicles):
+                self.agents.append(self._spawn_vehicle(next_id))
+                next_id += 1
+        for _ in range(config.quasi_static):
+            self.agents.append(self._spawn_quasi_static(next_id))
+            next_id += 1
+
+    @staticmethod
+    def _largest_component(graph: nx.Graph) -> nx.Graph:
+        if graph.number_of_nodes() == 0:
+            raise ValueError("an empty network has nowhere to walk")
+        component = max(nx.connected_components(graph), key=len)
+        return graph.subgraph(component).copy()
+
+    # --- spawning -------------------------------------------------------------------------
+    def _random_node(self, graph: nx.Graph) -> Hashable:
+        nodes = self._walk_nodes if graph is self._walk else self._road_nodes
+        return nodes[self.rng.integers(len(nodes))]
+
+    def _route(self, graph: nx.Graph, start: Hashable, max_tries: int = 5) -> list[np.ndarray]:
+        """Waypoints from `start` to a random reachable node."""
+        for _ in range(max_tries):
+            goal = self._random_node(graph)
+            if goal == start:
+                continue
+            try:
+                nodes = nx.shortest_path(graph, start, goal, weight=lambda a, b, d: d.get("weight", self._dist(a, b)))
+            except nx.NetworkXNoPath:
+                continue
+            return [(n, np.asarray(self._node_xy(n), dtype=float)) for n in nodes[1:]]
+        return []
+
+    def _dist(self, a: Hashable, b: Hashable) -> float:
+        (ax, ay), (bx, by) = self._node_xy(a), self._node_xy(b)
+        return math.hypot(bx - ax, by - ay)
+
+    def _spawn_pedestrian(self, agent_id: int) -> Agent:
+        c = self.config
+        start = self._random_node(self._walk)
+        x, y = self._node_xy(start)
+        speed = float(np.clip(self.rng.normal(*c.pedestrian_speed), 0.5, 2.2))
+        agent = Agent(agent_id, AgentKind.PEDESTRIAN, "person", 0.3, 1.75, x, y, speed=speed,
+                      offset=float(self.rng.uniform(-c.lateral_offset_m, c.lateral_offset_m)))
+        agent.waypoints = self._route(self._walk, start)
+        agent.node = start
+        return agent
+
+    def _spawn_vehicle(self, agent_id: int) -> Agent:
+        assert self._road is not None
+        c = self.config
+        start = self._random_node(self._road)
+        x, y = self._node_xy(start)
+        speed = float(np.clip(self.rng.normal(*c.vehicle_speed), 2.0, 12.0))
+        agent = Agent(agent_id, AgentKind.VEHICLE, "car", 1.1, 1.5, x, y, speed=speed)
+        agent.waypoints = self._route(self._road, start)
+        agent.node = start
+        return agent
+
+    def _spawn_quasi_static(self, agent_id: int) -> Agent:
+        c = self.config
+        label, radius, height = QUASI_STATIC_TYPES[self.rng.integers(len(QUASI_STATIC_TYPES))]
+        start = self._random_node(self._walk)
+        x, y = self._node_xy(start)
+        side = 1 if self.rng.random() < 0.5 else -1
+        agent = Agent(agent_id, AgentKind.QUASI_STATIC, label, radius, height, x, y,
+                      speed=c.quasi_static_speed, offset=side * (radius + 1.5))
+        agent.wait_s = float(self.rng.uniform(*c.quasi_static_dwell_s))
+        agent.node = start
+        return agent
+
+    # --- time -----------------------------------------------------------------------------
+    def step(self, dt: float) -> None:
+        self.time += dt
+        for agent in self.agents:
+            self._advance(agent, dt)
+
+    def _advance(self, agent: Agent, dt: float) -> None:
+        c = self.config
+        if agent.wait_s > 0.0:
+            agent.wait_s = max(0.0, agent.wait_s - dt)
+            agent.vx = agent.vy = 0.0
+            if agent.wait_s == 0.0 and agent.kind is AgentKind.QUASI_STATIC:
+                agent.waypoints = self._short_move(agent)
+            return
+        if not agent.waypoints and agent.kind is AgentKind.QUASI_STATIC:
+            agent.wait_s = float(self.rng.uniform(*c.quasi_static_dwell_s))  # nowhere to go: stay
+            agent.vx = agent.vy = 0.0
+            return
+        if not agent.waypoints:
+            graph = self._road if agent.kind is AgentKind.VEHICLE else self._walk
+            agent.waypoints = self._route(graph, agent.node)
+            if not agent.waypoints:
+                agent.vx = agent.vy = 0.0
+                return
+        budget = agent.speed * dt
+        x, y = agent.x, agent.y
+        while budget > 0.0 and agent.waypoints:
+            node, point = agent.waypoints[0]
+            target = point + self._lateral(agent)
+            dx, dy = target[0] - x, target[1] - y
+            gap = math.hypot(dx, dy)
+            if gap > 1e-9:
+                agent.yaw = math.atan2(dy, dx)
+            if gap <= budget:
+                x, y = float(target[0]), float(target[1])
+                budget -= gap
+                agent.waypoints.pop(0)
+                agent.node = node
+                if self._arrived(agent, node):
+                    break
+            else:
+                x, y = x + dx / gap * budget, y + dy / gap * budget
+                budget = 0.0
+        agent.vx, agent.vy = (x - agent.x) / dt, (y - agent.y) / dt
+        agent.x, agent.y = x, y
+        if agent.kind is AgentKind.QUASI_STATIC and not agent.waypoints:
+            agent.wait_s = float(self.rng.uniform(*c.quasi_static_dwell_s))  # parked again
+
+    def _arrived(self, agent: Agent, node: Hashable) -> bool:
+        """At a waypoint: pedestrians sometimes pause, vehicles stop at intersections."""
+        c = self.config
+        if agent.kind is AgentKind.PEDESTRIAN and self.rng.random() < c.pedestrian_pause_probability:
+            agent.wait_s = float(self.rng.uniform(*c.pedestrian_pause_s))
+            return True
+        if agent.kind is AgentKind.VEHICLE and self._road is not None and self._road.degree(node) >= 3:
+            agent.wait_s = float(self.rng.uniform(*c.intersection_stop_s))
+            return True
+        return False
+
+    def _lateral(self, agent: Agent) -> np.ndarray:
+        if agent.offset == 0.0:
+            return np.zeros(2)
+        c, s = math.cos(agent.yaw + math.pi / 2), math.sin(agent.yaw + math.pi / 2)
+        return np.array([c * agent.offset, s * agent.offset])
+
+    def _short_move(self, agent: Agent) -> list[np.ndarray]:
+        """A quasi-static object's next spot: a few metres along the network."""
+        c = self.config
+        want = float(self.rng.uniform(*c.quasi_static_move_m))
+        lengths = nx.single_source_dijkstra_path_length(
+            self._walk, agent.node, cutoff=want * 2, weight=lambda a, b, d: d.get("weight", self._dist(a, b))
+        )
+        candidates = [n for n, d in lengths.items() if d >= want * 0.5] or [n for n in lengths if n != agent.node]
+        if not candidates:
+            return []
+        goal = candidates[self.rng.integers(len(candidates))]
+        nodes = nx.shortest_path(self._walk, agent.node, goal)
+        return [(n, np.asarray(self._node_xy(n), dtype=float)) for n in nodes[1:]]
+
+    # --- what the sensors and the scorer see -------------------------------------------------
+    def snapshot(self) -> list[Agent]:
+        return list(self.agents)
