@@ -30,19 +30,36 @@ class GnssModel:
     _outage_until: float = -math.inf
     outages: int = 0
 
-    def measure(self, stamp: float, x: float, y: float, z: float, rng: np.random.Generator) -> GnssFix:
+    def measure(
+        self, stamp: float, x: float, y: float, z: float, rng: np.random.Generator
+    ) -> GnssFix:
         c = self.config
-        if stamp >= self._outage_until and c.outage_probability > 0 and rng.random() < c.outage_probability:
+        if (
+            stamp >= self._outage_until
+            and c.outage_probability > 0
+            and rng.random() < c.outage_probability
+        ):
             self._outage_until = stamp + rng.uniform(*c.outage_duration_s)
             self.outages += 1
         if stamp < self._outage_until:
             lat, lon, alt = self.to_wgs84(x, y, z)
-            return GnssFix(stamp=stamp, lat=lat, lon=lon, alt=alt, quality=FixQuality.NO_FIX, std_enu=(1e3, 1e3, 1e3))
+            return GnssFix(
+                stamp=stamp,
+                lat=lat,
+                lon=lon,
+                alt=alt,
+                quality=FixQuality.NO_FIX,
+                std_enu=(1e3, 1e3, 1e3),
+            )
         ex, ey = rng.normal(0.0, c.std_m, 2)
         ez = rng.normal(0.0, c.vertical_std_m)
         lat, lon, alt = self.to_wgs84(x + ex, y + ey, z + ez)
         return GnssFix(
-            stamp=stamp, lat=lat, lon=lon, alt=alt, quality=FixQuality.RTK_FIXED,
+            stamp=stamp,
+            lat=lat,
+            lon=lon,
+            alt=alt,
+            quality=FixQuality.RTK_FIXED,
             std_enu=(c.std_m, c.std_m, c.vertical_std_m),
         )
 
@@ -61,14 +78,25 @@ class ImuModel:
     gyro_bias: float = 0.0
 
     def measure(
-        self, stamp: float, yaw: float, v: float, omega: float, accel: float, dt: float, rng: np.random.Generator
+        self,
+        stamp: float,
+        yaw: float,
+        v: float,
+        omega: float,
+        accel: float,
+        dt: float,
+        rng: np.random.Generator,
     ) -> Imu:
         """Body-frame readings of a ground robot: yaw rate about z, forward and centripetal
         acceleration plus gravity, and an orientation quaternion from a noisy yaw."""
         c = self.config
         self.gyro_bias += rng.normal(0.0, c.gyro_bias_walk_std * math.sqrt(max(dt, 0.0)))
         wz = omega + self.gyro_bias + rng.normal(0.0, c.gyro_noise_std)
-        ax, ay, az = accel + rng.normal(0.0, c.accel_noise_std), v * omega + rng.normal(0.0, c.accel_noise_std), 9.81
+        ax, ay, az = (
+            accel + rng.normal(0.0, c.accel_noise_std),
+            v * omega + rng.normal(0.0, c.accel_noise_std),
+            9.81,
+        )
         half = 0.5 * (yaw + rng.normal(0.0, c.orientation_noise_std))
         return Imu(
             stamp=stamp,
@@ -96,12 +124,19 @@ class OdometryModel:
 
     @classmethod
     def for_robot(cls, config: OdometryConfig, rng: np.random.Generator) -> OdometryModel:
-        return cls(config, 1.0 + rng.normal(0.0, config.scale_error_std), 1.0 + rng.normal(0.0, config.yaw_rate_scale_error_std))
+        return cls(
+            config,
+            1.0 + rng.normal(0.0, config.scale_error_std),
+            1.0 + rng.normal(0.0, config.yaw_rate_scale_error_std),
+        )
 
-    def measure(self, stamp: float, v: float, omega: float, rng: np.random.Generator) -> WheelOdometry:
+    def measure(
+        self, stamp: float, v: float, omega: float, rng: np.random.Generator
+    ) -> WheelOdometry:
         c = self.config
         return WheelOdometry(
             stamp=stamp,
             linear=v * self.linear_scale + rng.normal(0.0, c.linear_noise_std) * (v != 0.0),
-            angular=omega * self.angular_scale + rng.normal(0.0, c.angular_noise_std) * (omega != 0.0 or v != 0.0),
+            angular=omega * self.angular_scale
+            + rng.normal(0.0, c.angular_noise_std) * (omega != 0.0 or v != 0.0),
         )

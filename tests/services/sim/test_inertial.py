@@ -3,8 +3,16 @@ import math
 import numpy as np
 import pytest
 
-from services.sim.sensors.inertial import GnssConfig, GnssModel, ImuConfig, ImuModel, OdometryConfig, OdometryModel
+from services.sim.sensors.inertial import (
+    GnssConfig,
+    GnssModel,
+    ImuConfig,
+    ImuModel,
+    OdometryConfig,
+    OdometryModel,
+)
 from shared.messages import FixQuality
+
 
 # a flat-earth stand-in for the map frame: 1e-5 degrees per metre, enough to read errors back
 def to_wgs84(x, y, z):
