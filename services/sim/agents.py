@@ -124,7 +124,7 @@ class Crowd:
             if goal == start:
                 continue
             try:
-                nodes = nx.shortest_path(graph, start, goal, weight=lambda a, b, d: d.get("weight", self._dist(a, b)))
+                nodes = nx.shortest_path(graph, start, goal, weight=lambda a, b, d: d.get("length_m", d.get("weight", self._dist(a, b))))
             except nx.NetworkXNoPath:
                 continue
             return [(n, np.asarray(self._node_xy(n), dtype=float)) for n in nodes[1:]]
@@ -162,8 +162,16 @@ class Crowd:
         start = self._random_node(self._walk)
         x, y = self._node_xy(start)
         side = 1 if self.rng.random() < 0.5 else -1
-        agent = Agent(agent_id, AgentKind.QUASI_STATIC, label, radius, height, x, y,
-                      speed=c.quasi_static_speed, offset=side * (radius + 1.5))
+        offset = side * (radius + 1.5)
+        # parked beside the path, not on it: offset across the direction to a neighbour
+        neighbours = list(self._walk.neighbors(start))
+        heading = 0.0
+        if neighbours:
+            nx_, ny_ = self._node_xy(neighbours[self.rng.integers(len(neighbours))])
+            heading = math.atan2(ny_ - y, nx_ - x)
+        x, y = x - math.sin(heading) * offset, y + math.cos(heading) * offset
+        agent = Agent(agent_id, AgentKind.QUASI_STATIC, label, radius, height, x, y, yaw=heading,
+                      speed=c.quasi_static_speed, offset=offset)
         agent.wait_s = float(self.rng.uniform(*c.quasi_static_dwell_s))
         agent.node = start
         return agent
@@ -238,7 +246,7 @@ class Crowd:
         c = self.config
         want = float(self.rng.uniform(*c.quasi_static_move_m))
         lengths = nx.single_source_dijkstra_path_length(
-            self._walk, agent.node, cutoff=want * 2, weight=lambda a, b, d: d.get("weight", self._dist(a, b))
+            self._walk, agent.node, cutoff=want * 2, weight=lambda a, b, d: d.get("length_m", d.get("weight", self._dist(a, b)))
         )
         candidates = [n for n, d in lengths.items() if d >= want * 0.5] or [n for n in lengths if n != agent.node]
         if not candidates:

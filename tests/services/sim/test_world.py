@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import replace
 
@@ -23,7 +22,7 @@ from services.sim.world import (
 )
 from services.sim.world.labels import map_categories
 from services.sim.world.model import building_height, parse_length_m
-from shared.geodesy import EnuFrame
+from tests.services.sim.conftest import CAMPUS, A, B, C, D, E, lonlat
 
 
 @pytest.fixture(scope="module")
@@ -172,47 +171,6 @@ def test_synthetic_deterministic_and_clear(helsinki):
 # --------------------------------------------------------------------------------------------
 # A second map: a small GeoJSON campus made here
 
-CAMPUS = EnuFrame(60.2050, 24.9610)
-# path vertices in ENU metres: A–B–C is 150 m along the axes; A–E–C is the 152.6 m diagonal
-A, B, C, D, E = (-60.0, -20.0), (40.0, -20.0), (40.0, 30.0), (40.0, -50.0), (-10.0, 60.0)
-
-
-def _lonlat(*xy):
-    return [[float(v) for v in row] for row in CAMPUS.lonlat_from_xy(np.array(xy))]
-
-
-def _rect(x0, y0, x1, y1):
-    return [_lonlat((x0, y0), (x1, y0), (x1, y1), (x0, y1), (x0, y0))]
-
-
-def _feature(geometry_type, coordinates, **props):
-    return {"type": "Feature", "geometry": {"type": geometry_type, "coordinates": coordinates}, "properties": props}
-
-
-@pytest.fixture
-def campus_file(tmp_path):
-    features = [
-        _feature("Polygon", _rect(-50, -10, -20, 20), name="Main Hall", building="university", height="12 m",
-                 **{"name:fi": "Päätalo"}),
-        _feature("Polygon", _rect(0, 0, 30, 15), name="Library", building="yes", amenity="library",
-                 **{"building:levels": "3"}),
-        _feature("MultiPolygon", [_rect(50, -40, 70, -30), _rect(50, -25, 70, -15)], name="Labs", building="yes"),
-        _feature("Polygon", _rect(-60, -60, -40, -40), landuse="grass"),  # not a building
-        _feature("LineString", _lonlat(A, B, C), highway="footway", name="Campus walk"),
-        _feature("LineString", _lonlat(B, D), highway="residential"),
-        _feature("LineString", _lonlat(A, E, C), highway="path"),
-        _feature("LineString", _lonlat((200, 0), (210, 0)), highway="footway"),  # isolated
-        _feature("Point", _lonlat((-5, -23))[0], amenity="bench"),
-        _feature("Point", _lonlat((42, 0))[0], amenity="post_box"),
-        _feature("Point", _lonlat((38, 10))[0], amenity="waste_basket"),
-        _feature("Point", _lonlat((43, -40))[0], emergency="fire_hydrant"),
-        _feature("Point", _lonlat((10, -17))[0], category="traffic cone"),
-        _feature("Point", _lonlat((12, 5))[0], amenity="vending_machine"),  # inside the library
-        _feature("Point", _lonlat((0, 35))[0], amenity="restaurant"),  # not an object
-    ]
-    path = tmp_path / "campus.geojson"
-    path.write_text(json.dumps({"type": "FeatureCollection", "features": features}))
-    return path
 
 
 def test_geojson_campus(campus_file):
@@ -224,7 +182,7 @@ def test_geojson_campus(campus_file):
     assert labs.height_m == 10.0 and labs.footprint.geom_type == "MultiPolygon"
     assert main.footprint.area == pytest.approx(900.0, rel=1e-4)
     # the origin is the centre of the file's bounding box
-    lon_lat = np.array(_lonlat((-60, -60), (210, 60)))
+    lon_lat = np.array(lonlat((-60, -60), (210, 60)))
     assert (w.frame.lon0, w.frame.lat0) == pytest.approx(tuple(lon_lat.mean(axis=0)), abs=1e-7)  # ~1 cm
     assert w.counts() == {"bench": 1, "fire_hydrant": 1, "post_box": 1, "trash_can": 1, "traffic_cone": 1, "vending_machine": 1}
     assert [o.indoor for o in w.objects if o.category == "vending_machine"] == [True]
@@ -233,7 +191,7 @@ def test_geojson_campus(campus_file):
     assert len(walk) == 7 and nx.number_connected_components(walk.graph) == 2
     assert len(road) == 2 and road.total_length_m == pytest.approx(30.0, abs=1e-3)
     # positions in the file's own frame, shifted into the world's
-    to_w = lambda p: tuple(w.frame.xy_from_lonlat(np.array(_lonlat(p)))[0])  # noqa: E731
+    to_w = lambda p: tuple(w.frame.xy_from_lonlat(np.array(lonlat(p)))[0])  # noqa: E731
     path, length = walk.shortest_path(to_w(A), to_w(C))
     assert length == pytest.approx(150.0, abs=0.01)  # along A–B–C, not the 152.6 m diagonal
     assert len(path) == 3 and path[1] == pytest.approx(to_w(B), abs=1e-6)

@@ -1,0 +1,221 @@
+"""The simulation step: world, agents, robot and sensors joined, with no bus and no clock.
+
+    sim = Simulation(world, SimulationConfig(), seed=3)
+    out = sim.step(cmd_v, cmd_omega)      # advances dt; returns what the sensors saw
+    out.messages["lidar"]                 # shared.messages.PointCloud, stamped out.stamp
+
+Each step, in order: the robot moves under the command (unicycle limits), the agents move,
+the movers' geometry follows them, contacts are counted as events, and the sensors that are
+due this tick measure the new state. Randomness comes from one seed split into independent
+streams (agents, each sensor), so a change in the camera model does not reshuffle the crowd.
+Ground truth (robot pose, agents) is returned apart from the sensor messages: the shell puts
+it only on `causalnav/sim/truth/...`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from services.sim.agents import AgentKind, Crowd, CrowdConfig
+from services.sim.robot import RobotState, Unicycle, UnicycleLimits
+from services.sim.scene import Scene
+from services.sim.scoring import ContactCounter, PathMeter, StaticObstacles, contacts
+from services.sim.sensors.camera import Camera, CameraConfig, Detector, DetectorConfig
+from services.sim.sensors.inertial import (
+    GnssConfig,
+    GnssModel,
+    ImuConfig,
+    ImuModel,
+    OdometryConfig,
+    OdometryModel,
+)
+from services.sim.sensors.lidar import Lidar, LidarConfig
+from services.sim.world.labels import CATEGORIES
+from services.sim.world.model import World
+from shared.messages import Box3D, EgoState, MotionState, MoverTrack, MoverTracks, Pose, Vec3
+
+# what each agent looks like to the sensors and the detector
+MOVER_SHAPES = {
+    "person": ("cylinder", (0.3, 1.75)),
+    "car": ("box", (4.2, 1.8, 1.5)),
+    "parked car": ("box", (4.2, 1.8, 1.5)),
+    "shopping cart": ("box", (0.9, 0.6, 1.0)),
+    "scooter": ("box", (1.2, 0.4, 1.1)),
+}
+MOVER_PARAPHRASES = {
+    "person": ("person", "pedestrian"),
+    "car": ("car", "vehicle"),
+    "parked car": ("car", "parked car", "vehicle"),
+    "shopping cart": ("shopping cart", "cart", "trolley"),
+    "scooter": ("scooter", "e-scooter", "kick scooter"),
+}
+
+
+@dataclass
+class SimulationConfig:
+    dt: float = 0.1
+    camera_every: int = 1  # camera frames every n ticks
+    gnss_every: int = 1
+    limits: UnicycleLimits = field(default_factory=UnicycleLimits)
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    gnss: GnssConfig = field(default_factory=GnssConfig)
+    imu: ImuConfig = field(default_factory=ImuConfig)
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    crowd: CrowdConfig = field(default_factory=CrowdConfig)
+    contact_separation_ticks: int = 5
+
+
+@dataclass
+class StepOutput:
+    tick: int
+    stamp: float
+    messages: dict[str, Any]  # KeySpace attribute name → message (only the sensors due now)
+    truth_robot: EgoState
+    truth_agents: MoverTracks
+    new_contacts: set
+    timings_ms: dict[str, float]
+
+
+class Simulation:
+    def __init__(self, world: World, config: SimulationConfig | None = None, seed: int = 0, start: RobotState | None = None) -> None:
+        self.world = world
+        self.config = config = config or SimulationConfig()
+        agents_seed, lidar_seed, camera_seed, nav_seed = np.random.SeedSequence(seed).spawn(4)
+        self.rng_lidar = np.random.default_rng(lidar_seed)
+        self.rng_camera = np.random.default_rng(camera_seed)
+        self.rng_nav = np.random.default_rng(nav_seed)
+
+        self.scene = Scene(world.bounds)
+        catalog: dict[int, tuple[str, tuple[str, ...]]] = {}
+        static_items = []
+        for b in world.buildings:
+            self.scene.add_extruded_polygon(b.footprint, b.height_m, ("building", b.id))
+            static_items.append((("building", b.id), b.footprint))
+        for o in world.objects:
+            if o.indoor:
+                continue
+            iid = self.scene.add_box(o.position, o.size, o.yaw, ("object", o.id))
+            category = CATEGORIES.get(o.category)
+            catalog[iid] = (o.label, (o.label, *(category.paraphrases if category else ())))
+            static_items.append((("object", o.id), o.footprint()))
+        self.static = StaticObstacles.from_items(static_items)
+
+        walk = world.walk_network.largest_component()
+        road = world.road_network if len(world.road_network) > 1 else None
+        node_xy = _node_xy_of(walk, world.road_network)
+        self.crowd = Crowd(walk.graph, road.graph if road is not None else None, node_xy, config.crowd, np.random.default_rng(agents_seed))
+        self._mover_ids: dict[int, int] = {}
+        for agent in self.crowd.agents:
+            shape, dims = MOVER_SHAPES.get(agent.label, ("cylinder", (agent.radius, agent.height)))
+            key = ("agent", agent.id)
+            iid = self.scene.add_mover_cylinder(*dims, key) if shape == "cylinder" else self.scene.add_mover_box(dims, key)
+            self._mover_ids[agent.id] = iid
+            catalog[iid] = (agent.label, MOVER_PARAPHRASES.get(agent.label, (agent.label,)))
+        self._update_movers()
+        self.scene.commit()
+
+        self.robot_model = Unicycle(config.limits)
+        if start is None:
+            x, y = walk.node_xy(walk.nearest_node(0.0, 0.0))
+            start = RobotState(x, y, 0.0, 0.0, 0.0)
+        self.state = start
+        self.lidar = Lidar(config.lidar)
+        self.camera = Camera(config.camera, config.lidar.T_base_lidar)
+        self.detector = Detector(catalog, config.detector, self.camera)
+        self.gnss = GnssModel(config.gnss, lambda x, y, z: tuple(float(v) for v in world.frame.to_wgs84(x, y, z)))
+        self.imu = ImuModel(config.imu)
+        self.odometry = OdometryModel.for_robot(config.odometry, self.rng_nav)
+        self.contacts = ContactCounter(config.contact_separation_ticks)
+        self.path = PathMeter()
+        self.path.add(start.x, start.y)
+        self.tick = 0
+
+    @property
+    def stamp(self) -> float:
+        return self.tick * self.config.dt
+
+    def reset_robot(self, state: RobotState) -> None:
+        """Put the robot somewhere (a new episode); the world keeps going."""
+        self.state = state
+        self.contacts = ContactCounter(self.config.contact_separation_ticks)
+        self.path = PathMeter()
+        self.path.add(state.x, state.y)
+
+    def _update_movers(self) -> None:
+        self.scene.set_mover_poses({self._mover_ids[a.id]: (a.x, a.y, a.yaw) for a in self.crowd.agents})
+
+    def step(self, cmd_v: float, cmd_omega: float) -> StepOutput:
+        c = self.config
+        timings: dict[str, float] = {}
+        started = time.perf_counter()
+        previous = self.state
+        self.state = self.robot_model.step(self.state, cmd_v, cmd_omega, c.dt)
+        self.tick += 1
+        stamp = self.stamp
+        self.path.add(self.state.x, self.state.y)
+
+        t = time.perf_counter()
+        self.crowd.step(c.dt)
+        self._update_movers()
+        timings["agents_ms"] = (time.perf_counter() - t) * 1e3
+
+        movers = [(("agent", a.id), a.x, a.y, MOVER_SHAPES.get(a.label, ("", (a.radius,)))[1][0] if a.kind is AgentKind.PEDESTRIAN else a.radius) for a in self.crowd.agents]
+        new_contacts = self.contacts.update(contacts((self.state.x, self.state.y), c.limits.radius_m, self.static, movers))
+
+        pose = (self.state.x, self.state.y, self.state.yaw)
+        messages: dict[str, Any] = {}
+        t = time.perf_counter()
+        messages["lidar"] = self.lidar.scan(self.scene, pose, self.rng_lidar).to_message(stamp)
+        timings["lidar_ms"] = (time.perf_counter() - t) * 1e3
+        if self.tick % c.camera_every == 0:
+            t = time.perf_counter()
+            frame = self.camera.render(self.scene, pose)
+            messages["camera_detections"] = self.detector.detect(frame, self.scene, self.rng_camera, stamp).message
+            timings["camera_ms"] = (time.perf_counter() - t) * 1e3
+        if self.tick % c.gnss_every == 0:
+            messages["gnss"] = self.gnss.measure(stamp, self.state.x, self.state.y, 0.0, self.rng_nav)
+        accel = (self.state.v - previous.v) / c.dt
+        messages["imu"] = self.imu.measure(stamp, self.state.yaw, self.state.v, self.state.omega, accel, c.dt, self.rng_nav)
+        messages["wheel_odometry"] = self.odometry.measure(stamp, self.state.v, self.state.omega, self.rng_nav)
+        timings["tick_ms"] = (time.perf_counter() - started) * 1e3
+        return StepOutput(self.tick, stamp, messages, self.truth_robot(stamp), self.truth_agents(stamp), new_contacts, timings)
+
+    def truth_robot(self, stamp: float) -> EgoState:
+        s = self.state
+        lat, lon, _ = self.world.frame.to_wgs84(s.x, s.y, 0.0)
+        return EgoState(
+            stamp=stamp, pose=Pose(x=s.x, y=s.y, yaw=s.yaw),
+            velocity=Vec3(x=s.v * math.cos(s.yaw), y=s.v * math.sin(s.yaw)), yaw_rate=s.omega,
+            lat=float(lat), lon=float(lon), covariance=np.zeros((4, 4)), sources=["truth"],
+        )
+
+    def truth_agents(self, stamp: float) -> MoverTracks:
+        tracks = []
+        for a in self.crowd.agents:
+            shape, dims = MOVER_SHAPES.get(a.label, ("cylinder", (a.radius, a.height)))
+            size = Vec3(x=2 * dims[0], y=2 * dims[0], z=dims[1]) if shape == "cylinder" else Vec3(x=dims[0], y=dims[1], z=dims[2])
+            state = MotionState.DYNAMIC if a.moving else (MotionState.QUASI_STATIC if a.kind is not AgentKind.PEDESTRIAN else MotionState.STATIC)
+            tracks.append(MoverTrack(
+                track_id=a.id, label=a.label,
+                box=Box3D(center=Vec3(x=a.x, y=a.y, z=size.z / 2), size=size, yaw=a.yaw),
+                velocity=Vec3(x=a.vx, y=a.vy), motion_state=state,
+            ))
+        return MoverTracks(stamp=stamp, tracks=tracks)
+
+
+def _node_xy_of(*networks):
+    """One node → xy lookup over the walking and road networks (their node ids differ)."""
+    def node_xy(node):
+        for network in networks:
+            if node in network.graph:
+                return network.node_xy(node)
+        raise KeyError(node)
+
+    return node_xy

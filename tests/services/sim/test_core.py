@@ -1,0 +1,84 @@
+"""The joined simulation step on a small campus: deterministic, sensors in their frames,
+contacts counted, truth kept apart."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.sim.agents import CrowdConfig
+from services.sim.core import Simulation, SimulationConfig
+from services.sim.robot import RobotState
+from services.sim.world import load_world
+from shared.messages import Detections2D, GnssFix, Imu, MoverTracks, PointCloud, WheelOdometry
+from tests.services.sim.conftest import CAMPUS
+
+
+@pytest.fixture
+def campus(campus_file):
+    # in the file's own frame, so the coordinates below are the fixture's
+    return load_world(campus_file, seed=0, synthetic_density=2.0, origin=(CAMPUS.lat0, CAMPUS.lon0))
+
+
+def config(**crowd) -> SimulationConfig:
+    return SimulationConfig(crowd=CrowdConfig(**{"pedestrians": 6, "vehicles": 1, "quasi_static": 2, **crowd}))
+
+
+# between the walking loop's nodes, clear of buildings
+START = RobotState(-10.0, -20.0, 0.0, 0.0, 0.0)
+
+
+def run(sim: Simulation, ticks: int, v: float = 1.0, omega: float = 0.0):
+    return [sim.step(v, omega) for _ in range(ticks)]
+
+
+def test_a_step_publishes_every_sensor_stamped_with_sim_time(campus):
+    sim = Simulation(campus, config(), seed=1, start=START)
+    out = sim.step(0.5, 0.0)
+    assert out.tick == 1 and out.stamp == pytest.approx(0.1)
+    m = out.messages
+    assert isinstance(m["lidar"], PointCloud) and m["lidar"].points.shape[0] > 1000
+    assert isinstance(m["camera_detections"], Detections2D)
+    assert isinstance(m["gnss"], GnssFix) and isinstance(m["imu"], Imu) and isinstance(m["wheel_odometry"], WheelOdometry)
+    assert all(msg.stamp == out.stamp for msg in m.values())
+    assert isinstance(out.truth_agents, MoverTracks) and len(out.truth_agents.tracks) == 9
+    assert out.truth_robot.sources == ["truth"]
+    assert set(out.timings_ms) >= {"tick_ms", "lidar_ms", "camera_ms", "agents_ms"}
+
+
+def test_same_seed_same_run(campus):
+    a = run(Simulation(campus, config(), seed=4, start=START), 15, 1.0, 0.2)
+    b = run(Simulation(campus, config(), seed=4, start=START), 15, 1.0, 0.2)
+    c = run(Simulation(campus, config(), seed=5, start=START), 15, 1.0, 0.2)
+    def fingerprint(outs):
+        return [(o.truth_robot.pose.x, o.messages["lidar"].points.tobytes(), o.messages["gnss"].lat,
+                 [(t.box.center.x, t.box.center.y) for t in o.truth_agents.tracks]) for o in outs]
+    assert fingerprint(a) == fingerprint(b)
+    assert fingerprint(a) != fingerprint(c)
+
+
+def test_the_robot_obeys_the_command_within_its_limits(campus):
+    sim = Simulation(campus, config(), seed=2, start=RobotState(-60.0, -20.0, 0.0, 0.0, 0.0))
+    run(sim, 30, v=5.0)  # asked for more than v_max
+    assert sim.state.v == pytest.approx(sim.config.limits.v_max)
+    assert sim.state.x > -60.0 + 1.0 and sim.state.y == pytest.approx(-20.0)
+    assert sim.path.length_m == pytest.approx(sim.state.x + 60.0, rel=1e-6)
+
+
+def test_driving_into_a_building_counts_one_contact_event(campus):
+    # Main Hall spans x -50..-20, y -10..20: start below it, heading north into its wall
+    sim = Simulation(campus, config(pedestrians=0, vehicles=0, quasi_static=0), seed=3, start=RobotState(-35.0, -13.0, np.pi / 2, 0.0, 0.0))
+    events = []
+    for _ in range(60):
+        events += sim.step(1.0, 0.0).new_contacts
+    assert ("building", campus.building("Main Hall").id) in events
+    assert sim.contacts.count >= 1
+    assert events.count(("building", campus.building("Main Hall").id)) == 1  # pressing on is one event
+
+
+def test_lidar_sees_the_building_in_front(campus):
+    sim = Simulation(campus, config(pedestrians=0, vehicles=0, quasi_static=0), seed=3, start=RobotState(-35.0, -15.0, np.pi / 2, 0.0, 0.0))
+    points = sim.step(0.0, 0.0).messages["lidar"].points
+    # points straight ahead (x forward in the sensor frame) within a narrow cone, near the wall 5 m away
+    ahead = points[(np.abs(points[:, 1]) < 0.2) & (points[:, 0] > 0) & (np.abs(points[:, 2]) < 0.5)]
+    assert len(ahead) and np.median(ahead[:, 0]) == pytest.approx(5.0, abs=0.3)
