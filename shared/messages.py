@@ -402,6 +402,23 @@ class Health(Message):
     extra: dict[str, Scalar] = Field(default_factory=dict)
 
 
+class EpisodeResult(Message):
+    """The simulator's score of one finished task (ground truth: `causalnav/sim/truth/...`)."""
+
+    index: int
+    task_id: str
+    range: str | None = None
+    instruction: str = ""
+    success: bool
+    spl: float
+    path_length_m: float
+    shortest_path_m: float
+    collisions: int
+    time_s: float
+    timed_out: bool = False
+    final_distance_m: float
+
+
 class Text(Message):
     """A plain note, for tools and tests (e.g. `causalnav monitor` smoke checks)."""
 

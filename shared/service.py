@@ -194,12 +194,18 @@ def run(
     main: Callable[[ServiceContext], Awaitable[Any]],
     settings_cls: type[ServiceSettings] = ServiceSettings,
     argv: list[str] | None = None,
+    add_arguments: Callable[[argparse.ArgumentParser], None] | None = None,
+    overrides: Callable[[argparse.Namespace], dict[str, Any]] | None = None,
 ) -> None:
+    """Parse the command line, load the settings, serve. A service may add its own options
+    (`add_arguments`) and turn them into settings (`overrides`, the highest layer)."""
     parser = argparse.ArgumentParser(prog=f"python -m services.{name}")
     parser.add_argument("--config", help="YAML config file (also CAUSALNAV_CONFIG)")
+    if add_arguments is not None:
+        add_arguments(parser)
     args = parser.parse_args(argv)
     try:
-        settings = load_settings(settings_cls, args.config)
+        settings = load_settings(settings_cls, args.config, **(overrides(args) if overrides else {}))
     except (ConfigError, ValidationError) as exc:
         print(f"{name}: bad configuration: {exc}", file=sys.stderr)
         sys.exit(EXIT_CONFIG)

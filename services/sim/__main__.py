@@ -1,32 +1,168 @@
-"""Shell of the simulator: publishes the simulated clock, paced against the wall clock.
-The world, the agents, the sensors and the scorer arrive in their own issue."""
+"""Shell of the simulator: the robot driver for everything that runs without a robot.
+
+    python -m services.sim [--map FILE] [--tasks FILE] [--seed N] [--lockstep] [--day D]
+
+Each tick: publish the clock and what the sensors saw (the keys a robot driver publishes),
+the ground truth on `causalnav/sim/truth/...`, then take the control command for this tick
+and step the world. Real-time mode paces ticks by the wall clock and uses the latest command
+(a stale one brakes the robot, as a motor driver's watchdog would). Lockstep mode waits for
+the command stamped for this tick, or a timeout, counted, so a run is as fast as the stack
+and reproducible from its seed. With a task file, tasks run one after another and each is
+scored when it ends.
+"""
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import time
+from pathlib import Path
+from typing import Any
 
-from services.sim.clock import TickSource
+from services.sim.agents import CrowdConfig
+from services.sim.change import next_day
 from services.sim.config import SimSettings
-from shared.messages import ClockTick
+from services.sim.episodes import EpisodeRunner, place_tasks
+from services.sim.scoring import aggregate
+from services.sim.tasks import load_tasks
+from shared.messages import (
+    CameraInfo,
+    ClockTick,
+    ControlCommand,
+    Detections2D,
+    EgoState,
+    EpisodeResult,
+    GnssFix,
+    Imu,
+    MoverTracks,
+    PointCloud,
+    WheelOdometry,
+)
 from shared.service import ServiceContext, run
 
 NAME = "sim"
+SENSOR_TOPICS = {
+    "lidar": PointCloud,
+    "camera_detections": Detections2D,
+    "gnss": GnssFix,
+    "imu": Imu,
+    "wheel_odometry": WheelOdometry,
+}
+
+
+def build(options: Any) -> tuple[Any, Any, Any]:
+    """World, simulation and the episode runner (None without tasks). Slow (seconds): the
+    shell runs it off the event loop."""
+    from services.sim.core import Simulation, SimulationConfig  # open3d: only where needed
+    from services.sim.world import load_world
+
+    world = load_world(options.map, seed=options.seed, synthetic_density=options.synthetic_density)
+    if options.day:
+        world, _ = next_day(world, options.seed, options.day)
+    config = SimulationConfig(
+        dt=options.dt,
+        camera_every=options.camera_every,
+        crowd=CrowdConfig(pedestrians=options.pedestrians, vehicles=options.vehicles, quasi_static=options.quasi_static),
+    )
+    sim = Simulation(world, config, seed=options.seed)
+    runner = EpisodeRunner(sim, place_tasks(load_tasks(options.tasks), sim)) if options.tasks else None
+    return world, sim, runner
 
 
 async def main(ctx: ServiceContext) -> None:
     options = ctx.settings.sim
-    ticks = TickSource(dt=options.dt)
-    clock_pub = ctx.bus.publisher(ctx.keys.sim_clock, ClockTick)
+    keys = ctx.keys
+    started = time.monotonic()
+    world, sim, runner = await asyncio.to_thread(build, options)
+    ctx.log.info(
+        "world %s: %d buildings, %d objects, %.1f km of paths; %d agents; built in %.1f s",
+        world.source or "default", len(world.buildings), len(world.objects),
+        world.walk_network.total_length_m / 1000, len(sim.crowd.agents), time.monotonic() - started,
+    )
+    bus = ctx.bus
+    clock_pub = bus.publisher(keys.sim_clock, ClockTick)
+    sensor_pubs = {name: bus.publisher(getattr(keys, name), kind) for name, kind in SENSOR_TOPICS.items()}
+    camera_info_pub = bus.publisher(keys.camera_info, CameraInfo)
+    truth_robot_pub = bus.publisher(keys.sim_truth("robot"), EgoState)
+    truth_agents_pub = bus.publisher(keys.sim_truth("agents"), MoverTracks)
+    episode_pub = bus.publisher(keys.sim_truth("episode"), EpisodeResult)
+    commands = bus.subscribe(keys.control_cmd, ControlCommand, queue_size=16)
+
+    if runner is not None and (task := runner.start_next()) is not None:
+        ctx.log.info("episode 1/%d: %s (%s)", len(runner.tasks), task.task.id, task.task.instruction)
+    command = ControlCommand(stamp=-1e9, linear=0.0, angular=0.0, reason="none yet")
+    timeouts = 0
+    last_camera_info = -1e9
     wall_start = time.monotonic()
+    sim_start = sim.stamp
+    output = None
     while True:
-        tick = ticks.next()
-        clock_pub.put(tick)
-        ctx.health_extra["sim_time"] = tick.stamp
-        # sleep until this tick's wall time: pacing by deadline keeps the rate exact on average
-        due = wall_start + (tick.stamp + ticks.dt) / options.real_time_factor
-        await asyncio.sleep(max(0.0, due - time.monotonic()))
+        stamp = sim.stamp
+        clock_pub.put(ClockTick(stamp=stamp, tick=sim.tick, dt=options.dt, lockstep=options.lockstep))
+        if output is not None:
+            for name, message in output.messages.items():
+                sensor_pubs[name].put(message)
+            truth_robot_pub.put(output.truth_robot)
+            truth_agents_pub.put(output.truth_agents)
+        if stamp - last_camera_info >= options.camera_info_period_s:
+            camera_info_pub.put(sim.camera.info(stamp))
+            last_camera_info = stamp
+
+        if options.lockstep:
+            command, timed_out = await _command_for(commands, command, stamp, options.cmd_timeout_s)
+            timeouts += timed_out
+        else:
+            # pace by deadline: the average rate stays exact even when a step runs long
+            due = wall_start + (stamp - sim_start + options.dt) / options.real_time_factor
+            await asyncio.sleep(max(0.0, due - time.monotonic()))
+            if (latest := commands.latest()) is not None:
+                command = latest.message
+        fresh = stamp - command.stamp <= options.cmd_stale_s
+        output = await asyncio.to_thread(sim.step, command.linear if fresh else 0.0, command.angular if fresh else 0.0)
+
+        ctx.health_extra.update(
+            sim_time=round(sim.stamp, 3), tick=sim.tick, lockstep_timeouts=timeouts,
+            tick_ms=round(output.timings_ms["tick_ms"], 2), contacts=sim.contacts.count,
+        )
+        if runner is not None and (score := runner.after_step()) is not None:
+            task = runner.current
+            episode_pub.put(EpisodeResult(stamp=sim.stamp, index=runner.index, instruction=task.task.instruction, **score.model_dump(exclude={"stopped"})))
+            ctx.log.info("episode %s: success=%s SPL=%.2f TL=%.1f m CC=%d in %.1f s", score.task_id, score.success, score.spl, score.path_length_m, score.collisions, score.time_s)
+            if (task := runner.start_next()) is not None:
+                ctx.log.info("episode %d/%d: %s (%s)", runner.index + 1, len(runner.tasks), task.task.id, task.task.instruction)
+            else:
+                ctx.log.info("all episodes done: %s", aggregate(runner.scores))
+                runner = None
+
+
+async def _command_for(commands: Any, last: ControlCommand, stamp: float, timeout: float) -> tuple[ControlCommand, bool]:
+    """Lockstep: the newest command stamped at or after this tick, or the last one on timeout."""
+    deadline = time.monotonic() + timeout
+    while True:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            return last, True
+        try:
+            got = await commands.recv(timeout=remaining)
+        except TimeoutError:
+            return last, True
+        last = got.message
+        if last.stamp >= stamp - 1e-9:
+            return last, False
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--map", type=Path, help="OSM PBF or GeoJSON map (default: central Helsinki)")
+    parser.add_argument("--tasks", type=Path, help="task file, JSON or YAML")
+    parser.add_argument("--seed", type=int)
+    parser.add_argument("--day", type=int, help="day n of the world (long-term change)")
+    parser.add_argument("--lockstep", action="store_true", default=None, help="wait for each tick's command")
+
+
+def overrides(args: argparse.Namespace) -> dict[str, Any]:
+    given = {k: v for k, v in (("map", args.map), ("tasks", args.tasks), ("seed", args.seed), ("day", args.day), ("lockstep", args.lockstep)) if v is not None}
+    return {"sim": given} if given else {}
 
 
 if __name__ == "__main__":
-    run(NAME, main, SimSettings)
+    run(NAME, main, SimSettings, add_arguments=add_arguments, overrides=overrides)

@@ -1,0 +1,106 @@
+"""Episodes: one task after another on a running simulation, each scored when it ends.
+
+An episode starts with the robot placed at the task's start (snapped onto the walking
+network) and ends when the robot has stood still inside the success radius for
+`settle_s` (it stopped there), or at its time limit. The limit grows with the task's
+shortest walking path, so long tasks get the time they need at a walking pace. Pure: the
+shell calls `after_step` with each step's output and publishes what it returns.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from services.sim.core import Simulation
+from services.sim.robot import RobotState
+from services.sim.scoring import STOP_SPEED_MPS, SUCCESS_RADIUS_M, EpisodeScore, score_episode
+from services.sim.tasks import PlacedTask, Task, snap_start
+
+
+@dataclass
+class EpisodePolicy:
+    settle_s: float = 2.0
+    base_time_s: float = 30.0
+    seconds_per_metre: float = 3.0  # a 140 m task gets 30 + 420 s
+    success_radius_m: float = SUCCESS_RADIUS_M
+
+
+def place_tasks(tasks: list[Task], sim: Simulation) -> list[PlacedTask]:
+    world = sim.world
+    walk = world.walk_network.largest_component()
+
+    def to_enu(lat: float, lon: float) -> tuple[float, float]:
+        x, y, _ = world.frame.to_enu(lat, lon, 0.0)
+        return float(x), float(y)
+
+    return [snap_start(task, walk.snap, to_enu) for task in tasks]
+
+
+class EpisodeRunner:
+    def __init__(self, sim: Simulation, tasks: list[PlacedTask], policy: EpisodePolicy | None = None) -> None:
+        self.sim = sim
+        self.tasks = tasks
+        self.policy = policy or EpisodePolicy()
+        self.index = -1
+        self.scores: list[EpisodeScore] = []
+        self._started_at = 0.0
+        self._still_since: float | None = None
+        self._shortest = 0.0
+        self._limit = 0.0
+
+    @property
+    def current(self) -> PlacedTask | None:
+        return self.tasks[self.index] if 0 <= self.index < len(self.tasks) else None
+
+    @property
+    def done(self) -> bool:
+        return self.index >= len(self.tasks)
+
+    def start_next(self) -> PlacedTask | None:
+        """Place the robot for the next task; None when every task has run."""
+        self.index += 1
+        task = self.current
+        if task is None:
+            return None
+        sx, sy = task.start_xy
+        self.sim.reset_robot(RobotState(sx, sy, task.start_yaw, 0.0, 0.0))
+        walk = self.sim.world.walk_network.largest_component()
+        self._shortest = task.task.shortest_path_m or walk.shortest_path(task.start_xy, task.target_xy)[1]
+        self._limit = self.policy.base_time_s + self.policy.seconds_per_metre * self._shortest
+        self._started_at = self.sim.stamp
+        self._still_since = None
+        return task
+
+    def after_step(self) -> EpisodeScore | None:
+        """Call after each simulation step; returns the score when the episode ends."""
+        task = self.current
+        if task is None:
+            return None
+        s = self.sim.state
+        now = self.sim.stamp
+        distance = math.hypot(task.target_xy[0] - s.x, task.target_xy[1] - s.y)
+        if abs(s.v) < STOP_SPEED_MPS and distance <= self.policy.success_radius_m:
+            self._still_since = now if self._still_since is None else self._still_since
+        else:
+            self._still_since = None
+        settled = self._still_since is not None and now - self._still_since >= self.policy.settle_s
+        timed_out = now - self._started_at >= self._limit
+        if not (settled or timed_out):
+            return None
+        score = score_episode(
+            final_xy=(s.x, s.y),
+            target_xy=task.target_xy,
+            final_speed_mps=abs(s.v),
+            path_length_m=self.sim.path.length_m,
+            shortest_path_m=self._shortest,
+            collisions=self.sim.contacts.count,
+            time_s=now - self._started_at,
+            timed_out=timed_out and not settled,
+            declared_done=settled,
+            task_id=task.task.id,
+            range=task.task.range,
+            success_radius_m=self.policy.success_radius_m,
+        )
+        self.scores.append(score)
+        return score

@@ -1,0 +1,86 @@
+"""The simulator as its own process over the bus: sensors on the robot's keys, truth on the
+sim keys, lockstep that waits for each tick's command, episodes scored from a task file."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+from services.sim.tasks import dump_tasks, parse_tasks
+from shared.messages import ClockTick, ControlCommand, EgoState, EpisodeResult, PointCloud
+from tests.conftest import free_port, spawn, stop
+from tests.services.sim.conftest import CAMPUS, campus_file  # noqa: F401  (fixture)
+
+
+def sim_env(hub_env: dict[str, str], robot: str, **extra: str) -> dict[str, str]:
+    return {
+        **hub_env,
+        "CAUSALNAV_ROBOT": robot,
+        "CAUSALNAV_SIM__PEDESTRIANS": "0",
+        "CAUSALNAV_SIM__VEHICLES": "0",
+        "CAUSALNAV_SIM__QUASI_STATIC": "0",
+        "CAUSALNAV_SIM__SYNTHETIC_DENSITY": "0",
+        **extra,
+    }
+
+
+async def test_lockstep_advances_only_with_commands_and_scores_an_episode(campus_file, tmp_path, hub_env, make_bus):  # noqa: F811
+    (slat, slon, _), (tlat, tlon, _) = CAMPUS.to_wgs84(-60.0, -20.0, 0.0), CAMPUS.to_wgs84(-45.0, -20.0, 0.0)
+    tasks = parse_tasks([{"id": "east", "instruction": "walk east", "range": "small",
+                          "start": {"lat": float(slat), "lon": float(slon), "yaw": 0.0},
+                          "target": {"lat": float(tlat), "lon": float(tlon)}}])
+    task_file = dump_tasks(tasks, tmp_path / "tasks.json")
+    robot = f"sim{free_port()}"
+    bus = await make_bus()
+    clock = bus.subscribe("causalnav/sim/clock", ClockTick, queue_size=1024)
+    lidar = bus.subscribe(f"causalnav/{robot}/sensors/lidar/points", PointCloud, queue_size=1024)
+    truth = bus.subscribe("causalnav/sim/truth/robot", EgoState, queue_size=1024)
+    episodes = bus.subscribe("causalnav/sim/truth/episode", EpisodeResult)
+    cmd = bus.publisher(f"causalnav/{robot}/control/cmd", ControlCommand)
+    process = spawn(
+        [sys.executable, "-m", "services.sim", "--map", str(campus_file), "--tasks", str(task_file), "--lockstep", "--seed", "3"],
+        env=sim_env(hub_env, robot, CAUSALNAV_SIM__CMD_TIMEOUT_S="0.3"),
+    )
+    try:
+        first = (await clock.recv(timeout=60)).message
+        assert first.lockstep
+        # no command: the tick waits for the timeout, so ticks come slowly
+        second = (await clock.recv(timeout=5)).message
+        assert second.tick == first.tick + 1
+        assert await cmd.wait_for_subscribers(10)
+        # drive: answer every tick with a command stamped for it, until the episode is scored
+        result = None
+        ticks = 0
+        x = -60.0
+        while result is None and ticks < 400:
+            tick = (await clock.recv(timeout=10)).message
+            ticks += 1
+            if (seen := truth.latest()) is not None:  # the sim's frame has its own origin: go by lat/lon
+                x = float(CAMPUS.to_enu(seen.message.lat, seen.message.lon, 0.0)[0])
+            forward = 1.0 if x < -47.0 else 0.0
+            cmd.put(ControlCommand(stamp=tick.stamp, linear=forward, angular=0.0))
+            result = episodes.latest()
+        assert result is not None, f"the episode never ended (robot at x={x:.1f})"
+        score = result.message
+        assert score.task_id == "east" and score.success and score.collisions == 0
+        assert score.shortest_path_m == 15.0 or abs(score.shortest_path_m - 15.0) < 0.5
+        scan = (await lidar.recv(timeout=5)).message
+        assert scan.frame == "lidar" and scan.points.shape[0] > 100
+    finally:
+        code = stop(process)
+    output = process.stdout.read()
+    assert code == 0, output
+    assert "episode east: success=True" in output
+    assert "all episodes done" in output
+
+
+def test_a_bad_task_file_is_a_clear_error(tmp_path, hub_env):
+    bad = tmp_path / "tasks.json"
+    bad.write_text(json.dumps([{"id": "x", "instruction": "go"}]))
+    process = spawn([sys.executable, "-m", "services.sim", "--tasks", str(bad)], env=sim_env(hub_env, f"b{free_port()}"))
+    try:
+        output, _ = process.communicate(timeout=60)
+    finally:
+        stop(process)
+    assert process.returncode == 1
+    assert "task 'x'" in output and "target" in output
