@@ -13,6 +13,7 @@ from typing import Annotated, Any
 import typer
 
 from shared.config import DEFAULT_HUB, ConfigError, ServiceSettings, load_settings
+from shared.keys import everything
 
 app = typer.Typer(help="CausalNav: language-goal navigation over Eclipse Zenoh.", no_args_is_help=True, add_completion=False)
 
@@ -68,11 +69,11 @@ def up(
 
 async def _status(settings: ServiceSettings, robot: str | None, wait: float) -> list[dict[str, Any]]:
     from shared.bus import Bus
-    from shared.keys import ROOT, alive_pattern, parse_alive
+    from shared.keys import alive_pattern, health_pattern, parse_alive
     from shared.messages import Health
 
     async with Bus(settings.zenoh, settings.bus) as bus:
-        health_sub = bus.subscribe(f"{ROOT}/{robot or '*'}/*/health", Health)
+        health_sub = bus.subscribe(health_pattern(robot), Health)
         alive = [parse_alive(k) for k in await bus.alive(alive_pattern(robot), timeout=1.0)]
         latest: dict[tuple[str, str], Health] = {}
         deadline = time.monotonic() + wait
@@ -127,7 +128,7 @@ def status(
 
 @app.command()
 def monitor(
-    keyexpr: Annotated[str, typer.Argument(help="key expression to watch")] = "causalnav/**",
+    keyexpr: Annotated[str, typer.Argument(help="key expression to watch")] = everything(),
     count: Annotated[int | None, typer.Option("--count", "-n", help="exit after N messages")] = None,
     rate: Annotated[bool, typer.Option("--rate", help="per-key rates each second instead of messages")] = False,
     duration: Annotated[float | None, typer.Option("--duration", help="exit after this many seconds")] = None,

@@ -10,7 +10,7 @@ import urllib.request
 
 from shared.bus import Bus
 from shared.config import ZenohSettings
-from shared.keys import SERVICES, alive_pattern, parse_alive
+from shared.keys import SERVICES, alive_pattern, everything, parse_alive, sim_key
 from shared.launcher import Supervisor, service_specs
 from shared.monitor import RateMeter, describe
 
@@ -39,8 +39,16 @@ async def run_demo(hub: str, seconds: float, http_port: int = 8088) -> int:
                 print(f"== NOT alive after 30 s: {', '.join(sorted(missing))}", flush=True)
                 return 1
 
+            # the simulator loads its map and builds the scene (a few seconds) before its first tick
+            clock = bus.subscribe(sim_key("clock"))
+            try:
+                await clock.next_raw(60.0)
+            except TimeoutError:
+                print("== the simulator did not start ticking within 60 s", flush=True)
+                return 1
+            clock.close()
             print(f"== the bus for {seconds:.0f} s (causalnav monitor --rate shows the same)", flush=True)
-            sub = bus.subscribe("causalnav/**", queue_size=4096)
+            sub = bus.subscribe(everything(), queue_size=4096)
             meter = RateMeter()
             shown: set[str] = set()
             end = time.monotonic() + seconds

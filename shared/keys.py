@@ -63,6 +63,11 @@ def sim_key(topic: str) -> str:
     return "/".join([ROOT, SIM, *[segment(p, "topic part") for p in topic.split("/")]])
 
 
+def health_pattern(robot: str | None = None) -> str:
+    """Key expression matching every service's health (of one robot, or of all)."""
+    return "/".join([ROOT, segment(robot, "robot id") if robot else "*", "*", "health"])
+
+
 def everything(robot: str | None = None) -> str:
     return f"{ROOT}/{segment(robot, 'robot id')}/**" if robot else f"{ROOT}/**"
 
