@@ -1,0 +1,98 @@
+"""Make a task file for a map: `python -m services.sim.make_tasks [--map FILE] --out tasks.json`.
+
+Targets are the map's outdoor objects (labelled, with the nearest named building as their
+landmark for phrases like "the bench near the main library") and its named buildings (the
+robot's goal is the walking-network point nearest the footprint). Starts are walking-network
+nodes. Tasks fall near the paper's 40 / 85 / 140 m walking distances.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+from shapely.geometry import Point
+from shapely.ops import nearest_points
+
+from services.sim.tasks import (
+    StartCandidate,
+    TargetCandidate,
+    TaskCandidates,
+    dump_tasks,
+    generate_tasks,
+)
+from services.sim.world import load_world
+from services.sim.world.model import World
+
+
+def candidates_from_world(world: World, max_starts: int = 400, seed: int = 0) -> TaskCandidates:
+    walk = world.walk_network.largest_component()
+    named = [b for b in world.buildings if b.name]
+    centroids = np.array([b.centroid_xy for b in named]) if named else np.zeros((0, 2))
+    targets: list[TargetCandidate] = []
+    for o in world.objects:
+        if o.indoor:
+            continue
+        x, y = o.position[0], o.position[1]
+        if walk.snap(x, y)[1] > 8.0:  # out of reach from the paths
+            continue
+        near = near_xy = None
+        if len(centroids):
+            i = int(np.argmin(np.hypot(centroids[:, 0] - x, centroids[:, 1] - y)))
+            if np.hypot(*(centroids[i] - (x, y))) < 80.0:
+                near, near_xy = named[i].names.get("name:en", named[i].name), tuple(centroids[i])
+        lat, lon, _ = world.frame.to_wgs84(x, y, 0.0)
+        targets.append(TargetCandidate(id=o.id, label=o.label, kind="object", category=o.category, xy=(x, y),
+                                       lat=float(lat), lon=float(lon), near=near, near_xy=near_xy))
+    for b in named:
+        (px, py), distance = walk.snap(*b.centroid_xy)
+        if distance > 60.0:
+            continue
+        # the goal: the network point nearest the footprint's boundary, where a robot stops
+        edge = nearest_points(b.footprint.boundary, Point(px, py))[0]
+        (gx, gy), _ = walk.snap(edge.x, edge.y)
+        lat, lon, _ = world.frame.to_wgs84(gx, gy, 0.0)
+        aliases = tuple(v for k, v in b.names.items() if v != b.name)
+        targets.append(TargetCandidate(id=b.id, label=b.names.get("name:en", b.name), kind="building", category=b.kind,
+                                       xy=(gx, gy), lat=float(lat), lon=float(lon), aliases=aliases))
+    nodes = list(walk.graph.nodes)
+    rng = np.random.default_rng(seed)
+    picked = rng.choice(len(nodes), size=min(max_starts, len(nodes)), replace=False)
+    starts = []
+    for i in sorted(picked):
+        x, y = walk.node_xy(nodes[i])
+        lat, lon, _ = world.frame.to_wgs84(x, y, 0.0)
+        starts.append(StartCandidate(xy=(x, y), lat=float(lat), lon=float(lon)))
+    return TaskCandidates(targets=targets, starts=starts)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m services.sim.make_tasks", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--map", type=Path, help="OSM PBF or GeoJSON (default: central Helsinki)")
+    parser.add_argument("--out", type=Path, required=True, help="task file to write (.json or .yaml)")
+    parser.add_argument("--per-range", type=int, default=10)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    world = load_world(args.map, seed=args.seed)
+    walk = world.walk_network.largest_component()
+    candidates = candidates_from_world(world, seed=args.seed)
+
+    def shortest(a, b):
+        try:
+            return walk.shortest_path(a, b)[1]
+        except Exception:  # no path between the two
+            return None
+
+    tasks = generate_tasks(candidates, shortest, args.seed, per_range=args.per_range, max_path_queries=20_000)
+    dump_tasks(tasks, args.out)
+    by_range: dict[str, int] = {}
+    for t in tasks:
+        by_range[t.range] = by_range.get(t.range, 0) + 1
+    print(f"{len(tasks)} tasks ({by_range}) from {len(candidates.targets)} targets -> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,31 @@
+import json
+
+from services.sim.make_tasks import candidates_from_world, main
+from services.sim.world import load_world
+
+
+def test_candidates_cover_objects_and_named_buildings(campus_file):
+    world = load_world(campus_file, seed=0, synthetic_density=0.0)
+    candidates = candidates_from_world(world)
+    kinds = {t.kind for t in candidates.targets}
+    assert kinds == {"object", "building"}
+    names = {t.label for t in candidates.targets if t.kind == "building"}
+    assert {"Main Hall", "Library"} <= names
+    hall = next(t for t in candidates.targets if t.label == "Main Hall")
+    assert "Päätalo" in hall.aliases
+    # a building's goal lies on the walking network, not inside the footprint
+    assert world.walk_network.snap(*hall.xy)[1] < 1e-6
+    bench = next(t for t in candidates.targets if t.category == "bench")
+    assert bench.near is not None and bench.lat is not None
+    assert candidates.starts
+
+
+def test_the_command_writes_tasks_in_their_ranges(campus_file, tmp_path):
+    out = tmp_path / "tasks.json"
+    assert main(["--map", str(campus_file), "--out", str(out), "--per-range", "2"]) == 0
+    data = json.loads(out.read_text())
+    tasks = data["tasks"] if isinstance(data, dict) else data
+    assert tasks and all({"id", "instruction", "target", "start", "range"} <= set(t) for t in tasks)
+    nominal = {"small": 40, "medium": 85, "large": 140}
+    for t in tasks:
+        assert abs(t["shortest_path_m"] - nominal[t["range"]]) <= 0.25 * nominal[t["range"]] + 1e-6
