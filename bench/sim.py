@@ -1,3 +1,4 @@
+# ruff: noqa: I001  (services.sim is imported before numpy on purpose)
 """The simulation step (services.sim.core.Simulation) on the default Helsinki world.
 
     python -m bench.sim [--ticks N] [--warmup N] [--seed S] [--quick]
@@ -23,6 +24,7 @@ import traceback
 from pathlib import Path
 from typing import Any
 
+import services.sim  # noqa: F401  (first: the simulator's thread settings precede numpy)
 import numpy as np
 
 V_CRUISE = 1.2  # m/s

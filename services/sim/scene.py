@@ -246,6 +246,10 @@ class _Mover:
     triangles: np.ndarray
     pose: tuple[float, float, float, float] | None = None  # x, y, z, yaw; None = absent
 
+    def __post_init__(self) -> None:
+        self.lo = self.template.min(axis=0)  # the template's bounding box, for ray culling
+        self.hi = self.template.max(axis=0)
+
 
 class Scene:
     """Static geometry plus movers, ray-cast together.
@@ -596,27 +600,63 @@ class Scene:
         )
         self._mover_scene, self._mover_tri_instance = scene, tri_owner
 
+    def _merge_culled(self, scene, owner, rays, subset, t, ids, nrm) -> None:
+        """Cast only `subset` of the rays and merge nearer hits into t / ids / nrm in place."""
+        if subset.size == 0:
+            return
+        # a few hundred rays: one thread (waking the pool costs more than the cast)
+        out = scene.cast_rays(o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays[subset])), nthreads=1)
+        t_s = out["t_hit"].numpy()
+        nearer = t_s < t[subset]
+        hit = subset[nearer]
+        t[hit] = t_s[nearer]
+        ids[hit] = owner.take(out["primitive_ids"].numpy()[nearer], mode="clip")
+        if nrm is not None:
+            nrm[hit] = out["primitive_normals"].numpy()[nearer]
+
     def commit(self) -> None:
         """Build what changed now (otherwise the next cast does)."""
         self._build()
 
     # ---- casting ------------------------------------------------------------------------
 
-    def cast(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def cast(
+        self, origins: np.ndarray, directions: np.ndarray, mover_rays: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """First hit along each ray: `t_hit` (float32, inf on a miss) and `instance_id` (int32,
         `NO_HIT` on a miss). `directions` (..., 3) should be unit vectors: `t_hit` is measured
-        in multiples of their length. `origins` is (3,) for one shared origin or (..., 3)."""
-        t, ids, _ = self._cast(origins, directions, normals=False)
+        in multiples of their length. `origins` is (3,) for one shared origin or (..., 3).
+        `mover_rays`, when given, is the flat indices of the only rays that can reach a mover
+        (a sensor that knows where the movers are culls the rest: the camera does)."""
+        t, ids, _ = self._cast(origins, directions, normals=False, mover_rays=mover_rays)
         return t, ids
 
+    def mover_corners(self) -> np.ndarray:
+        """(M, 8, 3) map-frame corners of the bounding boxes of the movers present now, for
+        sensors that cull rays which cannot reach one."""
+        posed = [m for m in self._movers.values() if m.pose is not None]
+        if not posed:
+            return np.zeros((0, 8, 3))
+        lo = np.array([m.lo for m in posed])
+        hi = np.array([m.hi for m in posed])
+        pose = np.array([m.pose for m in posed])  # x, y, z, yaw
+        pick = np.array([[i >> 2 & 1, i >> 1 & 1, i & 1] for i in range(8)], bool)  # (8, 3)
+        local = np.where(pick[None], hi[:, None, :], lo[:, None, :])  # (M, 8, 3)
+        c, s_ = np.cos(pose[:, 3])[:, None], np.sin(pose[:, 3])[:, None]
+        corners = np.empty_like(local)
+        corners[..., 0] = c * local[..., 0] - s_ * local[..., 1] + pose[:, None, 0]
+        corners[..., 1] = s_ * local[..., 0] + c * local[..., 1] + pose[:, None, 1]
+        corners[..., 2] = local[..., 2] + pose[:, None, 2]
+        return corners
+
     def cast_with_normals(
-        self, origins: np.ndarray, directions: np.ndarray
+        self, origins: np.ndarray, directions: np.ndarray, mover_rays: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """`cast`, plus the unit normal (float32 (..., 3), orientation arbitrary) of each hit
         triangle (zeros on a miss)."""
-        return self._cast(origins, directions, normals=True)
+        return self._cast(origins, directions, normals=True, mover_rays=mover_rays)
 
-    def _cast(self, origins, directions, normals: bool):
+    def _cast(self, origins, directions, normals: bool, mover_rays: np.ndarray | None = None):
         directions = np.asarray(directions, dtype=np.float32)
         if directions.shape[-1] != 3:
             raise ValueError(f"directions are (..., 3), got {directions.shape}")
@@ -636,6 +676,9 @@ class Scene:
             (self._mover_scene, self._mover_tri_instance),
         ):
             if scene is None:
+                continue
+            if scene is self._mover_scene and mover_rays is not None and t is not None:
+                self._merge_culled(scene, owner, rays, np.asarray(mover_rays, np.int64), t, ids, nrm if normals else None)
                 continue
             out = scene.cast_rays(rays_t, nthreads=self.nthreads)
             t_s = out["t_hit"].numpy()

@@ -143,12 +143,36 @@ class Camera:
 
     def render(self, scene: Scene, robot_pose: Any) -> CameraFrame:
         T = self.pose_in_map(robot_pose)
+        # (H, W, 3) @ (3, 3) on purpose: the flat (N, 3) product goes to multithreaded BLAS,
+        # whose spinning threads then slow the next ray cast by a third (measured)
         directions = self._directions32 @ T[:3, :3].T.astype(np.float32)
-        t, ids = scene.cast(T[:3, 3], directions)
+        t, ids = scene.cast(T[:3, 3], directions, mover_rays=self._mover_pixels(scene, T))
         beyond = ~(t <= self.config.max_range)
         ids = np.where(beyond, NO_HIT, ids).astype(np.int32)
         depth = np.where(beyond, np.float32(np.inf), t * self._z_of_ray).astype(np.float32)
         return CameraFrame(ids=ids, depth=depth, T_map_camera=T)
+
+    def _mover_pixels(self, scene: Scene, T: np.ndarray) -> np.ndarray | None:
+        """Flat indices of the pixels whose rays can reach a mover: the union of the movers'
+        projected bounding boxes (a conservative cull that saves most of the second cast).
+        None (cast them all) when a mover's box straddles the camera plane."""
+        c = self.config
+        corners = scene.mover_corners()
+        if len(corners) == 0:
+            return np.zeros(0, np.int64)
+        uv, z = self.project(corners.reshape(-1, 3), T)
+        uv, z = uv.reshape(-1, 8, 2), z.reshape(-1, 8)
+        in_front = (z > c.near).all(axis=1)
+        if ((z > c.near).any(axis=1) & ~in_front).any():
+            return None
+        near_enough = z.min(axis=1) <= c.max_range
+        keep = in_front & near_enough
+        mask = np.zeros((c.height, c.width), bool)
+        for (u0, v0), (u1, v1) in zip(np.floor(uv[keep].min(axis=1)).astype(int), np.ceil(uv[keep].max(axis=1)).astype(int), strict=True):
+            if u1 < 0 or v1 < 0 or u0 >= c.width or v0 >= c.height:
+                continue
+            mask[max(v0, 0) : min(v1, c.height - 1) + 1, max(u0, 0) : min(u1, c.width - 1) + 1] = True
+        return np.flatnonzero(mask)
 
     def project(
         self, points_map: np.ndarray, T_map_camera: np.ndarray

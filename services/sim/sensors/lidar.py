@@ -96,6 +96,34 @@ class Lidar:
         self.ring = np.repeat(np.arange(config.channels), config.horizontal)
         self.column = np.tile(np.arange(config.horizontal), config.channels)
 
+    def _mover_rays(self, scene: Scene, T: np.ndarray) -> np.ndarray | None:
+        """Indices of the rays in the columns (azimuths) that cover a mover's bounding box,
+        one column of margin each side: the others cannot reach a mover, so the movers'
+        scene is cast for these alone. None (cast all) when a mover is on top of the sensor."""
+        cfg = self.config
+        corners = scene.mover_corners()
+        if len(corners) == 0:
+            return np.zeros(0, np.int64)
+        p = ((corners.reshape(-1, 3) - T[:3, 3]) @ T[:3, :3]).reshape(-1, 8, 3)
+        reach = np.hypot(p[..., 0], p[..., 1])
+        if (reach.min(axis=1) < 0.5).any():
+            return None
+        keep = reach.min(axis=1) <= cfg.max_range
+        p = p[keep]
+        if len(p) == 0:
+            return np.zeros(0, np.int64)
+        az = np.arctan2(p[..., 1], p[..., 0])
+        centre = np.arctan2(p[..., 1].mean(axis=1), p[..., 0].mean(axis=1))
+        rel = (az - centre[:, None] + np.pi) % (2 * np.pi) - np.pi  # unwrapped around the box
+        step = 2 * np.pi / cfg.horizontal
+        first = np.floor((centre + rel.min(axis=1) + np.pi) / step).astype(int) - 1
+        last = np.ceil((centre + rel.max(axis=1) + np.pi) / step).astype(int) + 1
+        columns = np.zeros(cfg.horizontal, bool)
+        for a, b in zip(first, last, strict=True):
+            columns[np.arange(a, b + 1) % cfg.horizontal] = True
+        cols = np.flatnonzero(columns)
+        return (np.arange(cfg.channels)[:, None] * cfg.horizontal + cols[None, :]).ravel()
+
     def pose_in_map(self, robot_pose: Any) -> np.ndarray:
         """T_map_lidar for a robot pose (see `scene.pose_to_matrix`)."""
         return pose_to_matrix(robot_pose) @ self.config.T_base_lidar
@@ -106,7 +134,7 @@ class Lidar:
         cfg = self.config
         T = self.pose_in_map(robot_pose)
         directions_map = self._directions32 @ T[:3, :3].T.astype(np.float32)
-        t, ids, normals = scene.cast_with_normals(T[:3, 3], directions_map)
+        t, ids, normals = scene.cast_with_normals(T[:3, 3], directions_map, mover_rays=self._mover_rays(scene, T))
         n = len(t)
         noise = rng.standard_normal(n, dtype=np.float32) * np.float32(cfg.range_noise_std)
         kept = rng.random(n, dtype=np.float32) >= np.float32(cfg.dropout)
