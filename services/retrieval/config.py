@@ -8,7 +8,8 @@ from shared.config import ServiceSettings
 class RetrievalOptions(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    # Loopback by default; a container or a robot that serves other machines sets 0.0.0.0.
+    # Loopback by default; a container, or a robot that serves other machines, listens on all
+    # interfaces (compose sets that for its container).
     http_host: str = "127.0.0.1"
     http_port: int = Field(8080, ge=0, le=65535)
 
