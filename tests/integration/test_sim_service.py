@@ -7,7 +7,14 @@ import json
 import sys
 
 from services.sim.tasks import dump_tasks, parse_tasks
-from shared.messages import ClockTick, ControlCommand, EgoState, EpisodeResult, PointCloud
+from shared.messages import (
+    ClockTick,
+    ControlCommand,
+    EgoState,
+    EpisodeResult,
+    MoverTracks,
+    PointCloud,
+)
 from tests.conftest import free_port, spawn, stop
 from tests.services.sim.conftest import CAMPUS, campus_file  # noqa: F401  (fixture)
 
@@ -84,3 +91,40 @@ def test_a_bad_task_file_is_a_clear_error(tmp_path, hub_env):
         stop(process)
     assert process.returncode == 1
     assert "task 'x'" in output and "target" in output
+
+
+async def _drive_lockstep(campus_file, hub_env, make_bus, seed: int, ticks: int = 30) -> list[tuple]:  # noqa: F811
+    robot = f"rep{free_port()}"
+    bus = await make_bus()
+    clock = bus.subscribe("causalnav/sim/clock", ClockTick, queue_size=1024)
+    truth = bus.subscribe("causalnav/sim/truth/robot", EgoState, queue_size=1024)
+    agents = bus.subscribe("causalnav/sim/truth/agents", MoverTracks, queue_size=1024)
+    cmd = bus.publisher(f"causalnav/{robot}/control/cmd", ControlCommand)
+    process = spawn(
+        [sys.executable, "-m", "services.sim", "--map", str(campus_file), "--lockstep", "--seed", str(seed)],
+        env=sim_env(hub_env, robot, CAUSALNAV_SIM__PEDESTRIANS="3", CAUSALNAV_SIM__CMD_TIMEOUT_S="5"),
+    )
+    trace = []
+    try:
+        assert await cmd.wait_for_subscribers(60)
+        while len(trace) < ticks:
+            tick = (await clock.recv(timeout=30)).message
+            if tick.tick > 0:  # the truth of tick t is published right after its clock tick
+                pose = (await truth.recv(timeout=10)).message
+                crowd = (await agents.recv(timeout=10)).message
+                assert pose.stamp == crowd.stamp == tick.stamp
+                trace.append((tick.tick, pose.lat, pose.lon, pose.pose.yaw,
+                              tuple((t.track_id, t.box.center.x, t.box.center.y) for t in crowd.tracks)))
+            cmd.put(ControlCommand(stamp=tick.stamp, linear=1.0, angular=0.2 if tick.tick < 15 else -0.2))
+    finally:
+        assert stop(process) == 0
+    return trace
+
+
+async def test_lockstep_runs_are_reproducible_from_the_seed(campus_file, hub_env, make_bus):  # noqa: F811
+    first = await _drive_lockstep(campus_file, hub_env, make_bus, seed=11)
+    second = await _drive_lockstep(campus_file, hub_env, make_bus, seed=11)
+    other = await _drive_lockstep(campus_file, hub_env, make_bus, seed=12, ticks=10)
+    assert first == second
+    assert [t[4] for t in first[:10]] != [t[4] for t in other]  # another seed, another crowd
+    assert first[-1][1:3] != first[0][1:3]  # the robot did move
