@@ -87,10 +87,8 @@ class Simulation:
     def __init__(self, world: World, config: SimulationConfig | None = None, seed: int = 0, start: RobotState | None = None) -> None:
         self.world = world
         self.config = config = config or SimulationConfig()
-        agents_seed, lidar_seed, camera_seed, nav_seed = np.random.SeedSequence(seed).spawn(4)
-        self.rng_lidar = np.random.default_rng(lidar_seed)
-        self.rng_camera = np.random.default_rng(camera_seed)
-        self.rng_nav = np.random.default_rng(nav_seed)
+        self.seed = seed
+        agents_seed = self._seed_streams(np.random.SeedSequence(seed))
 
         self.scene = Scene(world.bounds)
         catalog: dict[int, tuple[str, tuple[str, ...]]] = {}
@@ -109,8 +107,8 @@ class Simulation:
 
         walk = world.walk_network.largest_component()
         road = world.road_network if len(world.road_network) > 1 else None
-        node_xy = _node_xy_of(walk, world.road_network)
-        self.crowd = Crowd(walk.graph, road.graph if road is not None else None, node_xy, config.crowd, np.random.default_rng(agents_seed))
+        self._crowd_args = (walk.graph, road.graph if road is not None else None, _node_xy_of(walk, world.road_network))
+        self.crowd = Crowd(*self._crowd_args, config.crowd, np.random.default_rng(agents_seed))
         self._mover_ids: dict[int, int] = {}
         for agent in self.crowd.agents:
             shape, dims = MOVER_SHAPES.get(agent.label, ("cylinder", (agent.radius, agent.height)))
@@ -136,6 +134,25 @@ class Simulation:
         self.path = PathMeter()
         self.path.add(start.x, start.y)
         self.tick = 0
+
+    def _seed_streams(self, sequence: np.random.SeedSequence) -> np.random.SeedSequence:
+        """Independent streams per component; returns the agents' one."""
+        agents_seed, lidar_seed, camera_seed, nav_seed = sequence.spawn(4)
+        self.rng_lidar = np.random.default_rng(lidar_seed)
+        self.rng_camera = np.random.default_rng(camera_seed)
+        self.rng_nav = np.random.default_rng(nav_seed)
+        return agents_seed
+
+    def reseed(self, episode: int) -> None:
+        """A fresh, reproducible start for one episode: the crowd re-spawned and every sensor's
+        randomness re-drawn from (seed, episode), whatever ran before. The same agents (kinds,
+        shapes, ids) are placed anew, so the scene keeps its movers."""
+        agents_seed = self._seed_streams(np.random.SeedSequence([self.seed, episode]))
+        old = self.crowd.agents
+        self.crowd = Crowd(*self._crowd_args, self.config.crowd, np.random.default_rng(agents_seed))
+        for before, after in zip(old, self.crowd.agents, strict=True):
+            after.label, after.radius, after.height = before.label, before.radius, before.height
+        self._update_movers()
 
     @property
     def stamp(self) -> float:

@@ -82,3 +82,19 @@ def test_lidar_sees_the_building_in_front(campus):
     # points straight ahead (x forward in the sensor frame) within a narrow cone, near the wall 5 m away
     ahead = points[(np.abs(points[:, 1]) < 0.2) & (points[:, 0] > 0) & (np.abs(points[:, 2]) < 0.5)]
     assert len(ahead) and np.median(ahead[:, 0]) == pytest.approx(5.0, abs=0.3)
+
+
+def test_reseed_gives_each_episode_the_same_start_whatever_ran_before(campus):
+    a = Simulation(campus, config(), seed=9, start=START)
+    run(a, 25, 1.0, 0.3)  # something else ran first
+    a.reseed(4)
+    b = Simulation(campus, config(), seed=9, start=START)
+    b.reseed(4)
+    kinds = [(x.id, x.label) for x in a.crowd.agents]
+    assert kinds == [(x.id, x.label) for x in b.crowd.agents]
+    a.reset_robot(START)
+    b.reset_robot(START)
+    outs_a, outs_b = run(a, 10), run(b, 10)
+    assert [[(t.box.center.x, t.box.center.y) for t in o.truth_agents.tracks] for o in outs_a] == \
+           [[(t.box.center.x, t.box.center.y) for t in o.truth_agents.tracks] for o in outs_b]
+    assert [o.messages["lidar"].points.tobytes() for o in outs_a] == [o.messages["lidar"].points.tobytes() for o in outs_b]
