@@ -1,0 +1,87 @@
+"""From a LiDAR scan to object-sized clusters: the tracker's detections.
+
+Steps: take the points into the map frame (the ego pose), drop the ground (a RANSAC plane
+fit, open3d; points within `ground_tolerance_m` of it), thin the rest on a voxel grid, cluster
+by density (DBSCAN, open3d), and keep clusters the size of a person, a bike or a car; walls
+and buildings are far larger and are left to the map. Each cluster becomes a `Detection3D`
+with its centroid and a minimum-area oriented box (PCA of the footprint).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+
+from services.perception.tracking import Detection3D
+
+
+@dataclass
+class ClusteringConfig:
+    ground_tolerance_m: float = 0.15
+    ground_ransac_iterations: int = 60
+    voxel_m: float = 0.1
+    eps_m: float = 0.5  # DBSCAN neighbourhood
+    min_points: int = 5
+    max_footprint_m: float = 6.0  # longer than a car: structure, not an object
+    min_height_m: float = 0.3
+    max_height_m: float = 3.0
+    max_range_m: float = 40.0
+
+
+def to_map(points_sensor: np.ndarray, T_map_sensor: np.ndarray) -> np.ndarray:
+    return points_sensor @ T_map_sensor[:3, :3].T + T_map_sensor[:3, 3]
+
+
+def remove_ground(points: np.ndarray, config: ClusteringConfig, seed: int = 0) -> np.ndarray:
+    """Points off the dominant near-horizontal plane (map frame, z up)."""
+    if len(points) < 10:
+        return points
+    low = points[points[:, 2] < np.percentile(points[:, 2], 40) + 0.5]
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(low.astype(np.float64)))
+    o3d.utility.random.seed(seed)  # RANSAC samples: same scan, same answer
+    (a, b, c, d), inliers = cloud.segment_plane(config.ground_tolerance_m, 3, config.ground_ransac_iterations)
+    if abs(c) < 0.9 or len(inliers) < 0.2 * len(low):  # not a ground plane: fall back to height
+        ground_z = float(np.percentile(points[:, 2], 5))
+        return points[points[:, 2] > ground_z + config.ground_tolerance_m]
+    distance = (points @ np.array([a, b, c]) + d) / math.sqrt(a * a + b * b + c * c)
+    return points[np.abs(distance) > config.ground_tolerance_m]
+
+
+def cluster(points_map: np.ndarray, sensor_xy: tuple[float, float], config: ClusteringConfig | None = None) -> list[Detection3D]:
+    """Object-sized clusters of an above-ground point set (map frame)."""
+    config = config or ClusteringConfig()
+    near = np.hypot(points_map[:, 0] - sensor_xy[0], points_map[:, 1] - sensor_xy[1]) <= config.max_range_m
+    pts = points_map[near]
+    if len(pts) < config.min_points:
+        return []
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.astype(np.float64)))
+    cloud = cloud.voxel_down_sample(config.voxel_m)
+    pts = np.asarray(cloud.points)
+    labels = np.asarray(cloud.cluster_dbscan(config.eps_m, config.min_points, print_progress=False))
+    detections = []
+    for k in range(labels.max() + 1 if len(labels) else 0):
+        member = pts[labels == k]
+        z0, z1 = member[:, 2].min(), member[:, 2].max()
+        height = z1 - z0
+        if not config.min_height_m <= height <= config.max_height_m:
+            continue
+        xy = member[:, :2]
+        centre = xy.mean(axis=0)
+        if len(xy) >= 3:
+            _, vectors = np.linalg.eigh(np.cov((xy - centre).T))
+            axis = vectors[:, 1]
+        else:
+            axis = np.array([1.0, 0.0])
+        yaw = math.atan2(axis[1], axis[0])
+        local = (xy - centre) @ np.array([[axis[0], -axis[1]], [axis[1], axis[0]]])
+        lo, hi = local.min(axis=0), local.max(axis=0)
+        length, width = (hi - lo) + config.voxel_m
+        if max(length, width) > config.max_footprint_m:
+            continue
+        middle = centre + np.array([[axis[0], -axis[1]], [axis[1], axis[0]]]) @ ((lo + hi) / 2)
+        detections.append(Detection3D(float(middle[0]), float(middle[1]), float((z0 + z1) / 2),
+                                      (float(length), float(width), float(height)), yaw))
+    return detections
