@@ -52,6 +52,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from shared.angles import wrap_angle
 from shared.geodesy import EnuFrame
 from shared.messages import EgoState, FixQuality, GnssFix, Imu, Pose, Vec3, WheelOdometry
 
@@ -75,12 +76,6 @@ COUNTERS = (
     "stale",
     "bad_value",
 )
-
-
-def wrap_angle(angle: float) -> float:
-    """`angle` wrapped to (-pi, pi]."""
-    wrapped = math.remainder(angle, 2.0 * math.pi)
-    return math.pi if wrapped <= -math.pi else wrapped
 
 
 def yaw_from_quaternion(q: tuple[float, float, float, float]) -> float | None:

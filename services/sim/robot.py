@@ -19,13 +19,7 @@ from dataclasses import dataclass
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-TWO_PI = 2.0 * math.pi
-
-
-def wrap_angle(angle: float) -> float:
-    """`angle` wrapped to (-pi, pi]."""
-    wrapped = math.remainder(angle, TWO_PI)  # in [-pi, pi]
-    return math.pi if wrapped <= -math.pi else wrapped
+from shared.angles import wrap_angle
 
 
 class UnicycleLimits(BaseModel):
