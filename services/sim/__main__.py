@@ -80,12 +80,16 @@ async def main(ctx: ServiceContext) -> None:
         world.walk_network.total_length_m / 1000, len(sim.crowd.agents), time.monotonic() - started,
     )
     bus = ctx.bus
-    clock_pub = bus.publisher(keys.sim_clock, ClockTick)
-    sensor_pubs = {name: bus.publisher(getattr(keys, name), kind) for name, kind in SENSOR_TOPICS.items()}
+    # Real time: a late sensor message is better dropped than queued (as a robot's driver
+    # would). Lockstep: nothing may be lost, or the run is no longer reproducible. The truth
+    # and the scores are never dropped.
+    lossless = options.lockstep
+    clock_pub = bus.publisher(keys.sim_clock, ClockTick, block_when_congested=True)
+    sensor_pubs = {name: bus.publisher(getattr(keys, name), kind, block_when_congested=lossless) for name, kind in SENSOR_TOPICS.items()}
     camera_info_pub = bus.publisher(keys.camera_info, CameraInfo)
-    truth_robot_pub = bus.publisher(keys.sim_truth("robot"), EgoState)
-    truth_agents_pub = bus.publisher(keys.sim_truth("agents"), MoverTracks)
-    episode_pub = bus.publisher(keys.sim_truth("episode"), EpisodeResult)
+    truth_robot_pub = bus.publisher(keys.sim_truth("robot"), EgoState, block_when_congested=True)
+    truth_agents_pub = bus.publisher(keys.sim_truth("agents"), MoverTracks, block_when_congested=True)
+    episode_pub = bus.publisher(keys.sim_truth("episode"), EpisodeResult, block_when_congested=True)
     commands = bus.subscribe(keys.control_cmd, ControlCommand, queue_size=16)
 
     if runner is not None and (task := runner.start_next()) is not None:

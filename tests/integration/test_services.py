@@ -28,7 +28,8 @@ async def test_service_process_joins_the_bus_and_stops_cleanly(service, hub_env,
         report = (await health.recv(timeout=20)).message
         assert report.service == service and report.pid == process.pid
         if service == "sim":
-            first = (await clock.recv(timeout=5)).message
+            # the first tick comes after the simulator has loaded Helsinki and built its scene
+            first = (await clock.recv(timeout=60)).message
             second = (await clock.recv(timeout=5)).message
             assert second.tick > first.tick and second.stamp > first.stamp
         if service == "retrieval":
