@@ -108,6 +108,19 @@ class KeySpace:
         return self.topic("sensors", "camera/info")
 
     @property
+    def lidar_info(self) -> str:
+        return self.topic("sensors", "lidar/info")
+
+    @property
+    def camera_image(self) -> str:
+        return self.topic("sensors", "camera/image")
+
+    @property
+    def map_info(self) -> str:
+        """The map frame's origin (`MapInfo`)."""
+        return self.topic("map", "info")
+
+    @property
     def gnss(self) -> str:
         return self.topic("sensors", "gnss")
 

@@ -147,6 +147,21 @@ class CameraInfo(Message):
     T_camera_lidar: Array("float64", (4, 4))
 
 
+class LidarInfo(Message):
+    """Where the LiDAR sits on the robot (`T_base_lidar`, 4x4), published now and then by the
+    robot driver so that every consumer uses the same mount (as a static transform would)."""
+
+    frame: str = "base_link"
+    T_base_lidar: Array("float64", (4, 4))
+
+
+class Image(Message):
+    """A camera image, (H, W, 3) uint8 RGB, for image-based detectors."""
+
+    frame: str = "camera"
+    rgb: Array("uint8", (None, None, 3))
+
+
 class Detection2D(BaseModel):
     """One open-vocabulary detection: box in pixels (x1, y1, x2, y2), optional mask."""
 
@@ -213,14 +228,21 @@ class EgoState(Message):
 
 
 class ObjectObservation(BaseModel):
+    """One open-vocabulary object seen in one camera frame, placed in the map by the LiDAR.
+    `label` is what the detector called it this frame; `labels` every name its 2D track has
+    been given so far (paraphrases of one thing), most frequent first. `points` is how many
+    LiDAR points support the box."""
+
     model_config = ConfigDict(extra="forbid")
     track_id: int
     label: str
+    labels: list[str] = Field(default_factory=list)
     score: float
     box: Box3D
     position: Vec3
     lat: float | None = None
     lon: float | None = None
+    points: int = 0
 
 
 class ObjectObservations(Message):
@@ -249,6 +271,20 @@ class MoverTrack(BaseModel):
 class MoverTracks(Message):
     frame: str = "map"
     tracks: list[MoverTrack] = Field(default_factory=list)
+
+
+# --------------------------------------------------------------------------------------------
+# Map
+
+
+class MapInfo(Message):
+    """The origin of the map frame (WGS84 degrees, metres) every `frame="map"` position is in,
+    and the map it came from; published now and then by whoever loaded the offline map."""
+
+    lat0: float
+    lon0: float
+    h0: float = 0.0
+    source: str = ""
 
 
 # --------------------------------------------------------------------------------------------

@@ -33,7 +33,10 @@ from shared.messages import (
     EgoState,
     EpisodeResult,
     GnssFix,
+    Image,
     Imu,
+    LidarInfo,
+    MapInfo,
     MoverTracks,
     PointCloud,
     WheelOdometry,
@@ -44,6 +47,7 @@ NAME = "sim"
 SENSOR_TOPICS = {
     "lidar": PointCloud,
     "camera_detections": Detections2D,
+    "camera_image": Image,
     "gnss": GnssFix,
     "imu": Imu,
     "wheel_odometry": WheelOdometry,
@@ -62,6 +66,7 @@ def build(options: Any) -> tuple[Any, Any, Any]:
     config = SimulationConfig(
         dt=options.dt,
         camera_every=options.camera_every,
+        camera_images=options.camera_images,
         crowd=CrowdConfig(pedestrians=options.pedestrians, vehicles=options.vehicles, quasi_static=options.quasi_static),
     )
     sim = Simulation(world, config, seed=options.seed)
@@ -86,7 +91,13 @@ async def main(ctx: ServiceContext) -> None:
     lossless = options.lockstep
     clock_pub = bus.publisher(keys.sim_clock, ClockTick, block_when_congested=True)
     sensor_pubs = {name: bus.publisher(getattr(keys, name), kind, block_when_congested=lossless) for name, kind in SENSOR_TOPICS.items()}
-    camera_info_pub = bus.publisher(keys.camera_info, CameraInfo)
+    # what a robot driver publishes as static transforms and map metadata, repeated for
+    # late joiners (a service that restarts gets them within `info_period_s`)
+    info_pubs = [
+        (bus.publisher(keys.camera_info, CameraInfo), sim.camera.info),
+        (bus.publisher(keys.lidar_info, LidarInfo), sim.lidar_info),
+        (bus.publisher(keys.map_info, MapInfo), sim.map_info),
+    ]
     truth_robot_pub = bus.publisher(keys.sim_truth("robot"), EgoState, block_when_congested=True)
     truth_agents_pub = bus.publisher(keys.sim_truth("agents"), MoverTracks, block_when_congested=True)
     episode_pub = bus.publisher(keys.sim_truth("episode"), EpisodeResult, block_when_congested=True)
@@ -96,7 +107,7 @@ async def main(ctx: ServiceContext) -> None:
         ctx.log.info("episode 1/%d: %s (%s)", len(runner.tasks), task.task.id, task.task.instruction)
     command = ControlCommand(stamp=-1e9, linear=0.0, angular=0.0, reason="none yet")
     timeouts = 0
-    last_camera_info = -1e9
+    last_info = -1e9
     wall_start = time.monotonic()
     sim_start = sim.stamp
     output = None
@@ -108,9 +119,10 @@ async def main(ctx: ServiceContext) -> None:
                 sensor_pubs[name].put(message)
             truth_robot_pub.put(output.truth_robot)
             truth_agents_pub.put(output.truth_agents)
-        if stamp - last_camera_info >= options.camera_info_period_s:
-            camera_info_pub.put(sim.camera.info(stamp))
-            last_camera_info = stamp
+        if stamp - last_info >= options.info_period_s:
+            for publisher, make in info_pubs:
+                publisher.put(make(stamp))
+            last_info = stamp
 
         if options.lockstep:
             command, timed_out = await _command_for(commands, command, stamp, options.cmd_timeout_s)

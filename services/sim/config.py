@@ -24,7 +24,8 @@ class SimOptions(BaseModel):
     pedestrians: int = Field(40, ge=0)
     vehicles: int = Field(8, ge=0)
     quasi_static: int = Field(10, ge=0)
-    camera_info_period_s: float = Field(1.0, gt=0)
+    camera_images: bool = Field(False, description="also publish RGB images (for image-based detectors)")
+    info_period_s: float = Field(1.0, gt=0, description="how often the map, LiDAR and camera info are re-published")
 
 
 class SimSettings(ServiceSettings):

@@ -35,9 +35,21 @@ from services.sim.sensors.inertial import (
     OdometryModel,
 )
 from services.sim.sensors.lidar import Lidar, LidarConfig
+from services.sim.sensors.rgb import render_rgb
 from services.sim.world.labels import CATEGORIES
 from services.sim.world.model import World
-from shared.messages import Box3D, EgoState, MotionState, MoverTrack, MoverTracks, Pose, Vec3
+from shared.messages import (
+    Box3D,
+    EgoState,
+    Image,
+    LidarInfo,
+    MapInfo,
+    MotionState,
+    MoverTrack,
+    MoverTracks,
+    Pose,
+    Vec3,
+)
 
 # what each agent looks like to the sensors and the detector
 MOVER_SHAPES = {
@@ -60,6 +72,7 @@ MOVER_PARAPHRASES = {
 class SimulationConfig:
     dt: float = 0.1
     camera_every: int = 1  # camera frames every n ticks
+    camera_images: bool = False  # also paint an RGB image of each camera frame
     gnss_every: int = 1
     limits: UnicycleLimits = field(default_factory=UnicycleLimits)
     lidar: LidarConfig = field(default_factory=LidarConfig)
@@ -195,6 +208,8 @@ class Simulation:
             t = time.perf_counter()
             frame = self.camera.render(self.scene, pose)
             messages["camera_detections"] = self.detector.detect(frame, self.scene, self.rng_camera, stamp).message
+            if c.camera_images:
+                messages["camera_image"] = Image(stamp=stamp, rgb=render_rgb(frame, self.scene))
             timings["camera_ms"] = (time.perf_counter() - t) * 1e3
         if self.tick % c.gnss_every == 0:
             messages["gnss"] = self.gnss.measure(stamp, self.state.x, self.state.y, 0.0, self.rng_nav)
@@ -203,6 +218,13 @@ class Simulation:
         messages["wheel_odometry"] = self.odometry.measure(stamp, self.state.v, self.state.omega, self.rng_nav)
         timings["tick_ms"] = (time.perf_counter() - started) * 1e3
         return StepOutput(self.tick, stamp, messages, self.truth_robot(stamp), self.truth_agents(stamp), new_contacts, timings)
+
+    def map_info(self, stamp: float) -> MapInfo:
+        f = self.world.frame
+        return MapInfo(stamp=stamp, lat0=f.lat0, lon0=f.lon0, h0=f.h0, source=self.world.source or "")
+
+    def lidar_info(self, stamp: float) -> LidarInfo:
+        return LidarInfo(stamp=stamp, T_base_lidar=self.config.lidar.T_base_lidar.copy())
 
     def truth_robot(self, stamp: float) -> EgoState:
         s = self.state
