@@ -4,7 +4,7 @@ Steps: take the points into the map frame (the ego pose), drop the ground (a RAN
 fit, open3d; points within `ground_tolerance_m` of it), thin the rest on a voxel grid, cluster
 by density (DBSCAN, open3d), and keep clusters the size of a person, a bike or a car; walls
 and buildings are far larger and are left to the map. Each cluster becomes a `Detection3D`
-with its centroid and a minimum-area oriented box (PCA of the footprint).
+with its centroid and a minimum-area oriented box (`geometry.fit_box`).
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import open3d as o3d
 
+from services.perception.geometry import fit_box, transform_points
 from services.perception.tracking import Detection3D
 
 
@@ -32,7 +33,7 @@ class ClusteringConfig:
 
 
 def to_map(points_sensor: np.ndarray, T_map_sensor: np.ndarray) -> np.ndarray:
-    return points_sensor @ T_map_sensor[:3, :3].T + T_map_sensor[:3, 3]
+    return transform_points(points_sensor, T_map_sensor)
 
 
 def remove_ground(points: np.ndarray, config: ClusteringConfig, seed: int = 0) -> np.ndarray:
@@ -68,20 +69,10 @@ def cluster(points_map: np.ndarray, sensor_xy: tuple[float, float], config: Clus
         height = z1 - z0
         if not config.min_height_m <= height <= config.max_height_m:
             continue
-        xy = member[:, :2]
-        centre = xy.mean(axis=0)
-        if len(xy) >= 3:
-            _, vectors = np.linalg.eigh(np.cov((xy - centre).T))
-            axis = vectors[:, 1]
-        else:
-            axis = np.array([1.0, 0.0])
-        yaw = math.atan2(axis[1], axis[0])
-        local = (xy - centre) @ np.array([[axis[0], -axis[1]], [axis[1], axis[0]]])
-        lo, hi = local.min(axis=0), local.max(axis=0)
-        length, width = (hi - lo) + config.voxel_m
+        box = fit_box(member)
+        length, width = box.size[0] + config.voxel_m, box.size[1] + config.voxel_m  # voxel centres: pad
         if max(length, width) > config.max_footprint_m:
             continue
-        middle = centre + np.array([[axis[0], -axis[1]], [axis[1], axis[0]]]) @ ((lo + hi) / 2)
-        detections.append(Detection3D(float(middle[0]), float(middle[1]), float((z0 + z1) / 2),
-                                      (float(length), float(width), float(height)), yaw))
+        (x, y, z), yaw = box.center, box.yaw
+        detections.append(Detection3D(x, y, z, (length, width, float(height)), yaw))
     return detections

@@ -94,6 +94,9 @@ class StepOutput:
     truth_agents: MoverTracks
     new_contacts: set
     timings_ms: dict[str, float]
+    # what lies behind each camera detection (aligned with messages["camera_detections"]),
+    # for scoring perception; never published
+    detection_truth: list | None = None
 
 
 class Simulation:
@@ -201,13 +204,16 @@ class Simulation:
 
         pose = (self.state.x, self.state.y, self.state.yaw)
         messages: dict[str, Any] = {}
+        detection_truth = None
         t = time.perf_counter()
         messages["lidar"] = self.lidar.scan(self.scene, pose, self.rng_lidar).to_message(stamp)
         timings["lidar_ms"] = (time.perf_counter() - t) * 1e3
         if self.tick % c.camera_every == 0:
             t = time.perf_counter()
             frame = self.camera.render(self.scene, pose)
-            messages["camera_detections"] = self.detector.detect(frame, self.scene, self.rng_camera, stamp).message
+            detected = self.detector.detect(frame, self.scene, self.rng_camera, stamp)
+            messages["camera_detections"] = detected.message
+            detection_truth = detected.truth
             if c.camera_images:
                 messages["camera_image"] = Image(stamp=stamp, rgb=render_rgb(frame, self.scene))
             timings["camera_ms"] = (time.perf_counter() - t) * 1e3
@@ -217,7 +223,7 @@ class Simulation:
         messages["imu"] = self.imu.measure(stamp, self.state.yaw, self.state.v, self.state.omega, accel, c.dt, self.rng_nav)
         messages["wheel_odometry"] = self.odometry.measure(stamp, self.state.v, self.state.omega, self.rng_nav)
         timings["tick_ms"] = (time.perf_counter() - started) * 1e3
-        return StepOutput(self.tick, stamp, messages, self.truth_robot(stamp), self.truth_agents(stamp), new_contacts, timings)
+        return StepOutput(self.tick, stamp, messages, self.truth_robot(stamp), self.truth_agents(stamp), new_contacts, timings, detection_truth)
 
     def map_info(self, stamp: float) -> MapInfo:
         f = self.world.frame
