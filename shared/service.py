@@ -11,7 +11,8 @@ clock source is `sim`, publishes a health message every `health_period_s` (messa
 queue depths, dropped and malformed counts, event-loop lag), and on SIGTERM/SIGINT cancels the
 service's tasks and closes the Zenoh session before exiting 0. A task that dies with an
 exception ends the process with status 1, so the launcher restarts it: a service that lost
-its footing is better restarted than limping.
+its footing is better restarted than limping; one that raises `shared.config.ConfigError`
+(it cannot run as configured) ends with status 2 and the reason, without a traceback.
 """
 
 from __future__ import annotations
@@ -174,8 +175,12 @@ async def serve(name: str, main: Callable[[ServiceContext], Awaitable[Any]], set
         done, _ = await asyncio.wait({stopper, ctx._failure, main_task}, return_when=asyncio.FIRST_COMPLETED)
         if ctx._failure in done:
             error = ctx._failure.result()
-            log.error("%s failed: %s: %s", name, type(error).__name__, error, exc_info=error)
-            status = EXIT_CRASH
+            if isinstance(error, ConfigError):  # the service cannot run as configured: say why, briefly
+                log.error("%s: bad configuration: %s", name, error)
+                status = EXIT_CONFIG
+            else:
+                log.error("%s failed: %s: %s", name, type(error).__name__, error, exc_info=error)
+                status = EXIT_CRASH
         elif main_task in done and not stop.is_set():
             log.info("%s finished", name)
         else:

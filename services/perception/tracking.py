@@ -146,6 +146,19 @@ class MoverTracker:
         self.tracks = [t for t in self.tracks if stamp - t.history[-1].stamp <= c.max_missed_s]
         return self.message(stamp)
 
+    def name_near(self, x: float, y: float, label: str, within_m: float) -> bool:
+        """Give the nearest track within `within_m` of (x, y) a name (the camera's label for what
+        stands there); LiDAR clusters carry none of their own."""
+        best, best_d = None, within_m
+        for track in self.tracks:
+            d = math.hypot(track.state[0] - x, track.state[1] - y)
+            if d <= best_d:
+                best, best_d = track, d
+        if best is None:
+            return False
+        best.label = label
+        return True
+
     def _start(self, det: Detection3D, stamp: float) -> Track:
         cov = np.diag([self.config.position_noise_m**2] * 2 + [4.0, 4.0])  # velocity unknown
         track = Track(self._next_id, np.array([det.x, det.y, 0.0, 0.0]), cov, det.z,
