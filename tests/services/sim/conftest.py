@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -26,8 +27,8 @@ def _feature(geometry_type, coordinates, **props):
     return {"type": "Feature", "geometry": {"type": geometry_type, "coordinates": coordinates}, "properties": props}
 
 
-@pytest.fixture
-def campus_file(tmp_path):
+def write_campus(directory) -> Path:
+    """The campus as a GeoJSON file in `directory`."""
     features = [
         _feature("Polygon", _rect(-50, -10, -20, 20), name="Main Hall", building="university", height="12 m",
                  **{"name:fi": "Päätalo"}),
@@ -47,8 +48,13 @@ def campus_file(tmp_path):
         _feature("Point", lonlat((12, 5))[0], amenity="vending_machine"),  # inside the library
         _feature("Point", lonlat((0, 35))[0], amenity="restaurant"),  # not an object
     ]
-    path = tmp_path / "campus.geojson"
+    path = Path(directory) / "campus.geojson"
     path.write_text(json.dumps({"type": "FeatureCollection", "features": features}))
     return path
+
+
+@pytest.fixture
+def campus_file(tmp_path):
+    return write_campus(tmp_path)
 
 
