@@ -1,18 +1,120 @@
-"""Shell of the perception service. For now it joins the bus, holds its liveliness token and reports
-health; its algorithm arrives in its own issue."""
+"""Shell of the perception service: sensor keys in, ego state, mover tracks and objects out.
+
+    python -m services.perception [--config FILE]
+
+It waits for the map frame's origin (`map/info`) and the LiDAR's mount (`sensors/lidar/info`)
+unless the configuration gives them, then feeds every sensor message, in arrival order, to
+the pure core (`pipeline.Perception`) on a worker thread, and publishes what comes back.
+Detections come from the bus (the simulator, or any external detector) or from YOLO-World
+run here on camera images, as `perception.detector.backend` says; a backend that cannot run
+(no weights configured, ultralytics missing) stops the service with a configuration error
+that says what to do.
+"""
 
 from __future__ import annotations
 
 import asyncio
+import time
+from typing import Any
 
+import numpy as np
+
+from services.perception.config import PerceptionSettings
+from services.perception.detectors import make_detector
+from services.perception.geometry import planar_transform
+from services.perception.pipeline import Perception
+from shared.geodesy import EnuFrame
+from shared.messages import (
+    CameraInfo,
+    Detections2D,
+    EgoState,
+    GnssFix,
+    Image,
+    Imu,
+    LidarInfo,
+    MapInfo,
+    MoverTracks,
+    ObjectObservations,
+    PointCloud,
+    WheelOdometry,
+)
 from shared.service import ServiceContext, run
 
 NAME = "perception"
+# ample for a burst: in lockstep nothing may be dropped, in real time perception keeps up
+QUEUE = 64
+
+
+async def _first(ctx: ServiceContext, key: str, kind: type, what: str) -> Any:
+    subscription = ctx.bus.subscribe(key, kind, queue_size=1)
+    ctx.log.info("waiting for %s on %s", what, key)
+    try:
+        return (await subscription.recv()).message
+    finally:
+        subscription.close()
 
 
 async def main(ctx: ServiceContext) -> None:
-    await asyncio.Event().wait()  # nothing to do yet but stay alive and healthy
+    options = ctx.settings.perception
+    keys, bus = ctx.keys, ctx.bus
+    detector = make_detector(options.detector)  # fails here, clearly, if it cannot run
+
+    if options.map_origin is not None:
+        frame = EnuFrame(*options.map_origin)
+    else:
+        info = await _first(ctx, keys.map_info, MapInfo, "the map frame")
+        frame = EnuFrame(info.lat0, info.lon0, info.h0)
+    if options.lidar_mount is not None:
+        x, y, z, yaw = options.lidar_mount
+        T_base_lidar = planar_transform(x, y, yaw, z)
+    else:
+        T_base_lidar = np.asarray((await _first(ctx, keys.lidar_info, LidarInfo, "the LiDAR mount")).T_base_lidar)
+    core = Perception(options, frame, T_base_lidar, timer=time.perf_counter)
+    ctx.log.info("map frame at %.6f, %.6f; LiDAR %.2f m above the base; detector %s",
+                 frame.lat0, frame.lon0, T_base_lidar[2, 3], options.detector.backend)
+
+    publishers = {
+        EgoState: bus.publisher(keys.ego_state, EgoState),
+        MoverTracks: bus.publisher(keys.mover_tracks, MoverTracks),
+        ObjectObservations: bus.publisher(keys.object_observations, ObjectObservations),
+    }
+    if detector.needs_image:
+        def on_image(image: Image) -> list:
+            return core.on_detections(detector.detect(image))
+        camera = (keys.camera_image, Image, on_image)
+    else:
+        def on_detections(message: Detections2D) -> list:
+            return core.on_detections(detector.detect(message))
+        camera = (keys.camera_detections, Detections2D, on_detections)
+    inputs = [
+        (keys.lidar, PointCloud, core.on_cloud),
+        camera,
+        (keys.gnss, GnssFix, core.on_gnss),
+        (keys.imu, Imu, core.on_imu),
+        (keys.wheel_odometry, WheelOdometry, core.on_odometry),
+        (keys.camera_info, CameraInfo, lambda info: core.on_camera_info(info) or []),
+    ]
+
+    inbox: asyncio.Queue = asyncio.Queue()
+
+    async def pump(key: str, kind: type, handler: Any) -> None:
+        async for received in bus.subscribe(key, kind, queue_size=QUEUE):
+            inbox.put_nowait((handler, received.message))
+
+    for key, kind, handler in inputs:
+        ctx.spawn(pump(key, kind, handler), f"pump {key}")
+
+    # One worker: the core sees messages one at a time, in arrival order, off the event loop
+    # (a sweep takes tens of milliseconds; health and liveliness must not wait for it).
+    while True:
+        handler, message = await inbox.get()
+        for output in await asyncio.to_thread(handler, message):
+            publishers[type(output)].put(output)
+        if isinstance(message, PointCloud):
+            ctx.health_extra.update(core.health())
+            ctx.health_extra.update({k: round(v, 2) for k, v in core.stage_ms.items()})
+            ctx.health_extra["inbox"] = inbox.qsize()
 
 
 if __name__ == "__main__":
-    run(NAME, main)
+    run(NAME, main, PerceptionSettings)

@@ -1,7 +1,7 @@
 """From a LiDAR scan to object-sized clusters: the tracker's detections.
 
 Steps: take the points into the map frame (the ego pose), drop the ground (a RANSAC plane
-fit, open3d; points within `ground_tolerance_m` of it), thin the rest on a voxel grid, cluster
+fit; points within `ground_tolerance_m` of it), thin the rest on a voxel grid, cluster
 by density (DBSCAN, open3d), and keep clusters the size of a person, a bike or a car; walls
 and buildings are far larger and are left to the map. Each cluster becomes a `Detection3D`
 with its centroid and a minimum-area oriented box (`geometry.fit_box`).
@@ -9,7 +9,6 @@ with its centroid and a minimum-area oriented box (`geometry.fit_box`).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,6 +22,7 @@ from services.perception.tracking import Detection3D
 class ClusteringConfig:
     ground_tolerance_m: float = 0.15
     ground_ransac_iterations: int = 60
+    ground_sample_points: int = 3000  # RANSAC scores candidate planes on at most this many points
     voxel_m: float = 0.1
     eps_m: float = 0.5  # DBSCAN neighbourhood
     min_points: int = 5
@@ -36,19 +36,47 @@ def to_map(points_sensor: np.ndarray, T_map_sensor: np.ndarray) -> np.ndarray:
     return transform_points(points_sensor, T_map_sensor)
 
 
+def fit_ground_plane(points: np.ndarray, config: ClusteringConfig, seed: int = 0) -> tuple[np.ndarray, float, int] | None:
+    """RANSAC: the plane (unit normal n, offset d with n·p + d = 0) with the most points within
+    `ground_tolerance_m`, refined by least squares on them; with its inlier count. None below
+    three points. Our own (numpy, seeded) rather than open3d's, whose samples are drawn on
+    several threads and so differ from run to run on the same scan."""
+    if len(points) < 3:
+        return None
+    rng = np.random.default_rng(seed)
+    scored = points if len(points) <= config.ground_sample_points else points[rng.choice(len(points), config.ground_sample_points, replace=False)]
+    triples = scored[rng.integers(0, len(scored), size=(config.ground_ransac_iterations, 3))]
+    normals = np.cross(triples[:, 1] - triples[:, 0], triples[:, 2] - triples[:, 0])
+    norms = np.linalg.norm(normals, axis=1)
+    ok = norms > 1e-9
+    if not ok.any():
+        return None
+    normals = normals[ok] / norms[ok, None]
+    offsets = -np.einsum("ij,ij->i", normals, triples[ok, 0])
+    inliers = (np.abs(scored @ normals.T + offsets) <= config.ground_tolerance_m).sum(axis=0)
+    best = int(np.argmax(inliers))
+    n, d = normals[best], offsets[best]
+    members = points[np.abs(points @ n + d) <= config.ground_tolerance_m]
+    if len(members) >= 3:  # least-squares refinement: the normal is the smallest principal axis
+        centre = members.mean(axis=0)
+        n = np.linalg.svd(members - centre, full_matrices=False)[2][2]
+        d = -float(n @ centre)
+    if n[2] < 0:
+        n, d = -n, -d
+    return n, float(d), len(members)
+
+
 def remove_ground(points: np.ndarray, config: ClusteringConfig, seed: int = 0) -> np.ndarray:
     """Points off the dominant near-horizontal plane (map frame, z up)."""
     if len(points) < 10:
         return points
     low = points[points[:, 2] < np.percentile(points[:, 2], 40) + 0.5]
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(low.astype(np.float64)))
-    o3d.utility.random.seed(seed)  # RANSAC samples: same scan, same answer
-    (a, b, c, d), inliers = cloud.segment_plane(config.ground_tolerance_m, 3, config.ground_ransac_iterations)
-    if abs(c) < 0.9 or len(inliers) < 0.2 * len(low):  # not a ground plane: fall back to height
+    plane = fit_ground_plane(low.astype(np.float64), config, seed)
+    if plane is None or abs(plane[0][2]) < 0.9 or plane[2] < 0.2 * len(low):  # not a ground plane: fall back to height
         ground_z = float(np.percentile(points[:, 2], 5))
         return points[points[:, 2] > ground_z + config.ground_tolerance_m]
-    distance = (points @ np.array([a, b, c]) + d) / math.sqrt(a * a + b * b + c * c)
-    return points[np.abs(distance) > config.ground_tolerance_m]
+    n, d, _ = plane
+    return points[np.abs(points @ n + d) > config.ground_tolerance_m]
 
 
 def cluster(points_map: np.ndarray, sensor_xy: tuple[float, float], config: ClusteringConfig | None = None) -> list[Detection3D]:

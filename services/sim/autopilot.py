@@ -66,13 +66,16 @@ def route_length(route: np.ndarray) -> float:
 
 def start_state(route: np.ndarray) -> RobotState:
     """At the route's first vertex, facing along it."""
+    route = np.asarray(route, dtype=np.float64)
     (x0, y0), (x1, y1) = route[0], route[1]
     return RobotState(float(x0), float(y0), math.atan2(y1 - y0, x1 - x0), 0.0, 0.0)
 
 
 def follow(sim: Simulation, route: np.ndarray, speed: float = 1.3, lookahead_m: float = 2.5,
            goal_tolerance_m: float = 1.0, max_steps: int | None = None) -> Iterator[StepOutput]:
-    """Step the simulation along `route` with pure pursuit; yields each step's output."""
+    """Step the simulation along `route` ((N, 2) or a list of points) with pure pursuit;
+    yields each step's output."""
+    route = np.asarray(route, dtype=np.float64)
     seg = np.diff(route, axis=0)
     seg_len = np.hypot(*seg.T)
     cum = np.r_[0.0, np.cumsum(seg_len)]

@@ -1,0 +1,262 @@
+"""Perception's orchestration: sensor messages in, ego state, mover tracks and object
+observations out. Each input has one method; each returns the messages to publish.
+
+    perception = Perception(options, frame, T_base_lidar)
+    perception.on_gnss(fix) / on_imu(imu) / on_odometry(odom)   # → [EgoState]
+    perception.on_cloud(cloud)                                  # → [EgoState, MoverTracks, ObjectObservations...]
+    perception.on_detections(detections)                        # → [ObjectObservations] once a sweep pairs with it
+
+Per LiDAR sweep:
+  1. Movers: the ego estimate at the sweep's stamp places the LiDAR in the map (^wT_l); the
+     ground is removed, clusters found and tracked with a constant-velocity Kalman filter; each
+     track's velocity, motion state and box history are published.
+  2. Beside it (on a second thread, `parallel_odometry`), LiDAR odometry (kiss-icp) registers
+     the sweep; its base-frame increment then goes into the ego filter next to GNSS, IMU and
+     wheel odometry. A failed registration only costs that increment: the filter carries on
+     with the other sources.
+  3. The sweep is kept for a moment, with the updated pose, to pair with camera frames taken
+     near its stamp.
+Per camera frame:
+  1. ByteTrack gives each detection a stable id across frames (eq. 1–2) and remembers the
+     names each track was given.
+  2. Paired with the sweep nearest in time (within `max_sync_s`), each tracked detection is
+     lifted into the map (`objects.locate`, eq. 3–4) and published with its id, labels, box and
+     WGS84 position; the label also names the mover track it stands in, if any.
+A camera frame that arrives before its sweep waits (at most `max_pending_frames` of them).
+
+Pure: no bus, no clock. Stage timings are taken only when a `timer` (e.g.
+`time.perf_counter`) is given, and never change the output.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter, deque
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from services.perception.clustering import cluster, remove_ground
+from services.perception.config import PerceptionOptions
+from services.perception.ego import EgoEstimator
+from services.perception.geometry import pose_matrix, transform_points
+from services.perception.image_tracking import ImageTracker
+from services.perception.lidar_odometry import LidarOdometry
+from services.perception.objects import locate
+from services.perception.tracking import MoverTracker
+from shared.geodesy import EnuFrame
+from shared.messages import (
+    CameraInfo,
+    Detections2D,
+    EgoState,
+    GnssFix,
+    Imu,
+    Message,
+    MoverTracks,
+    ObjectObservation,
+    ObjectObservations,
+    PointCloud,
+    Vec3,
+    WheelOdometry,
+)
+
+
+class _Done:
+    """A result already there (the sequential path), shaped like a Future."""
+
+    def __init__(self, value: Any) -> None:
+        self.value = value
+
+    def result(self) -> Any:
+        return self.value
+
+
+@dataclass
+class _Sweep:
+    stamp: float
+    points: np.ndarray  # LiDAR frame
+    T_map_lidar: np.ndarray
+
+
+@dataclass
+class Perception:
+    options: PerceptionOptions
+    frame: EnuFrame
+    T_base_lidar: np.ndarray
+    timer: Callable[[], float] | None = None
+    camera: CameraInfo | None = None
+    counts: Counter = field(default_factory=Counter)
+    stage_ms: dict[str, float] = field(default_factory=dict)  # of the latest sweep / frame
+
+    def __post_init__(self) -> None:
+        o = self.options
+        self.T_base_lidar = np.asarray(self.T_base_lidar, np.float64)
+        self.ego = EgoEstimator(self.frame, o.ego)
+        self.odometry = LidarOdometry(o.odometry, self.T_base_lidar) if o.lidar_odometry else None
+        self.movers = MoverTracker(o.movers)
+        self.image_tracker = ImageTracker(o.image_tracking)
+        self._sweeps: deque[_Sweep] = deque(maxlen=4)
+        self._pending: deque[Detections2D] = deque()
+        self._ego_published: float = -math.inf
+        self._executor = ThreadPoolExecutor(1, "lidar-odometry") if o.parallel_odometry and self.odometry else None
+        self.last_tracked_frame: Detections2D | None = None
+
+    # ---------------------------------------------------------------- timing
+    def _tick(self) -> float:
+        return self.timer() if self.timer is not None else 0.0
+
+    def _lap(self, stage: str, since: float) -> float:
+        if self.timer is None:
+            return 0.0
+        now = self.timer()
+        self.stage_ms[stage] = (now - since) * 1e3
+        return now
+
+    # ---------------------------------------------------------------- ego
+    def _ego_message(self, stamp: float) -> list[Message]:
+        """The ego state at `stamp`, once per stamp (the sources share ticks)."""
+        if not self.ego.initialised or stamp <= self._ego_published:
+            return []
+        self._ego_published = stamp
+        return [self.ego.state_message(stamp)]
+
+    def on_gnss(self, fix: GnssFix) -> list[Message]:
+        self.ego.update_gnss(fix)
+        return []
+
+    def on_imu(self, imu: Imu) -> list[Message]:
+        self.ego.update_imu(imu)
+        return self._ego_message(imu.stamp)
+
+    def on_odometry(self, odometry: WheelOdometry) -> list[Message]:
+        self.ego.update_odometry(odometry)
+        return []
+
+    def T_map_lidar(self, stamp: float) -> np.ndarray | None:
+        if not self.ego.initialised:
+            return None
+        return pose_matrix(self.ego.state_message(stamp).pose) @ self.T_base_lidar
+
+    # ---------------------------------------------------------------- LiDAR
+    def on_cloud(self, cloud: PointCloud) -> list[Message]:
+        out: list[Message] = []
+        points = np.asarray(cloud.points)
+        # LiDAR odometry and the mover pipeline are independent: the movers are placed with the
+        # ego estimate from before this sweep's increment (a tenth of a second of IMU and wheel
+        # prediction), so the two can run side by side (kiss-icp and open3d release the GIL)
+        # and the result is the same whether they do or not.
+        registration = None
+        if self.odometry is not None:
+            if self._executor is not None:
+                registration = self._executor.submit(self._register, cloud.stamp, points)
+            else:
+                registration = _Done(self._register(cloud.stamp, points))
+        T_map_lidar = self.T_map_lidar(cloud.stamp)
+        tracks = None
+        if T_map_lidar is None:
+            self.counts["sweeps_before_ego"] += 1
+        elif self.movers.stamp is not None and cloud.stamp <= self.movers.stamp:
+            self.counts["sweeps_out_of_order"] += 1
+            T_map_lidar = None
+        else:
+            tracks = self._track_movers(cloud.stamp, points, T_map_lidar)
+        if registration is not None:
+            increment = registration.result()
+            if increment is not None:
+                self.ego.update_relative_pose(increment.stamp, increment.dx, increment.dy, increment.dyaw,
+                                              increment.cov, stamp_from=increment.stamp_from)
+        if T_map_lidar is None:
+            return out
+        out += self._ego_message(cloud.stamp)
+        out.append(tracks)
+        # objects are placed with the estimate that has this sweep's increment in it
+        self._sweeps.append(_Sweep(cloud.stamp, points, self.T_map_lidar(cloud.stamp)))
+        while self._pending and (message := self._pair(self._pending[0])) is not None:
+            self._pending.popleft()
+            out.extend(message)
+        return out
+
+    def _register(self, stamp: float, points: np.ndarray) -> Any:
+        t = self._tick()
+        increment = self.odometry.register(stamp, points)
+        self._lap("lidar_odometry_ms", t)
+        return increment
+
+    def _track_movers(self, stamp: float, points: np.ndarray, T_map_lidar: np.ndarray) -> MoverTracks:
+        t = self._tick()
+        in_map = transform_points(points, T_map_lidar)
+        above = remove_ground(in_map, self.options.clustering)
+        clusters = cluster(above, (float(T_map_lidar[0, 3]), float(T_map_lidar[1, 3])), self.options.clustering)
+        t = self._lap("clustering_ms", t)
+        tracks = self.movers.update(stamp, clusters)
+        self._lap("mover_tracking_ms", t)
+        return tracks
+
+    # ---------------------------------------------------------------- camera
+    def on_camera_info(self, info: CameraInfo) -> None:
+        self.camera = info
+
+    def on_detections(self, detections: Detections2D) -> list[Message]:
+        t = self._tick()
+        tracked = self.image_tracker.update(detections)
+        self.last_tracked_frame = tracked  # for scoring: aligned with the frame's detections
+        self._lap("image_tracking_ms", t)
+        paired = self._pair(tracked)
+        if paired is not None:
+            return paired
+        self._pending.append(tracked)
+        while len(self._pending) > self.options.max_pending_frames:
+            self._pending.popleft()
+            self.counts["frames_unpaired"] += 1
+        return []
+
+    def _pair(self, detections: Detections2D) -> list[Message] | None:
+        """Observations from this frame and its sweep; None while its sweep may still come."""
+        if self.camera is None:
+            self.counts["frames_without_camera_info"] += 1
+            return []
+        newest = self._sweeps[-1].stamp if self._sweeps else -math.inf
+        sweep = min(self._sweeps, key=lambda s: abs(s.stamp - detections.stamp), default=None)
+        if sweep is None or abs(sweep.stamp - detections.stamp) > self.options.max_sync_s:
+            if newest < detections.stamp + self.options.max_sync_s:
+                return None  # a sweep near this frame may be on its way
+            self.counts["frames_unpaired"] += 1
+            return []
+        return [self._observe(detections, sweep)]
+
+    def _observe(self, detections: Detections2D, sweep: _Sweep) -> ObjectObservations:
+        t = self._tick()
+        tracked = [d for d in detections.detections if d.track_id is not None]
+        T_at_image = self.T_map_lidar(detections.stamp)
+        ground_z = float(sweep.T_map_lidar[2, 3] - self.T_base_lidar[2, 3])
+        located = locate(tracked, sweep.points, self.camera, sweep.T_map_lidar, ground_z,
+                         self.options.localizer, T_map_lidar_at_image=T_at_image)
+        observations = []
+        for obj in located:
+            det = obj.detection
+            (x, y, z), box = obj.box.center, obj.box.message()
+            lat, lon, _ = self.frame.to_wgs84(x, y, z)
+            labels = self.image_tracker.labels(det.track_id) or [det.label]
+            observations.append(ObjectObservation(
+                track_id=det.track_id, label=det.label, labels=labels, score=det.score, box=box,
+                position=Vec3(x=x, y=y, z=z), lat=float(lat), lon=float(lon), points=obj.points,
+            ))
+            self.movers.name_near(x, y, labels[0], self.options.label_movers_within_m)
+        self.counts["objects_observed"] += len(observations)
+        self._lap("objects_ms", t)
+        return ObjectObservations(stamp=detections.stamp, observations=observations)
+
+    def ego_state(self, stamp: float) -> EgoState | None:
+        return self.ego.state_message(stamp) if self.ego.initialised else None
+
+    def health(self) -> dict[str, Any]:
+        """Figures for the service's health message."""
+        figures: dict[str, Any] = {k: int(v) for k, v in self.counts.items()}
+        figures.update({f"ego_{k}": int(v) for k, v in self.ego.counts.items() if v})
+        if self.odometry is not None:
+            figures.update({f"lidar_odometry_{k}": int(v) for k, v in self.odometry.counts.items() if v})
+        figures["mover_tracks"] = len(self.movers.tracks)
+        return figures

@@ -1,0 +1,119 @@
+"""The perception core end to end on simulator messages: what comes out, and how it copes with
+camera frames before their sweep, missing camera info and sweeps out of order."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from services.perception.config import PerceptionOptions, PerceptionSettings
+from services.perception.pipeline import Perception
+from services.sim.agents import CrowdConfig
+from services.sim.core import Simulation, SimulationConfig
+from services.sim.robot import RobotState
+from services.sim.world import load_world
+from shared.messages import EgoState, MoverTracks, ObjectObservations
+from tests.services.sim.conftest import CAMPUS, write_campus
+
+
+@pytest.fixture(scope="module")
+def drive(tmp_path_factory):
+    """15 s east along the campus walk, shared by the tests (they only read it)."""
+    world = load_world(write_campus(tmp_path_factory.mktemp("campus")), seed=0, synthetic_density=10.0, origin=(CAMPUS.lat0, CAMPUS.lon0))
+    sim = Simulation(world, SimulationConfig(crowd=CrowdConfig(pedestrians=6, vehicles=1, quasi_static=2)),
+                     seed=2, start=RobotState(-45.0, -20.0, 0.0, 0.0, 0.0))
+    return world, sim, [sim.step(1.5, 0.0) for _ in range(150)]
+
+
+def perception_for(world, sim, **options) -> Perception:
+    return Perception(PerceptionOptions(**options), world.frame, sim.config.lidar.T_base_lidar)
+
+
+def feed(perception: Perception, out, camera_first: bool = False) -> list:
+    m = out.messages
+    produced = perception.on_gnss(m["gnss"]) + perception.on_imu(m["imu"]) + perception.on_odometry(m["wheel_odometry"])
+    order = ["camera_detections", "lidar"] if camera_first else ["lidar", "camera_detections"]
+    for name in order:
+        if name == "lidar":
+            produced += perception.on_cloud(m["lidar"])
+        elif name in m:
+            produced += perception.on_detections(m[name])
+    return produced
+
+
+def test_ego_movers_and_objects_come_out_of_a_drive(drive):
+    world, sim, outs = drive
+    perception = perception_for(world, sim)
+    perception.on_camera_info(sim.camera.info())
+    produced = [msg for out in outs for msg in feed(perception, out)]
+    egos = [m for m in produced if isinstance(m, EgoState)]
+    assert len(egos) == len(outs)  # one per tick, though IMU and sweep share the stamp
+    last, truth = egos[-1], outs[-1].truth_robot
+    assert math.hypot(last.pose.x - truth.pose.x, last.pose.y - truth.pose.y) < 0.3
+    assert {"gnss", "imu", "odometry", "lidar_odometry"} <= set(last.sources)
+    movers = [m for m in produced if isinstance(m, MoverTracks)]
+    assert len(movers) == len(outs) and any(m.tracks for m in movers)
+    observations = [o for m in produced if isinstance(m, ObjectObservations) for o in m.observations]
+    assert observations
+    for o in observations:
+        assert o.label in o.labels and o.points >= 3 and o.lat is not None
+        assert o.box.size.x > 0 and o.box.size.z > 0
+    # positions are in the map frame: near where the robot drove
+    assert all(abs(o.position.y + 20.0) < 25.0 for o in observations)
+
+
+def test_a_camera_frame_before_its_sweep_waits_for_it(drive):
+    world, sim, outs = drive
+    in_order = perception_for(world, sim)
+    camera_first = perception_for(world, sim)
+    for p in (in_order, camera_first):
+        p.on_camera_info(sim.camera.info())
+
+    def observed(perception, **kw):
+        return [(m.stamp, [(o.track_id, round(o.position.x, 6)) for o in m.observations])
+                for out in outs for m in feed(perception, out, **kw) if isinstance(m, ObjectObservations)]
+
+    assert observed(camera_first, camera_first=True) == observed(in_order)
+    assert camera_first.counts["frames_unpaired"] == 0
+
+
+def test_without_camera_info_frames_are_counted_not_lost_silently(drive):
+    world, sim, outs = drive
+    perception = perception_for(world, sim)
+    produced = [m for out in outs[:20] for m in feed(perception, out)]
+    assert not any(isinstance(m, ObjectObservations) and m.observations for m in produced)
+    assert perception.counts["frames_without_camera_info"] > 0
+
+
+def test_a_sweep_out_of_order_is_skipped_and_counted(drive):
+    world, sim, outs = drive
+    perception = perception_for(world, sim, lidar_odometry=False)
+    for out in outs[:10]:
+        feed(perception, out)
+    late = outs[5].messages["lidar"]
+    assert perception.on_cloud(late) == [] or perception.counts["sweeps_out_of_order"] == 1
+    assert perception.counts["sweeps_out_of_order"] == 1
+    assert any(isinstance(m, MoverTracks) for m in feed(perception, outs[10]))
+
+
+def test_settings_take_nested_core_configs_from_yaml_like_dicts():
+    settings = PerceptionSettings(perception={"movers": {"gate_m": 3.0}, "odometry": {"voxel_size_m": 1.0},
+                                              "detector": {"backend": "simulator"}})
+    assert settings.perception.movers.gate_m == 3.0
+    assert settings.perception.odometry.voxel_size_m == 1.0
+    with pytest.raises(ValueError):
+        PerceptionSettings(perception={"detector": {"backend": "magic"}})
+    assert np.isfinite(settings.perception.max_sync_s)
+
+
+def test_odometry_beside_the_movers_gives_the_same_result_as_after_them(drive):
+    world, sim, outs = drive
+
+    def run(parallel: bool) -> list:
+        perception = perception_for(world, sim, parallel_odometry=parallel)
+        perception.on_camera_info(sim.camera.info())
+        return [m.model_dump_json() for out in outs[:60] for m in feed(perception, out)]
+
+    assert run(True) == run(False)
