@@ -4,8 +4,8 @@ against the truth.
 
     python -m bench.perception [--length 500] [--seed 0] [--map FILE] [--quick]
 
-The default world (central Helsinki, synthetic objects and the default crowd: 40 people, 8
-cars, 10 parked cars and carts) is driven by the simulator's autopilot along a `--length`
+The default world (central Helsinki, synthetic objects, and a busy crowd: 300 people, 40 cars,
+60 parked cars, carts and scooters) is driven by the simulator's autopilot along a `--length`
 metre route of the walk network, and the perception core (`services.perception.pipeline`,
 no bus) is fed every sensor message in the order a tick produces them (GNSS, IMU, wheel
 odometry, the sweep, the camera's detections).
@@ -47,6 +47,7 @@ from services.perception.config import PerceptionOptions
 from services.perception.ego import EgoEstimator
 from services.perception.lidar_odometry import LidarOdometry
 from services.perception.pipeline import Perception
+from services.sim.agents import CrowdConfig
 from services.sim.autopilot import follow, long_route, route_length, start_state
 from services.sim.core import Simulation, SimulationConfig
 from services.sim.world import load_world
@@ -55,6 +56,7 @@ from shared.messages import MotionState, MoverTracks, ObjectObservations
 
 TARGET_FRAME_P95_MS = 33.0
 GNSS_CUT_S = 5.0
+BUSY = CrowdConfig(pedestrians=300, vehicles=40, quasi_static=60)
 CLASSES = {"person": "pedestrians", "car": "vehicles", "parked car": "parked cars"}
 
 
@@ -97,15 +99,33 @@ def coarse(state: MotionState) -> str | None:
     return None
 
 
-def f1(pairs: list[tuple[str, str]], cls: str) -> float:
+def counts(pairs: list[tuple[str, str]], cls: str) -> tuple[int, int, int]:
     tp = sum(1 for t, p in pairs if t == cls and p == cls)
     fp = sum(1 for t, p in pairs if t != cls and p == cls)
     fn = sum(1 for t, p in pairs if t == cls and p != cls)
-    return 2 * tp / (2 * tp + fp + fn) if tp else 0.0
+    return tp, fp, fn
+
+
+def f1(pairs: list[tuple[str, str]], cls: str) -> float | None:
+    """F1 of one state; None when it neither occurs nor is predicted."""
+    tp, fp, fn = counts(pairs, cls)
+    return 2 * tp / (2 * tp + fp + fn) if tp + fp + fn else None
+
+
+def macro_f1(pairs: list[tuple[str, str]]) -> float | None:
+    scores = [f for f in (f1(pairs, "moving"), f1(pairs, "still")) if f is not None]
+    return round(sum(scores) / len(scores), 3) if scores else None
+
+
+def precision_recall(pairs: list[tuple[str, str]], cls: str) -> str:
+    tp, fp, fn = counts(pairs, cls)
+    p = f"{tp / (tp + fp):.3f}" if tp + fp else "-"
+    r = f"{tp / (tp + fn):.3f}" if tp + fn else "-"
+    return f"{cls}: precision {p}, recall {r} ({tp + fn} true)"
 
 
 def run_all_sensors(world: Any, route: np.ndarray, args: argparse.Namespace) -> dict[str, Any]:
-    sim = Simulation(world, SimulationConfig(), seed=args.seed, start=start_state(route))
+    sim = Simulation(world, SimulationConfig(crowd=BUSY), seed=args.seed, start=start_state(route))
     perception = Perception(PerceptionOptions(), world.frame, sim.config.lidar.T_base_lidar, timer=time.perf_counter)
     perception.on_camera_info(sim.camera.info())
     truth_objects = {("object", o.id): o for o in world.objects}
@@ -168,6 +188,7 @@ def run_all_sensors(world: Any, route: np.ndarray, args: argparse.Namespace) -> 
         mx, my = np.median([[x, y] for _, x, y in seen], axis=0)
         px, py, _ = truth_objects[key].position
         errors.append(math.hypot(mx - px, my - py))
+    perception.close()
     all_pairs = [p for pairs in state_pairs.values() for p in pairs]
     return {
         "ticks": len(frame_ms),
@@ -178,7 +199,7 @@ def run_all_sensors(world: Any, route: np.ndarray, args: argparse.Namespace) -> 
         "object_errors": errors,
         "label_ok": label_ok / label_total if label_total else None,
         "state_pairs": state_pairs,
-        "mover_state_f1": (f1(all_pairs, "moving") + f1(all_pairs, "still")) / 2 if all_pairs else None,
+        "mover_state_f1": macro_f1(all_pairs),
         "velocity_errors": velocity_errors,
         "contacts": sim.contacts.count,
     }
@@ -255,7 +276,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  objects seen >= 1 s: {len(errors)}; error p50 {pct(errors, 50)} m, p90 {pct(errors, 90)} m, "
           f"max {pct(errors, 100)} m; within 1.0 m: {within}; labels among the truth's paraphrases: {one['label_ok']}")
     for cls, pairs in one["state_pairs"].items():
-        print(f"  movers, {cls}: {len(pairs)} matched sweeps; F1 moving {f1(pairs, 'moving'):.3f}, still {f1(pairs, 'still'):.3f}")
+        print(f"  movers, {cls}: {len(pairs)} matched sweeps; {precision_recall(pairs, 'moving')}; "
+              f"{precision_recall(pairs, 'still')}; macro F1 {macro_f1(pairs)}")
     print(f"  mover state macro F1 {one['mover_state_f1']}; velocity error p50 {pct(one['velocity_errors'], 50)} m/s, "
           f"p90 {pct(one['velocity_errors'], 90)} m/s")
     print(f"  ego error with GNSS: p50 {pct(one['ego_errors'], 50)} m, p95 {pct(one['ego_errors'], 95)} m")
@@ -275,8 +297,8 @@ def main(argv: list[str] | None = None) -> int:
         "objects_scored": len(errors),
         "objects_within_1m": None if within is None else round(within, 3),
         "label_paraphrase_rate": None if one["label_ok"] is None else round(one["label_ok"], 3),
-        "mover_state_f1": None if one["mover_state_f1"] is None else round(one["mover_state_f1"], 3),
-        "mover_state_f1_by_class": {cls: round((f1(p, "moving") + f1(p, "still")) / 2, 3) for cls, p in one["state_pairs"].items()},
+        "mover_state_f1": one["mover_state_f1"],
+        "mover_state_f1_by_class": {cls: macro_f1(p) for cls, p in one["state_pairs"].items()},
         "mover_velocity_error_mps_p50": pct(one["velocity_errors"], 50),
         "ego_error_m_p95_gnss": pct(one["ego_errors"], 95),
         "ego_drift_pct_no_gnss": two["with_lidar"],

@@ -106,14 +106,17 @@ async def main(ctx: ServiceContext) -> None:
 
     # One worker: the core sees messages one at a time, in arrival order, off the event loop
     # (a sweep takes tens of milliseconds; health and liveliness must not wait for it).
-    while True:
-        handler, message = await inbox.get()
-        for output in await asyncio.to_thread(handler, message):
-            publishers[type(output)].put(output)
-        if isinstance(message, PointCloud):
-            ctx.health_extra.update(core.health())
-            ctx.health_extra.update({k: round(v, 2) for k, v in core.stage_ms.items()})
-            ctx.health_extra["inbox"] = inbox.qsize()
+    try:
+        while True:
+            handler, message = await inbox.get()
+            for output in await asyncio.to_thread(handler, message):
+                publishers[type(output)].put(output)
+            if isinstance(message, PointCloud):
+                ctx.health_extra.update(core.health())
+                ctx.health_extra.update({k: round(v, 2) for k, v in core.stage_ms.items()})
+                ctx.health_extra["inbox"] = inbox.qsize()
+    finally:
+        core.close()
 
 
 if __name__ == "__main__":

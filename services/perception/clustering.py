@@ -23,13 +23,13 @@ class ClusteringConfig:
     ground_tolerance_m: float = 0.15
     ground_ransac_iterations: int = 60
     ground_sample_points: int = 3000  # RANSAC scores candidate planes on at most this many points
-    voxel_m: float = 0.1
+    voxel_m: float = 0.15
     eps_m: float = 0.5  # DBSCAN neighbourhood
     min_points: int = 5
     max_footprint_m: float = 6.0  # longer than a car: structure, not an object
     min_height_m: float = 0.3
     max_height_m: float = 3.0
-    max_range_m: float = 40.0
+    max_range_m: float = 35.0
 
 
 def to_map(points_sensor: np.ndarray, T_map_sensor: np.ndarray) -> np.ndarray:
@@ -79,10 +79,15 @@ def remove_ground(points: np.ndarray, config: ClusteringConfig, seed: int = 0) -
     return points[np.abs(points @ n + d) > config.ground_tolerance_m]
 
 
-def cluster(points_map: np.ndarray, sensor_xy: tuple[float, float], config: ClusteringConfig | None = None) -> list[Detection3D]:
-    """Object-sized clusters of an above-ground point set (map frame)."""
+def cluster(points_map: np.ndarray, sensor_xy: tuple[float, float], config: ClusteringConfig | None = None,
+            ground_z: float | None = None) -> list[Detection3D]:
+    """Object-sized clusters of an above-ground point set (map frame). With `ground_z`, points
+    higher than `max_height_m` above it are left out first: facades are most of a street's
+    returns and most of DBSCAN's work, and nothing that moves is taller."""
     config = config or ClusteringConfig()
     near = np.hypot(points_map[:, 0] - sensor_xy[0], points_map[:, 1] - sensor_xy[1]) <= config.max_range_m
+    if ground_z is not None:
+        near &= points_map[:, 2] <= ground_z + config.max_height_m
     pts = points_map[near]
     if len(pts) < config.min_points:
         return []

@@ -3,6 +3,8 @@ in the environment. Each core keeps its own config class; this model gathers the
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field
 
 from services.perception.clustering import ClusteringConfig
@@ -26,7 +28,8 @@ class PerceptionOptions(BaseModel):
     lidar_mount: tuple[float, float, float, float] | None = Field(
         None, description="x, y, z, yaw of the LiDAR on the base; default: from the sensors/lidar/info key")
     lidar_odometry: bool = Field(True, description="fuse kiss-icp LiDAR odometry into the ego estimate")
-    parallel_odometry: bool = Field(True, description="register sweeps beside the mover pipeline (same result, less latency)")
+    odometry_runner: Literal["inline", "thread", "process"] = Field(
+        "process", description="where kiss-icp runs: a child process runs it beside the mover pipeline (same result, less latency)")
     max_sync_s: float = Field(0.06, gt=0, description="a camera frame pairs with a sweep this close in time")
     max_pending_frames: int = Field(3, ge=0)
     label_movers_within_m: float = Field(0.7, ge=0, description="an object this close to a mover names it")

@@ -87,7 +87,7 @@ COUNTERS = (
 @dataclass
 class LidarOdometryConfig:
     # kiss-icp (defaults for a 32-ring, 60 m outdoor LiDAR at 10 Hz on a walking-speed robot)
-    voxel_size_m: float = 1.0  # kiss-icp's default is max_range / 100 = 0.6: half as fast, no
+    voxel_size_m: float = 1.0  # kiss-icp would take max_range / 100 = 0.6 m: half as fast, no more accurate here; coarser (1.2 m) loses the sparse campus
     # more accurate on the simulator
     min_range_m: float = 0.5
     max_range_m: float = 60.0

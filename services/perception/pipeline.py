@@ -10,7 +10,7 @@ Per LiDAR sweep:
   1. Movers: the ego estimate at the sweep's stamp places the LiDAR in the map (^wT_l); the
      ground is removed, clusters found and tracked with a constant-velocity Kalman filter; each
      track's velocity, motion state and box history are published.
-  2. Beside it (on a second thread, `parallel_odometry`), LiDAR odometry (kiss-icp) registers
+  2. Beside it (in a child process, `odometry_runner`), LiDAR odometry (kiss-icp) registers
      the sweep; its base-frame increment then goes into the ego filter next to GNSS, IMU and
      wheel odometry. A failed registration only costs that increment: the filter carries on
      with the other sources.
@@ -31,9 +31,11 @@ Pure: no bus, no clock. Stage timings are taken only when a `timer` (e.g.
 from __future__ import annotations
 
 import math
+import multiprocessing
+import time
 from collections import Counter, deque
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -65,13 +67,76 @@ from shared.messages import (
 
 
 class _Done:
-    """A result already there (the sequential path), shaped like a Future."""
+    """A result already there (the inline path), shaped like a Future."""
 
     def __init__(self, value: Any) -> None:
         self.value = value
 
     def result(self) -> Any:
         return self.value
+
+
+_WORKER_ODOMETRY: LidarOdometry | None = None
+
+
+def _start_worker(config: Any, T_base_lidar: np.ndarray) -> None:
+    global _WORKER_ODOMETRY
+    _WORKER_ODOMETRY = LidarOdometry(config, T_base_lidar)
+
+
+def _register(odometry: LidarOdometry, stamp: float, points: np.ndarray, timed: bool) -> tuple[Any, float | None, dict]:
+    started = time.perf_counter() if timed else 0.0
+    increment = odometry.register(stamp, points)
+    return increment, (time.perf_counter() - started) * 1e3 if timed else None, dict(odometry.counts)
+
+
+def _register_in_worker(stamp: float, points: np.ndarray, timed: bool) -> tuple[Any, float | None, dict]:
+    return _register(_WORKER_ODOMETRY, stamp, points, timed)
+
+
+class OdometryRunner:
+    """Where kiss-icp runs: `inline`, on a `thread`, or in a child `process`. kiss-icp holds the
+    GIL while it registers, so only a process truly runs beside the mover pipeline (measured:
+    a thread saves 7 of 35 ms per sweep, a process more); the sweep is copied to it (~1 ms).
+    The same sweeps give the same increments in every mode."""
+
+    def __init__(self, mode: str, config: Any, T_base_lidar: np.ndarray, timer: Callable[[], float] | None) -> None:
+        self.mode, self.timed = mode, timer is not None
+        self.counts: dict[str, int] = {}
+        self._local = LidarOdometry(config, T_base_lidar) if mode != "process" else None
+        if mode == "process":
+            self._pool: Any = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                                  initializer=_start_worker, initargs=(config, T_base_lidar))
+        elif mode == "thread":
+            self._pool = ThreadPoolExecutor(1, "lidar-odometry")
+        else:
+            self._pool = None
+
+    def submit(self, stamp: float, points: np.ndarray) -> Any:
+        if self.mode == "process":
+            future = self._pool.submit(_register_in_worker, stamp, np.ascontiguousarray(points), self.timed)
+        elif self.mode == "thread":
+            future = self._pool.submit(_register, self._local, stamp, points, self.timed)
+        else:
+            future = _Done(_register(self._local, stamp, points, self.timed))
+        return _Counted(self, future)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+
+class _Counted:
+    """A registration's future that, once read, leaves the runner with the latest counts."""
+
+    def __init__(self, runner: OdometryRunner, future: Any) -> None:
+        self.runner, self.future = runner, future
+
+    def result(self) -> tuple[Any, float | None]:
+        increment, ms, counts = self.future.result()
+        self.runner.counts = counts
+        return increment, ms
 
 
 @dataclass
@@ -95,13 +160,12 @@ class Perception:
         o = self.options
         self.T_base_lidar = np.asarray(self.T_base_lidar, np.float64)
         self.ego = EgoEstimator(self.frame, o.ego)
-        self.odometry = LidarOdometry(o.odometry, self.T_base_lidar) if o.lidar_odometry else None
+        self.odometry = OdometryRunner(o.odometry_runner, o.odometry, self.T_base_lidar, self.timer) if o.lidar_odometry else None
         self.movers = MoverTracker(o.movers)
         self.image_tracker = ImageTracker(o.image_tracking)
         self._sweeps: deque[_Sweep] = deque(maxlen=4)
         self._pending: deque[Detections2D] = deque()
         self._ego_published: float = -math.inf
-        self._executor = ThreadPoolExecutor(1, "lidar-odometry") if o.parallel_odometry and self.odometry else None
         self.last_tracked_frame: Detections2D | None = None
 
     # ---------------------------------------------------------------- timing
@@ -146,14 +210,9 @@ class Perception:
         points = np.asarray(cloud.points)
         # LiDAR odometry and the mover pipeline are independent: the movers are placed with the
         # ego estimate from before this sweep's increment (a tenth of a second of IMU and wheel
-        # prediction), so the two can run side by side (kiss-icp and open3d release the GIL)
-        # and the result is the same whether they do or not.
-        registration = None
-        if self.odometry is not None:
-            if self._executor is not None:
-                registration = self._executor.submit(self._register, cloud.stamp, points)
-            else:
-                registration = _Done(self._register(cloud.stamp, points))
+        # prediction), so the two can run side by side, and the result is the same whether
+        # they do or not.
+        registration = self.odometry.submit(cloud.stamp, points) if self.odometry is not None else None
         T_map_lidar = self.T_map_lidar(cloud.stamp)
         tracks = None
         if T_map_lidar is None:
@@ -164,7 +223,9 @@ class Perception:
         else:
             tracks = self._track_movers(cloud.stamp, points, T_map_lidar)
         if registration is not None:
-            increment = registration.result()
+            increment, ms = registration.result()
+            if ms is not None:
+                self.stage_ms["lidar_odometry_ms"] = ms
             if increment is not None:
                 self.ego.update_relative_pose(increment.stamp, increment.dx, increment.dy, increment.dyaw,
                                               increment.cov, stamp_from=increment.stamp_from)
@@ -179,17 +240,12 @@ class Perception:
             out.extend(message)
         return out
 
-    def _register(self, stamp: float, points: np.ndarray) -> Any:
-        t = self._tick()
-        increment = self.odometry.register(stamp, points)
-        self._lap("lidar_odometry_ms", t)
-        return increment
-
     def _track_movers(self, stamp: float, points: np.ndarray, T_map_lidar: np.ndarray) -> MoverTracks:
         t = self._tick()
         in_map = transform_points(points, T_map_lidar)
         above = remove_ground(in_map, self.options.clustering)
-        clusters = cluster(above, (float(T_map_lidar[0, 3]), float(T_map_lidar[1, 3])), self.options.clustering)
+        ground_z = float(T_map_lidar[2, 3] - self.T_base_lidar[2, 3])
+        clusters = cluster(above, (float(T_map_lidar[0, 3]), float(T_map_lidar[1, 3])), self.options.clustering, ground_z)
         t = self._lap("clustering_ms", t)
         tracks = self.movers.update(stamp, clusters)
         self._lap("mover_tracking_ms", t)
@@ -251,6 +307,11 @@ class Perception:
 
     def ego_state(self, stamp: float) -> EgoState | None:
         return self.ego.state_message(stamp) if self.ego.initialised else None
+
+    def close(self) -> None:
+        """Stop the odometry worker (a child process by default)."""
+        if self.odometry is not None:
+            self.odometry.close()
 
     def health(self) -> dict[str, Any]:
         """Figures for the service's health message."""

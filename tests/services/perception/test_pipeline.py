@@ -28,6 +28,7 @@ def drive(tmp_path_factory):
 
 
 def perception_for(world, sim, **options) -> Perception:
+    options.setdefault("odometry_runner", "inline")
     return Perception(PerceptionOptions(**options), world.frame, sim.config.lidar.T_base_lidar)
 
 
@@ -108,12 +109,19 @@ def test_settings_take_nested_core_configs_from_yaml_like_dicts():
     assert np.isfinite(settings.perception.max_sync_s)
 
 
-def test_odometry_beside_the_movers_gives_the_same_result_as_after_them(drive):
+def test_odometry_in_a_process_or_a_thread_gives_the_same_result_as_inline(drive):
     world, sim, outs = drive
 
-    def run(parallel: bool) -> list:
-        perception = perception_for(world, sim, parallel_odometry=parallel)
+    def run(runner: str) -> list:
+        perception = perception_for(world, sim, odometry_runner=runner)
         perception.on_camera_info(sim.camera.info())
-        return [m.model_dump_json() for out in outs[:60] for m in feed(perception, out)]
+        try:
+            produced = [m.model_dump_json() for out in outs[:60] for m in feed(perception, out)]
+            assert perception.health()["lidar_odometry_used"] > 50
+            return produced
+        finally:
+            perception.close()
 
-    assert run(True) == run(False)
+    inline = run("inline")
+    assert run("thread") == inline
+    assert run("process") == inline
