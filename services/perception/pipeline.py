@@ -96,8 +96,9 @@ def _register_in_worker(stamp: float, points: np.ndarray, timed: bool) -> tuple[
 
 class OdometryRunner:
     """Where kiss-icp runs: `inline`, on a `thread`, or in a child `process`. kiss-icp holds the
-    GIL while it registers, so only a process truly runs beside the mover pipeline (measured:
-    a thread saves 7 of 35 ms per sweep, a process more); the sweep is copied to it (~1 ms).
+    GIL while it registers, so only a process truly runs beside the mover pipeline (frame p50
+    on 80 m of Helsinki: 35.4 ms inline, 27.9 ms on a thread, 26.4 ms in a process); the sweep
+    is copied to it (~1 ms).
     The same sweeps give the same increments in every mode."""
 
     def __init__(self, mode: str, config: Any, T_base_lidar: np.ndarray, timer: Callable[[], float] | None) -> None:

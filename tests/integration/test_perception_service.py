@@ -35,7 +35,7 @@ async def test_perception_publishes_ego_movers_and_objects_from_the_simulator(ca
     health = bus.subscribe(f"causalnav/{robot}/perception/health", Health, queue_size=16)
     cmd = bus.publisher(f"causalnav/{robot}/control/cmd", ControlCommand)
     garbage = bus.publisher(f"causalnav/{robot}/sensors/lidar/points", ControlCommand)
-    env = sim_env(hub_env, robot, CAUSALNAV_SIM__PEDESTRIANS="4", CAUSALNAV_SIM__SEED="1",
+    env = sim_env(hub_env, robot, CAUSALNAV_SIM__PEDESTRIANS="4", CAUSALNAV_SIM__SEED="1", CAUSALNAV_SIM__SYNTHETIC_DENSITY="10",
                   CAUSALNAV_SIM__INFO_PERIOD_S="0.2")
     sim = spawn([sys.executable, "-m", "services.sim", "--map", str(campus_file), "--tasks", str(tasks)], env=env)
     perception = spawn([sys.executable, "-m", "services.perception"],
@@ -52,7 +52,11 @@ async def test_perception_publishes_ego_movers_and_objects_from_the_simulator(ca
 
         collector = asyncio.ensure_future(collect())
         errors = []
-        for _ in range(80):  # ~8 s of sensor time at 10 Hz
+        # up to 25 s of sensor time at 10 Hz: past the bench (15 m), the cone (30 m) and the
+        # synthetic objects along the walk; done once objects came and 8 s have passed
+        for tick in range(250):
+            if tick >= 80 and seen:
+                break
             state = (await ego.recv(timeout=10)).message
             cmd.put(ControlCommand(stamp=state.stamp, linear=1.2, angular=0.0))
             if (t := truth.latest()) is not None:
@@ -65,7 +69,7 @@ async def test_perception_publishes_ego_movers_and_objects_from_the_simulator(ca
         assert tracks.frame == "map" and isinstance(tracks.tracks, list)
         collector.cancel()
         report = health.latest().message
-        assert seen, f"no object observations in 8 s of driving past objects: {report.extra}"
+        assert seen, f"no object observations in 25 s of driving past objects: {report.extra}"
         assert all(o.label in o.labels and o.lat is not None for o in seen)
         garbage.put(ControlCommand(stamp=0.0))  # wrong type on the LiDAR key
         for _ in range(20):
