@@ -10,8 +10,9 @@ import urllib.request
 
 from shared.bus import Bus
 from shared.config import ZenohSettings
-from shared.keys import SERVICES, alive_pattern, everything, parse_alive, sim_key
+from shared.keys import SERVICES, KeySpace, alive_pattern, everything, parse_alive, sim_key
 from shared.launcher import Supervisor, service_specs
+from shared.messages import EgoState
 from shared.monitor import RateMeter, describe
 
 
@@ -47,6 +48,16 @@ async def run_demo(hub: str, seconds: float, http_port: int = 8088) -> int:
                 print("== the simulator did not start ticking within 60 s", flush=True)
                 return 1
             clock.close()
+            # perception waits for the map frame and the LiDAR mount, then starts its odometry
+            ego = bus.subscribe(KeySpace().ego_state, EgoState)
+            try:
+                state = (await ego.recv(timeout=60.0)).message
+                print(f"== perception's first ego state: {state.lat:.6f}, {state.lon:.6f} from {', '.join(state.sources)}", flush=True)
+            except TimeoutError:
+                print("== perception published no ego state within 60 s", flush=True)
+                return 1
+            ego.close()
+            await asyncio.sleep(2.0)  # past the first sweeps, which build kiss-icp's map
             print(f"== the bus for {seconds:.0f} s (causalnav monitor --rate shows the same)", flush=True)
             sub = bus.subscribe(everything(), queue_size=4096)
             meter = RateMeter()

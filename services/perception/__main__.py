@@ -23,6 +23,7 @@ from services.perception.config import PerceptionSettings
 from services.perception.detectors import make_detector
 from services.perception.geometry import planar_transform
 from services.perception.pipeline import Perception
+from shared.aio import ArrivalQueue
 from shared.geodesy import EnuFrame
 from shared.messages import (
     CameraInfo,
@@ -41,12 +42,11 @@ from shared.messages import (
 from shared.service import ServiceContext, run
 
 NAME = "perception"
-# ample for a burst: in lockstep nothing may be dropped, in real time perception keeps up
+# ample for a burst; whether stale sweeps are dropped is `perception.keep_up`
 QUEUE = 64
 
 
-async def _first(ctx: ServiceContext, key: str, kind: type, what: str) -> Any:
-    subscription = ctx.bus.subscribe(key, kind, queue_size=1)
+async def _first(ctx: ServiceContext, subscription: Any, key: str, what: str) -> Any:
     ctx.log.info("waiting for %s on %s", what, key)
     try:
         return (await subscription.recv()).message
@@ -59,16 +59,19 @@ async def main(ctx: ServiceContext) -> None:
     keys, bus = ctx.keys, ctx.bus
     detector = make_detector(options.detector)  # fails here, clearly, if it cannot run
 
-    if options.map_origin is not None:
+    # both subscribed at once: the driver publishes them together
+    map_info = bus.subscribe(keys.map_info, MapInfo, queue_size=1) if options.map_origin is None else None
+    lidar_info = bus.subscribe(keys.lidar_info, LidarInfo, queue_size=1) if options.lidar_mount is None else None
+    if map_info is None:
         frame = EnuFrame(*options.map_origin)
     else:
-        info = await _first(ctx, keys.map_info, MapInfo, "the map frame")
+        info = await _first(ctx, map_info, keys.map_info, "the map frame")
         frame = EnuFrame(info.lat0, info.lon0, info.h0)
-    if options.lidar_mount is not None:
+    if lidar_info is None:
         x, y, z, yaw = options.lidar_mount
         T_base_lidar = planar_transform(x, y, yaw, z)
     else:
-        T_base_lidar = np.asarray((await _first(ctx, keys.lidar_info, LidarInfo, "the LiDAR mount")).T_base_lidar)
+        T_base_lidar = np.asarray((await _first(ctx, lidar_info, keys.lidar_info, "the LiDAR mount")).T_base_lidar)
     core = Perception(options, frame, T_base_lidar, timer=time.perf_counter)
     ctx.log.info("map frame at %.6f, %.6f; LiDAR %.2f m above the base; detector %s",
                  frame.lat0, frame.lon0, T_base_lidar[2, 3], options.detector.backend)
@@ -86,35 +89,38 @@ async def main(ctx: ServiceContext) -> None:
         def on_detections(message: Detections2D) -> list:
             return core.on_detections(detector.detect(message))
         camera = (keys.camera_detections, Detections2D, on_detections)
+    # (key, type, handler, heavy): a heavy input that waited while a newer one came is
+    # replaced by it when `keep_up` (real time); the light ones are always all taken
     inputs = [
-        (keys.lidar, PointCloud, core.on_cloud),
-        camera,
-        (keys.gnss, GnssFix, core.on_gnss),
-        (keys.imu, Imu, core.on_imu),
-        (keys.wheel_odometry, WheelOdometry, core.on_odometry),
-        (keys.camera_info, CameraInfo, lambda info: core.on_camera_info(info) or []),
+        (keys.lidar, PointCloud, core.on_cloud, True),
+        (*camera, True),
+        (keys.gnss, GnssFix, core.on_gnss, False),
+        (keys.imu, Imu, core.on_imu, False),
+        (keys.wheel_odometry, WheelOdometry, core.on_odometry, False),
+        (keys.camera_info, CameraInfo, lambda info: core.on_camera_info(info) or [], False),
     ]
+    handlers = {key: handler for key, _, handler, _ in inputs}
+    inbox = ArrivalQueue()
 
-    inbox: asyncio.Queue = asyncio.Queue()
-
-    async def pump(key: str, kind: type, handler: Any) -> None:
+    async def pump(key: str, kind: type, heavy: bool) -> None:
         async for received in bus.subscribe(key, kind, queue_size=QUEUE):
-            inbox.put_nowait((handler, received.message))
+            inbox.put(key, received.message, newest_only=heavy and options.keep_up)
 
-    for key, kind, handler in inputs:
-        ctx.spawn(pump(key, kind, handler), f"pump {key}")
+    for key, kind, _, heavy in inputs:
+        ctx.spawn(pump(key, kind, heavy), f"pump {key}")
 
     # One worker: the core sees messages one at a time, in arrival order, off the event loop
     # (a sweep takes tens of milliseconds; health and liveliness must not wait for it).
     try:
         while True:
-            handler, message = await inbox.get()
-            for output in await asyncio.to_thread(handler, message):
+            key, message = await inbox.get()
+            for output in await asyncio.to_thread(handlers[key], message):
                 publishers[type(output)].put(output)
             if isinstance(message, PointCloud):
                 ctx.health_extra.update(core.health())
                 ctx.health_extra.update({k: round(v, 2) for k, v in core.stage_ms.items()})
                 ctx.health_extra["inbox"] = inbox.qsize()
+                ctx.health_extra.update({f"stale_{k.rsplit('/', 2)[-2]}_{k.rsplit('/', 1)[-1]}": n for k, n in inbox.replaced.items()})
     finally:
         core.close()
 

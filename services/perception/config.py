@@ -30,6 +30,9 @@ class PerceptionOptions(BaseModel):
     lidar_odometry: bool = Field(True, description="fuse kiss-icp LiDAR odometry into the ego estimate")
     odometry_runner: Literal["inline", "thread", "process"] = Field(
         "process", description="where kiss-icp runs: a child process runs it beside the mover pipeline (same result, less latency)")
+    keep_up: bool = Field(
+        True, description="when behind, take the newest sweep and camera frame, counting the stale ones dropped "
+                          "(real time); false: every message in order (lockstep runs)")
     max_sync_s: float = Field(0.06, gt=0, description="a camera frame pairs with a sweep this close in time")
     max_pending_frames: int = Field(3, ge=0)
     label_movers_within_m: float = Field(0.7, ge=0, description="an object this close to a mover names it")

@@ -108,6 +108,7 @@ class OdometryRunner:
         if mode == "process":
             self._pool: Any = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
                                                   initializer=_start_worker, initargs=(config, T_base_lidar))
+            self._pool.submit(int).result()  # start it now (a second or two), not on the first sweep
         elif mode == "thread":
             self._pool = ThreadPoolExecutor(1, "lidar-odometry")
         else:
