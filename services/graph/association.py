@@ -1,0 +1,146 @@
+"""Object nodes from object observations: the update rule of the paper (eq. 5).
+
+Each observation either updates the object node it is of, or becomes a new node. It is *of* a
+node when the node lies within `gate_m` of it and their labels mean the same thing: the cosine
+of their label embeddings (`shared.embedding`) is at least `min_similarity`, so "trash can"
+and "garbage bin" at one spot are one node while a bench and the bicycle leaning on it are
+two. Among several such nodes the nearest wins. The 2D track an observation came from is a
+hint, not a rule: a track's next observation goes to the track's node if it still passes the
+gate (ByteTrack keeps ids across frames; it also, rarely, hands one over to a neighbour).
+
+A node keeps the running mean of its positions (the LiDAR sees different faces from different
+places; the mean is the estimate), the latest box, every label it was given with counts, and
+the embedding of those labels (their count-weighted mean, normalised). Neighbours are found on
+a hashed grid of `gate_m` cells: the cost of an observation does not grow with the graph.
+
+Pure: observations and stamps in, nodes out.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter, defaultdict
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from shared.embedding import Embedder
+from shared.messages import Box3D, ObjectObservation
+
+
+@dataclass
+class AssociationConfig:
+    gate_m: float = 1.5
+    min_similarity: float = 0.55
+    position_window: int = 50  # the running mean forgets older positions at this rate
+
+
+@dataclass
+class ObjectNode:
+    id: str
+    label: str
+    position: np.ndarray  # (3,) map frame
+    box: Box3D
+    embedding: np.ndarray
+    first_seen: float
+    last_seen: float
+    observations: int = 1
+    labels: Counter = field(default_factory=Counter)
+    lat: float | None = None
+    lon: float | None = None
+
+
+class ObjectAssociator:
+    def __init__(self, embedder: Embedder, config: AssociationConfig | None = None) -> None:
+        self.config = config or AssociationConfig()
+        self.embedder = embedder
+        self.nodes: dict[str, ObjectNode] = {}
+        self._grid: dict[tuple[int, int], set[str]] = defaultdict(set)
+        self._track_node: dict[int, str] = {}
+        self._next = 1
+
+    # --- the grid -------------------------------------------------------------------------
+    def _cell(self, x: float, y: float) -> tuple[int, int]:
+        g = self.config.gate_m
+        return math.floor(x / g), math.floor(y / g)
+
+    def near(self, x: float, y: float) -> list[ObjectNode]:
+        """Nodes within `gate_m` of (x, y)."""
+        cx, cy = self._cell(x, y)
+        out = []
+        for dx in (-1, 0, 1):
+            for dy in (-1, 0, 1):
+                for node_id in self._grid.get((cx + dx, cy + dy), ()):
+                    node = self.nodes[node_id]
+                    if math.hypot(node.position[0] - x, node.position[1] - y) <= self.config.gate_m:
+                        out.append(node)
+        return out
+
+    def remove(self, node_id: str) -> ObjectNode | None:
+        node = self.nodes.pop(node_id, None)
+        if node is not None:
+            self._grid[self._cell(*node.position[:2])].discard(node_id)
+            for track in [t for t, n in self._track_node.items() if n == node_id]:
+                del self._track_node[track]
+        return node
+
+    # --- eq. 5 ----------------------------------------------------------------------------
+    def observe(self, obs: ObjectObservation, stamp: float) -> tuple[ObjectNode, bool]:
+        """Insert or update; returns the node and whether it is new."""
+        x, y = obs.position.x, obs.position.y
+        labels = obs.labels or [obs.label]
+        embedding = self._embedding(Counter({label: 1 for label in labels}))
+        candidates = self.near(x, y)
+        hinted = self._track_node.get(obs.track_id)
+        best = None
+        for node in candidates:
+            similarity = float(node.embedding @ embedding)
+            if similarity < self.config.min_similarity:
+                continue
+            if node.id == hinted:
+                best = node
+                break
+            if best is None or math.hypot(node.position[0] - x, node.position[1] - y) < math.hypot(best.position[0] - x, best.position[1] - y):
+                best = node
+        if best is None:
+            node = self._insert(obs, stamp, embedding)
+            self._track_node[obs.track_id] = node.id
+            return node, True
+        self._update(best, obs, stamp)
+        self._track_node[obs.track_id] = best.id
+        return best, False
+
+    def _embedding(self, labels: Counter) -> np.ndarray:
+        names = list(labels)
+        vectors = self.embedder.embed(names)
+        weights = np.array([labels[n] for n in names], np.float32)[:, None]
+        mean = (vectors * weights).sum(axis=0)
+        return mean / max(float(np.linalg.norm(mean)), 1e-12)
+
+    def _insert(self, obs: ObjectObservation, stamp: float, embedding: np.ndarray) -> ObjectNode:
+        node_id = f"object/{self._next}"
+        self._next += 1
+        node = ObjectNode(
+            id=node_id, label=obs.label, position=np.array([obs.position.x, obs.position.y, obs.position.z]),
+            box=obs.box, embedding=embedding, first_seen=stamp, last_seen=stamp,
+            labels=Counter(obs.labels or [obs.label]), lat=obs.lat, lon=obs.lon,
+        )
+        self.nodes[node_id] = node
+        self._grid[self._cell(*node.position[:2])].add(node_id)
+        return node
+
+    def _update(self, node: ObjectNode, obs: ObjectObservation, stamp: float) -> None:
+        old_cell = self._cell(*node.position[:2])
+        n = min(node.observations, self.config.position_window)
+        node.position = (node.position * n + np.array([obs.position.x, obs.position.y, obs.position.z])) / (n + 1)
+        node.observations += 1
+        node.last_seen = stamp
+        node.box = obs.box
+        node.lat, node.lon = obs.lat, obs.lon
+        node.labels.update([obs.label])
+        node.label = node.labels.most_common(1)[0][0]
+        node.embedding = self._embedding(node.labels)
+        new_cell = self._cell(*node.position[:2])
+        if new_cell != old_cell:
+            self._grid[old_cell].discard(node.id)
+            self._grid[new_cell].add(node.id)
