@@ -19,11 +19,12 @@ Pure: observations and stamps in, nodes out.
 from __future__ import annotations
 
 import math
-from collections import Counter, defaultdict
+from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from services.graph.grid import Grid
 from shared.embedding import Embedder
 from shared.messages import Box3D, ObjectObservation
 
@@ -55,31 +56,19 @@ class ObjectAssociator:
         self.config = config or AssociationConfig()
         self.embedder = embedder
         self.nodes: dict[str, ObjectNode] = {}
-        self._grid: dict[tuple[int, int], set[str]] = defaultdict(set)
+        self._grid = Grid(self.config.gate_m)
         self._track_node: dict[int, str] = {}
         self._next = 1
 
-    # --- the grid -------------------------------------------------------------------------
-    def _cell(self, x: float, y: float) -> tuple[int, int]:
-        g = self.config.gate_m
-        return math.floor(x / g), math.floor(y / g)
-
     def near(self, x: float, y: float) -> list[ObjectNode]:
         """Nodes within `gate_m` of (x, y)."""
-        cx, cy = self._cell(x, y)
-        out = []
-        for dx in (-1, 0, 1):
-            for dy in (-1, 0, 1):
-                for node_id in self._grid.get((cx + dx, cy + dy), ()):
-                    node = self.nodes[node_id]
-                    if math.hypot(node.position[0] - x, node.position[1] - y) <= self.config.gate_m:
-                        out.append(node)
-        return out
+        ids = self._grid.within(x, y, self.config.gate_m, lambda i: tuple(self.nodes[i].position[:2]))
+        return [self.nodes[i] for i in sorted(ids)]
 
     def remove(self, node_id: str) -> ObjectNode | None:
         node = self.nodes.pop(node_id, None)
         if node is not None:
-            self._grid[self._cell(*node.position[:2])].discard(node_id)
+            self._grid.discard(node_id, *node.position[:2])
             for track in [t for t, n in self._track_node.items() if n == node_id]:
                 del self._track_node[track]
         return node
@@ -126,11 +115,11 @@ class ObjectAssociator:
             labels=Counter(obs.labels or [obs.label]), lat=obs.lat, lon=obs.lon,
         )
         self.nodes[node_id] = node
-        self._grid[self._cell(*node.position[:2])].add(node_id)
+        self._grid.add(node_id, *node.position[:2])
         return node
 
     def _update(self, node: ObjectNode, obs: ObjectObservation, stamp: float) -> None:
-        old_cell = self._cell(*node.position[:2])
+        old = (float(node.position[0]), float(node.position[1]))
         n = min(node.observations, self.config.position_window)
         node.position = (node.position * n + np.array([obs.position.x, obs.position.y, obs.position.z])) / (n + 1)
         node.observations += 1
@@ -140,7 +129,4 @@ class ObjectAssociator:
         node.labels.update([obs.label])
         node.label = node.labels.most_common(1)[0][0]
         node.embedding = self._embedding(node.labels)
-        new_cell = self._cell(*node.position[:2])
-        if new_cell != old_cell:
-            self._grid[old_cell].discard(node.id)
-            self._grid[new_cell].add(node.id)
+        self._grid.move(node.id, old, (float(node.position[0]), float(node.position[1])))

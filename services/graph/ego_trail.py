@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from services.graph.grid import Grid
 from shared.messages import EgoState
 
 
@@ -50,8 +51,10 @@ class EgoTrail:
     nodes: dict[str, EgoNode] = field(default_factory=dict)
     edges: list[EgoEdge] = field(default_factory=list)
     _last: EgoNode | None = None
-    _grid: dict[tuple[int, int], list[str]] = field(default_factory=dict)
     _next: int = 1
+
+    def __post_init__(self) -> None:
+        self._grid = Grid(self.config.join_m)
 
     def update(self, ego: EgoState) -> tuple[EgoNode | None, list[EgoEdge]]:
         """The node and edges this state adds (None and [] while the robot is within spacing)."""
@@ -69,21 +72,11 @@ class EgoTrail:
             if last is None or other.id != last.id:
                 edges.append(EgoEdge(other.id, node.id, math.hypot(other.x - x, other.y - y)))
         self.nodes[node.id] = node
-        self._grid.setdefault(self._cell(x, y), []).append(node.id)
+        self._grid.add(node.id, x, y)
         self.edges.extend(edges)
         self._last = node
         return node, edges
 
-    def _cell(self, x: float, y: float) -> tuple[int, int]:
-        return math.floor(x / self.config.join_m), math.floor(y / self.config.join_m)
-
     def _near(self, x: float, y: float) -> list[EgoNode]:
-        cx, cy = self._cell(x, y)
-        found = []
-        for dx in (-1, 0, 1):
-            for dy in (-1, 0, 1):
-                for node_id in self._grid.get((cx + dx, cy + dy), ()):
-                    n = self.nodes[node_id]
-                    if math.hypot(n.x - x, n.y - y) <= self.config.join_m:
-                        found.append(n)
-        return found
+        ids = self._grid.within(x, y, self.config.join_m, lambda i: (self.nodes[i].x, self.nodes[i].y))
+        return [self.nodes[i] for i in sorted(ids, key=lambda i: int(i.split("/")[1]))]
