@@ -201,6 +201,10 @@ class Perception:
         self.ego.update_odometry(odometry)
         return []
 
+    def _ground_z(self, T_map_lidar: np.ndarray) -> float:
+        """The ground's height in the map under the robot: the base sits on it."""
+        return float(T_map_lidar[2, 3] - self.T_base_lidar[2, 3])
+
     def T_map_lidar(self, stamp: float) -> np.ndarray | None:
         if not self.ego.initialised:
             return None
@@ -246,7 +250,7 @@ class Perception:
         t = self._tick()
         in_map = transform_points(points, T_map_lidar)
         above = remove_ground(in_map, self.options.clustering)
-        ground_z = float(T_map_lidar[2, 3] - self.T_base_lidar[2, 3])
+        ground_z = self._ground_z(T_map_lidar)
         clusters = cluster(above, (float(T_map_lidar[0, 3]), float(T_map_lidar[1, 3])), self.options.clustering, ground_z)
         t = self._lap("clustering_ms", t)
         tracks = self.movers.update(stamp, clusters)
@@ -289,7 +293,7 @@ class Perception:
         t = self._tick()
         tracked = [d for d in detections.detections if d.track_id is not None]
         T_at_image = self.T_map_lidar(detections.stamp)
-        ground_z = float(sweep.T_map_lidar[2, 3] - self.T_base_lidar[2, 3])
+        ground_z = self._ground_z(sweep.T_map_lidar)
         located = locate(tracked, sweep.points, self.camera, sweep.T_map_lidar, ground_z,
                          self.options.localizer, T_map_lidar_at_image=T_at_image)
         observations = []
