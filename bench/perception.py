@@ -50,8 +50,8 @@ from services.perception.pipeline import Perception
 from services.sim.agents import CrowdConfig
 from services.sim.autopilot import follow, long_route, route_length, start_state
 from services.sim.core import Simulation, SimulationConfig
-from services.sim.world import load_world
-from services.sim.world.labels import CATEGORIES
+from shared.world import load_world
+from shared.world.labels import CATEGORIES
 from shared.messages import MotionState, MoverTracks, ObjectObservations
 
 TARGET_FRAME_P95_MS = 33.0

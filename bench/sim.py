@@ -197,7 +197,7 @@ def component_table(samples: dict[str, list[float]]) -> list[str]:
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     from services.sim.core import Simulation, SimulationConfig
-    from services.sim.world.load import load_world
+    from shared.world.load import load_world
 
     t0 = time.perf_counter()
     world = load_world(None, args.seed)

@@ -86,3 +86,5 @@ async def make_bus(hub: str) -> AsyncIterator:
     yield make
     for bus in buses:
         await bus.close()
+
+from tests.campus import campus_file  # noqa: E402,F401  (the small campus map, for every test that names it)

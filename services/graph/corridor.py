@@ -12,15 +12,26 @@ The **velocity filter** excludes only the current box of a track faster than `sp
 keeps the node an intermittent mover left behind while it stood still — the false node the
 corridor filter removes.
 
+A corridor is a mover's, so it only excludes what could be that mover: when the tracker has
+named the track (perception names a mover after the camera object on it), a node of another
+kind inside the corridor — the bench a pedestrian walked past — stays; `same_kind(node label,
+track label)` decides, and an unnamed track excludes everything in it. The boxes of dynamic
+corridors sit on a hashed grid, so asking about a node costs the boxes near it, not every box
+of every corridor.
+
 Pure: mover tracks in, membership answers out.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from services.graph.grid import Grid
 from shared.messages import Box3D, MoverTracks, StampedBox
+
+UNNAMED = "unknown"
 
 
 def inside(box: Box3D, x: float, y: float, margin_m: float = 0.0) -> bool:
@@ -33,11 +44,13 @@ def inside(box: Box3D, x: float, y: float, margin_m: float = 0.0) -> bool:
 
 @dataclass
 class CorridorConfig:
-    k_steps: int = 5  # displacement is measured over this many consecutive boxes
+    k_steps: int = 20  # displacement is measured over this many consecutive boxes (2 s at 10 Hz:
+    # a walker at 0.5 m/s covers the 1 m threshold; centroid jitter does not)
     displacement_m: float = 1.0  # more than this within k steps: the track is dynamic
     margin_m: float = 0.3  # a node this close outside a corridor box is still in it
     memory_s: float = 120.0  # corridors of tracks unseen this long are forgotten
     max_boxes: int = 600  # per corridor (a minute at 10 Hz)
+    grid_m: float = 8.0  # cell of the box grid: a box's half-diagonal plus margin must fit in one
 
 
 @dataclass
@@ -45,12 +58,17 @@ class Corridor:
     boxes: list[StampedBox] = field(default_factory=list)
     dynamic: bool = False
     last_seen: float = -math.inf
+    label: str = UNNAMED
 
 
 class CorridorFilter:
-    def __init__(self, config: CorridorConfig | None = None) -> None:
+    def __init__(self, config: CorridorConfig | None = None,
+                 same_kind: Callable[[str, str], bool] | None = None) -> None:
         self.config = config or CorridorConfig()
+        self.same_kind = same_kind or (lambda node_label, track_label: True)
         self.corridors: dict[int, Corridor] = {}
+        self._grid = Grid(self.config.grid_m)  # boxes of dynamic corridors, by (track, stamp)
+        self._boxes: dict[tuple[int, float], Box3D] = {}
 
     def update(self, tracks: MoverTracks) -> list[int]:
         """Take a MoverTracks message; returns the ids of tracks that became dynamic now."""
@@ -62,14 +80,31 @@ class CorridorFilter:
             new = [b for b in track.history if b.stamp > newest] or (
                 [] if track.history else [StampedBox(stamp=tracks.stamp, box=track.box)])
             corridor.boxes.extend(new)
-            del corridor.boxes[:-c.max_boxes]
+            if corridor.dynamic:
+                self._index(track.track_id, new)
+            if len(corridor.boxes) > c.max_boxes:
+                self._unindex(track.track_id, corridor.boxes[: -c.max_boxes])
+                del corridor.boxes[: -c.max_boxes]
             corridor.last_seen = tracks.stamp
+            if track.label and track.label != UNNAMED:
+                corridor.label = track.label
             if not corridor.dynamic and new and self._moved(corridor.boxes, len(new)):
                 corridor.dynamic = True
+                self._index(track.track_id, corridor.boxes)
                 turned.append(track.track_id)
         for track_id in [t for t, cor in self.corridors.items() if tracks.stamp - cor.last_seen > c.memory_s]:
-            del self.corridors[track_id]
+            self._unindex(track_id, self.corridors.pop(track_id).boxes)
         return turned
+
+    def _index(self, track_id: int, boxes: list[StampedBox]) -> None:
+        for b in boxes:
+            self._boxes[(track_id, b.stamp)] = b.box
+            self._grid.add((track_id, b.stamp), b.box.center.x, b.box.center.y)
+
+    def _unindex(self, track_id: int, boxes: list[StampedBox]) -> None:
+        for b in boxes:
+            if self._boxes.pop((track_id, b.stamp), None) is not None:
+                self._grid.discard((track_id, b.stamp), b.box.center.x, b.box.center.y)
 
     def _moved(self, boxes: list[StampedBox], new: int) -> bool:
         """Whether a window of k steps ending at one of the `new` boxes spans > displacement_m."""
@@ -80,10 +115,26 @@ class CorridorFilter:
                 return True
         return False
 
-    def excludes(self, x: float, y: float) -> bool:
-        """Whether a node at (x, y) lies in the corridor of a dynamic track."""
+    def excludes(self, x: float, y: float, label: str | None = None) -> bool:
+        """Whether a node at (x, y) (of kind `label`, if known) lies in the corridor of a
+        dynamic track that could be it."""
+        return bool(self.excluding(x, y, label))
+
+    def excluding(self, x: float, y: float, label: str | None = None) -> list[int]:
+        """The dynamic tracks whose corridors exclude a node at (x, y)."""
         m = self.config.margin_m
-        return any(cor.dynamic and any(inside(b.box, x, y, m) for b in cor.boxes) for cor in self.corridors.values())
+        tracks: set[int] = set()
+        for key in self._grid.within(x, y, self.config.grid_m, lambda k: (self._boxes[k].center.x, self._boxes[k].center.y)):
+            track_id = key[0]
+            if track_id in tracks or not inside(self._boxes[key], x, y, m):
+                continue
+            track_label = self.corridors[track_id].label
+            if label is None or track_label == UNNAMED or self.same_kind(label, track_label):
+                tracks.add(track_id)
+        return sorted(tracks)
+
+    def boxes(self, track_id: int) -> list[Box3D]:
+        return [b.box for b in self.corridors[track_id].boxes] if track_id in self.corridors else []
 
 
 @dataclass

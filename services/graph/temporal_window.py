@@ -49,7 +49,7 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
-from services.perception.geometry import pose_matrix
+from shared.geometry import pose_matrix
 from shared.messages import Box3D, CameraInfo, Pose
 
 _EPS = 1e-9

@@ -21,10 +21,10 @@ import numpy as np
 
 from services.perception.config import PerceptionSettings
 from services.perception.detectors import make_detector
-from services.perception.geometry import planar_transform
 from services.perception.pipeline import Perception
 from shared.aio import ArrivalQueue
 from shared.geodesy import EnuFrame
+from shared.geometry import planar_transform
 from shared.messages import (
     CameraInfo,
     Detections2D,

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 import open3d as o3d
 
-from services.perception.geometry import fit_box, transform_points
 from services.perception.tracking import Detection3D
+from shared.geometry import fit_box, transform_points
 
 
 @dataclass

@@ -32,7 +32,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from services.perception.geometry import FittedBox, fit_box, transform_points
+from shared.geometry import FittedBox, fit_box, transform_points
 from shared.messages import CameraInfo, Detection2D
 
 

@@ -44,12 +44,12 @@ import numpy as np
 from services.perception.clustering import cluster, remove_ground
 from services.perception.config import PerceptionOptions
 from services.perception.ego import EgoEstimator
-from services.perception.geometry import pose_matrix, transform_points
 from services.perception.image_tracking import ImageTracker
 from services.perception.lidar_odometry import LidarOdometry
 from services.perception.objects import locate
 from services.perception.tracking import MoverTracker
 from shared.geodesy import EnuFrame
+from shared.geometry import pose_matrix, transform_points
 from shared.messages import (
     CameraInfo,
     Detections2D,

@@ -58,7 +58,7 @@ def build(options: Any) -> tuple[Any, Any, Any]:
     """World, simulation and the episode runner (None without tasks). Slow (seconds): the
     shell runs it off the event loop."""
     from services.sim.core import Simulation, SimulationConfig  # open3d: only where needed
-    from services.sim.world import load_world
+    from shared.world import load_world
 
     world = load_world(options.map, seed=options.seed, synthetic_density=options.synthetic_density)
     if options.day:

@@ -18,8 +18,8 @@ import numpy as np
 
 from services.sim.core import Simulation, StepOutput
 from services.sim.robot import RobotState
-from services.sim.world.model import WalkNetwork
 from shared.angles import wrap_angle
+from shared.world.model import WalkNetwork
 
 
 def long_route(network: WalkNetwork, start_xy: tuple[float, float], length_m: float, rng: np.random.Generator,

@@ -14,9 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.sim.world.labels import CATEGORIES
-from services.sim.world.model import World
-from services.sim.world.synthetic import place_synthetic
+from shared.world.labels import CATEGORIES
+from shared.world.model import World
+from shared.world.synthetic import place_synthetic
 
 
 @dataclass(frozen=True)

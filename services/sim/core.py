@@ -36,8 +36,6 @@ from services.sim.sensors.inertial import (
 )
 from services.sim.sensors.lidar import Lidar, LidarConfig
 from services.sim.sensors.rgb import render_rgb
-from services.sim.world.labels import CATEGORIES
-from services.sim.world.model import World
 from shared.messages import (
     Box3D,
     EgoState,
@@ -50,6 +48,8 @@ from shared.messages import (
     Pose,
     Vec3,
 )
+from shared.world.labels import CATEGORIES
+from shared.world.model import World
 
 # what each agent looks like to the sensors and the detector
 MOVER_SHAPES = {

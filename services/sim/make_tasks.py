@@ -23,8 +23,8 @@ from services.sim.tasks import (
     dump_tasks,
     generate_tasks,
 )
-from services.sim.world import load_world
-from services.sim.world.model import World
+from shared.world import load_world
+from shared.world.model import World
 
 
 def candidates_from_world(world: World, max_starts: int = 400, seed: int = 0) -> TaskCandidates:

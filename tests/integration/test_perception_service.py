@@ -15,9 +15,9 @@ from shared.messages import (
     MoverTracks,
     ObjectObservations,
 )
+from tests.campus import CAMPUS, campus_file  # noqa: F401  (fixture)
 from tests.conftest import free_port, spawn, stop
 from tests.integration.test_sim_service import sim_env
-from tests.services.sim.conftest import CAMPUS, campus_file  # noqa: F401  (fixture)
 
 
 async def test_perception_publishes_ego_movers_and_objects_from_the_simulator(campus_file, tmp_path, hub_env, make_bus):  # noqa: F811

@@ -15,8 +15,8 @@ from shared.messages import (
     MoverTracks,
     PointCloud,
 )
+from tests.campus import CAMPUS, campus_file  # noqa: F401  (fixture)
 from tests.conftest import free_port, spawn, stop
-from tests.services.sim.conftest import CAMPUS, campus_file  # noqa: F401  (fixture)
 
 
 def sim_env(hub_env: dict[str, str], robot: str, **extra: str) -> dict[str, str]:

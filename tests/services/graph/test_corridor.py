@@ -87,3 +87,30 @@ def test_inside_respects_yaw_and_margin():
     b = box(0.0, 0.0, CAR, yaw=math.pi / 2)  # long side along y
     assert inside(b, 0.0, 2.0) and not inside(b, 2.0, 0.0)
     assert inside(b, 1.1, 0.0, margin_m=0.3) and not inside(b, 1.3, 0.0, margin_m=0.3)
+
+
+def test_a_named_pedestrian_corridor_keeps_the_bench_it_passed_but_not_a_person_node():
+    def same_kind(node_label: str, track_label: str) -> bool:
+        return node_label in {"person", "pedestrian"} and track_label == "person"
+
+    corridor = CorridorFilter(same_kind=same_kind)
+    scene = Scene()
+    for n in range(60):  # a person walks east along y = 0, right past a bench at (3, 0)
+        message = scene.message(n * DT, {5: (n * 0.15, 0.0, 1.5, Vec3(x=0.6, y=0.6, z=1.75))})
+        message.tracks[0].label = "person"
+        corridor.update(message)
+    assert corridor.corridors[5].dynamic
+    assert corridor.excludes(3.0, 0.0, "person") and corridor.excluding(3.0, 0.0) == [5]
+    assert not corridor.excludes(3.0, 0.0, "bench")
+    assert not corridor.excludes(3.0, 2.0, "person")  # beside the corridor, not in it
+
+
+def test_trimmed_and_forgotten_boxes_leave_the_index():
+    corridor = CorridorFilter(CorridorConfig(max_boxes=20, memory_s=5.0))
+    scene = Scene()
+    for n in range(100):
+        corridor.update(scene.message(n * DT, {1: (n * 0.5, 0.0, 5.0, CAR)}))
+    assert not corridor.excludes(5.0, 0.0) and corridor.excludes(48.0, 0.0)  # only the newest 20 boxes
+    assert len(corridor._boxes) == 20
+    corridor.update(scene.message(30.0, {}))
+    assert not corridor.corridors and not corridor._boxes

@@ -15,9 +15,9 @@ from services.perception.image_tracking import ImageTracker, ImageTrackerConfig
 from services.sim.agents import CrowdConfig
 from services.sim.core import Simulation, SimulationConfig
 from services.sim.robot import RobotState
-from services.sim.world import load_world
 from shared.messages import Detection2D, Detections2D
-from tests.services.sim.conftest import CAMPUS, campus_file  # noqa: F401  (a fixture)
+from shared.world import load_world
+from tests.campus import CAMPUS, campus_file  # noqa: F401  (a fixture)
 
 W, H = 320, 240
 DT = 0.1

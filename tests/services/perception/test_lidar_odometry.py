@@ -23,10 +23,10 @@ from services.sim.autopilot import long_route, start_state
 from services.sim.core import Simulation, SimulationConfig
 from services.sim.scene import transform
 from services.sim.sensors.lidar import LidarConfig
-from services.sim.world import load_world
 from shared.angles import wrap_angle
+from shared.world import load_world
+from tests.campus import CAMPUS
 from tests.services.sim import conftest as sim_conftest
-from tests.services.sim.conftest import CAMPUS
 
 # east along the campus walk, a left turn at B, north towards C (see tests/services/sim/conftest.py)
 CAMPUS_ROUTE = [(10.0, -20.0), (40.0, -20.0), (40.0, 30.0)]

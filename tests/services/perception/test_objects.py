@@ -8,7 +8,6 @@ from collections import defaultdict
 import numpy as np
 import pytest
 
-from services.perception.geometry import fit_box, planar_transform
 from services.perception.objects import LocalizerConfig, depth_clusters, locate, project
 from services.sim.agents import CrowdConfig
 from services.sim.core import Simulation, SimulationConfig
@@ -16,9 +15,10 @@ from services.sim.robot import RobotState
 from services.sim.scene import Scene
 from services.sim.sensors.camera import Camera
 from services.sim.sensors.lidar import Lidar
-from services.sim.world import load_world
+from shared.geometry import fit_box, planar_transform
 from shared.messages import Detection2D
-from tests.services.sim.conftest import CAMPUS, campus_file  # noqa: F401  (fixture)
+from shared.world import load_world
+from tests.campus import CAMPUS, campus_file  # noqa: F401  (fixture)
 
 
 def test_fit_box_recovers_a_rotated_rectangle():

@@ -13,9 +13,9 @@ from services.perception.pipeline import Perception
 from services.sim.agents import CrowdConfig
 from services.sim.core import Simulation, SimulationConfig
 from services.sim.robot import RobotState
-from services.sim.world import load_world
 from shared.messages import EgoState, MoverTracks, ObjectObservations
-from tests.services.sim.conftest import CAMPUS, write_campus
+from shared.world import load_world
+from tests.campus import CAMPUS, write_campus
 
 
 @pytest.fixture(scope="module")

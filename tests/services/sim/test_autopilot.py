@@ -9,8 +9,8 @@ import shapely
 from services.sim.agents import CrowdConfig
 from services.sim.autopilot import follow, long_route, route_length, start_state, truncate
 from services.sim.core import Simulation, SimulationConfig
-from services.sim.world import load_world
-from tests.services.sim.conftest import CAMPUS
+from shared.world import load_world
+from tests.campus import CAMPUS
 
 
 def test_truncate_cuts_a_polyline_at_a_length():

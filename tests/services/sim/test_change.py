@@ -4,8 +4,8 @@ import math
 import pytest
 
 from services.sim.change import next_day
-from services.sim.world import load_world
-from services.sim.world.labels import CATEGORIES
+from shared.world import load_world
+from shared.world.labels import CATEGORIES
 
 
 @pytest.fixture(scope="module")

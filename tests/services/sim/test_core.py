@@ -9,9 +9,9 @@ import pytest
 from services.sim.agents import CrowdConfig
 from services.sim.core import Simulation, SimulationConfig
 from services.sim.robot import RobotState
-from services.sim.world import load_world
 from shared.messages import Detections2D, GnssFix, Imu, MoverTracks, PointCloud, WheelOdometry
-from tests.services.sim.conftest import CAMPUS
+from shared.world import load_world
+from tests.campus import CAMPUS
 
 
 @pytest.fixture

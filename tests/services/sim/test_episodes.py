@@ -7,8 +7,8 @@ from services.sim.core import Simulation, SimulationConfig
 from services.sim.episodes import EpisodePolicy, EpisodeRunner, place_tasks
 from services.sim.sensors.lidar import LidarConfig
 from services.sim.tasks import parse_tasks
-from services.sim.world import load_world
-from tests.services.sim.conftest import CAMPUS
+from shared.world import load_world
+from tests.campus import CAMPUS
 
 
 @pytest.fixture

@@ -1,7 +1,7 @@
 import json
 
 from services.sim.make_tasks import candidates_from_world, main
-from services.sim.world import load_world
+from shared.world import load_world
 
 
 def test_candidates_cover_objects_and_named_buildings(campus_file):

@@ -17,15 +17,15 @@ from pathlib import Path
 import numpy as np
 import shapely
 
-from services.sim.world.labels import osm_filter
-from services.sim.world.model import (
+from shared.geodesy import EnuFrame
+from shared.world.labels import osm_filter
+from shared.world.model import (
     WalkNetwork,
     World,
     make_buildings,
     make_map_objects,
     world_bounds,
 )
-from shared.geodesy import EnuFrame
 
 _META = {"id", "timestamp", "version", "changeset", "visible", "geometry", "osm_type", "tags", "lon", "lat", "u", "v", "length"}
 _OFF_GROUND_KINDS = {"corridor", "elevator"}

@@ -2,16 +2,16 @@
 road networks, in the local ENU frame (`shared.geodesy.EnuFrame`). A pure core: it reads the
 map file and nothing else; synthetic objects are deterministic given a seed."""
 
-from services.sim.world.labels import (
+from shared.world.labels import (
     CATEGORIES,
     SYNTHETIC,
     Category,
     category_for_tags,
     category_for_text,
 )
-from services.sim.world.load import default_map_path, load_world
-from services.sim.world.model import Building, EdgePoint, MapObject, WalkNetwork, World
-from services.sim.world.synthetic import place_synthetic, with_synthetic
+from shared.world.load import default_map_path, load_world
+from shared.world.model import Building, EdgePoint, MapObject, WalkNetwork, World
+from shared.world.synthetic import place_synthetic, with_synthetic
 
 __all__ = [
     "CATEGORIES", "SYNTHETIC", "Building", "Category", "EdgePoint", "MapObject", "WalkNetwork", "World",

@@ -18,8 +18,8 @@ from dataclasses import replace
 import numpy as np
 import shapely
 
-from services.sim.world.labels import CATEGORIES, SYNTHETIC
-from services.sim.world.model import MapObject, World, box_footprint, world_bounds
+from shared.world.labels import CATEGORIES, SYNTHETIC
+from shared.world.model import MapObject, World, box_footprint, world_bounds
 
 _NO_OBJECTS_BESIDE = {"steps", "elevator", "corridor"}
 _CELL_M = 4.0

@@ -11,7 +11,7 @@ import pytest
 import shapely
 from shapely.geometry import Point
 
-from services.sim.world import (
+from shared.world import (
     CATEGORIES,
     SYNTHETIC,
     WalkNetwork,
@@ -20,9 +20,9 @@ from services.sim.world import (
     load_world,
     place_synthetic,
 )
-from services.sim.world.labels import map_categories
-from services.sim.world.model import building_height, parse_length_m
-from tests.services.sim.conftest import CAMPUS, A, B, C, D, E, lonlat
+from shared.world.labels import map_categories
+from shared.world.model import building_height, parse_length_m
+from tests.campus import CAMPUS, A, B, C, D, E, lonlat
 
 
 @pytest.fixture(scope="module")

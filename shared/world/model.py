@@ -20,8 +20,8 @@ from scipy.spatial import cKDTree
 from shapely.geometry import MultiPolygon, Point, Polygon
 from shapely.ops import substring
 
-from services.sim.world.labels import Category, category_for_tags
 from shared.geodesy import EnuFrame
+from shared.world.labels import Category, category_for_tags
 
 XY = tuple[float, float]
 

@@ -22,16 +22,16 @@ import numpy as np
 import shapely
 from shapely.geometry import MultiPolygon, Polygon, shape
 
-from services.sim.world.labels import Category, category_for_tags, category_for_text
-from services.sim.world.model import (
+from shared.geodesy import EnuFrame
+from shared.world.labels import Category, category_for_tags, category_for_text
+from shared.world.model import (
     WalkNetwork,
     World,
     make_buildings,
     make_map_objects,
     world_bounds,
 )
-from services.sim.world.osm import on_ground
-from shared.geodesy import EnuFrame
+from shared.world.osm import on_ground
 
 _NOT_BUILDING = ("landuse", "natural", "leisure", "waterway", "water", "place", "boundary", "highway")
 _BUILDING_KEYS = ("building", "kind", "height", "building:levels", "name")
