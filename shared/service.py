@@ -239,3 +239,40 @@ async def serve_http(ctx: ServiceContext, app: Any, host: str, port: int) -> Non
         raise RuntimeError(f"HTTP server could not start on {host}:{port}") from exc
     if not server.started:
         raise RuntimeError(f"HTTP server could not start on {host}:{port}")
+
+
+async def first_message(ctx: ServiceContext, subscription: Any, what: str) -> Any:
+    """The first message of a subscription (then closed), logged while it is awaited."""
+    ctx.log.info("waiting for %s on %s", what, subscription.key)
+    try:
+        return (await subscription.recv()).message
+    finally:
+        subscription.close()
+
+
+async def frame_and_mount(ctx: ServiceContext, map_origin: tuple[float, float] | None,
+                          lidar_mount: tuple[float, float, float, float] | None) -> tuple[Any, Any]:
+    """The map frame (`EnuFrame`) and the LiDAR's mount (4x4 `T_base_lidar`): from the
+    configuration where it gives them, else from `map/info` and `sensors/lidar/info`, which the
+    robot driver (or the simulator) publishes together every few seconds."""
+    import numpy as np
+
+    from shared.geodesy import EnuFrame
+    from shared.geometry import planar_transform
+    from shared.messages import LidarInfo, MapInfo
+
+    keys, bus = ctx.keys, ctx.bus
+    # both subscribed at once: the driver publishes them together
+    map_info = bus.subscribe(keys.map_info, MapInfo, queue_size=1) if map_origin is None else None
+    lidar_info = bus.subscribe(keys.lidar_info, LidarInfo, queue_size=1) if lidar_mount is None else None
+    if map_info is None:
+        frame = EnuFrame(*map_origin)
+    else:
+        info = await first_message(ctx, map_info, "the map frame")
+        frame = EnuFrame(info.lat0, info.lon0, info.h0)
+    if lidar_info is None:
+        x, y, z, yaw = lidar_mount
+        T_base_lidar = planar_transform(x, y, yaw, z)
+    else:
+        T_base_lidar = np.asarray((await first_message(ctx, lidar_info, "the LiDAR mount")).T_base_lidar)
+    return frame, T_base_lidar

@@ -1,18 +1,113 @@
-"""Shell of the graph service. For now it joins the bus, holds its liveliness token and reports
-health; its algorithm arrives in its own issue."""
+"""Shell of the graph service: ego, movers and objects in; graph deltas out; the snapshot
+queryable; the graph on disk.
+
+    python -m services.graph [--config FILE]
+
+It waits for the map frame (`map/info`) and the LiDAR mount (`sensors/lidar/info`) unless the
+configuration gives them, loads the offline map's buildings, and restores the graph from its
+SQLite store (`graph.store`) if there is one. Inputs go to the pure core
+(`core.EmbodiedGraph`) one at a time, on the event loop. Every `cycle_s` (of the service's
+clock: simulated time in simulation) the core hands out one delta; it is committed to the
+store **before** it is published, so whatever a replica has seen survives a crash of this
+process, and the sequence numbers go on from the store's after a restart.
+"""
 
 from __future__ import annotations
 
 import asyncio
+import time
+from pathlib import Path
+from typing import Any
 
-from shared.service import ServiceContext, run
+from services.graph.config import GraphSettings
+from services.graph.core import EmbodiedGraph, buildings_from_world
+from services.graph.store import GraphStore
+from shared.embedding import default_embedder
+from shared.messages import CameraInfo, EgoState, GraphDelta, GraphSnapshot, MoverTracks, ObjectObservations
+from shared.service import ServiceContext, frame_and_mount, run
+from shared.world import load_world
 
 NAME = "graph"
+QUEUE = 256
+
+
+def store_path(settings: GraphSettings) -> Path:
+    return settings.graph.store or Path("var") / settings.robot / "graph.sqlite"
 
 
 async def main(ctx: ServiceContext) -> None:
-    await asyncio.Event().wait()  # nothing to do yet but stay alive and healthy
+    options = ctx.settings.graph
+    keys, bus = ctx.keys, ctx.bus
+    store = GraphStore(store_path(ctx.settings), keep_deltas=options.keep_deltas) if options.persist else None
+
+    frame, T_base_lidar = await frame_and_mount(ctx, options.map_origin, None)
+    t = time.perf_counter()
+    world = await asyncio.to_thread(load_world, options.map, origin=frame, synthetic_density=0)
+    buildings = buildings_from_world(world)
+    embedder = default_embedder()
+    if store is not None and store.seq > 0:
+        snapshot = await asyncio.to_thread(store.load)
+        core = await asyncio.to_thread(EmbodiedGraph.restore, snapshot, options.core, embedder, frame, buildings)
+        ctx.log.info("restored %d nodes, %d edges at seq %d from %s", len(snapshot.nodes), len(snapshot.edges),
+                     snapshot.seq, store.path)
+    else:
+        core = await asyncio.to_thread(EmbodiedGraph, options.core, embedder, frame, buildings)
+    ctx.log.info("map %s: %d buildings (ready in %.1f s)", world.source or "default", len(buildings), time.perf_counter() - t)
+
+    deltas = bus.publisher(keys.graph_deltas, GraphDelta)
+
+    async def answer_snapshot(_request: Any) -> GraphSnapshot:
+        return core.snapshot()  # the published graph: every delta in it is committed already
+
+    bus.queryable(keys.graph_snapshot, answer_snapshot)
+
+    camera: dict[str, Any] = {}
+
+    def on_camera_info(info: CameraInfo) -> None:
+        if camera.get("info") is None or camera["info"].K.tolist() != info.K.tolist() or camera["info"].width != info.width:
+            core.on_camera_info(info, T_base_lidar)
+        camera["info"] = info
+
+    inputs = [
+        (keys.ego_state, EgoState, core.on_ego),
+        (keys.mover_tracks, MoverTracks, core.on_movers),
+        (keys.object_observations, ObjectObservations, core.on_objects),
+        (keys.camera_info, CameraInfo, on_camera_info),
+    ]
+
+    async def pump(key: str, kind: type, handler: Any) -> None:
+        async for received in bus.subscribe(key, kind, queue_size=QUEUE):
+            handler(received.message)
+
+    for key, kind, handler in inputs:
+        ctx.spawn(pump(key, kind, handler), f"pump {key}")
+
+    try:
+        while True:
+            now = ctx.clock.now()
+            t = time.perf_counter()
+            delta = core.cycle(now)
+            cycle_ms = (time.perf_counter() - t) * 1e3
+            if delta is not None:
+                t = time.perf_counter()
+                if store is not None:
+                    store.commit(delta)  # on the loop: nothing may read the graph before it is on disk
+                deltas.put(delta)
+                ctx.health_extra["commit_ms"] = round((time.perf_counter() - t) * 1e3, 2)
+            ctx.health_extra.update(health(core, cycle_ms))
+            await ctx.clock.sleep(options.cycle_s)
+    finally:
+        if store is not None:
+            store.close()
+
+
+def health(core: EmbodiedGraph, cycle_ms: float) -> dict[str, Any]:
+    kinds: dict[str, int] = {}
+    for node in core.nodes.values():
+        kinds[node.kind.value] = kinds.get(node.kind.value, 0) + 1
+    return {"seq": core.seq, "cycle_ms": round(cycle_ms, 2), "edges": len(core.edges),
+            **{f"nodes_{k}": n for k, n in sorted(kinds.items())}, **dict(core.counts)}
 
 
 if __name__ == "__main__":
-    run(NAME, main)
+    run(NAME, main, GraphSettings)

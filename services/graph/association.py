@@ -59,6 +59,9 @@ class ObjectAssociator:
         self._grid = Grid(self.config.gate_m)
         self._track_node: dict[int, str] = {}
         self._next = 1
+        # Nodes with the same labels share one embedding array: the vocabulary is small and a
+        # 100k-node graph would otherwise hold 100k copies of a few hundred vectors.
+        self._embeddings: dict[tuple[tuple[str, int], ...], np.ndarray] = {}
 
     def near(self, x: float, y: float) -> list[ObjectNode]:
         """Nodes within `gate_m` of (x, y)."""
@@ -100,11 +103,32 @@ class ObjectAssociator:
         return best, False
 
     def _embedding(self, labels: Counter) -> np.ndarray:
-        names = list(labels)
+        key = tuple(sorted(labels.items()))
+        cached = self._embeddings.get(key)
+        if cached is not None:
+            return cached
+        names = [name for name, _ in key]
         vectors = self.embedder.embed(names)
-        weights = np.array([labels[n] for n in names], np.float32)[:, None]
+        weights = np.array([n for _, n in key], np.float32)[:, None]
         mean = (vectors * weights).sum(axis=0)
-        return mean / max(float(np.linalg.norm(mean)), 1e-12)
+        unit = mean / max(float(np.linalg.norm(mean)), 1e-12)
+        unit.setflags(write=False)
+        if len(self._embeddings) >= 50_000:  # label histories are unbounded; the cache is not
+            self._embeddings.clear()
+        self._embeddings[key] = unit
+        return unit
+
+    def restore(self, node: ObjectNode) -> None:
+        """Put back a node read from the store (its embedding recomputed from its labels)."""
+        node.embedding = self._embedding(node.labels)
+        self.nodes[node.id] = node
+        self._grid.add(node.id, *node.position[:2])
+        self._next = max(self._next, int(node.id.rsplit("/", 1)[1]) + 1)
+
+    def around(self, x: float, y: float, radius_m: float) -> list[ObjectNode]:
+        """Nodes within any radius of (x, y)."""
+        ids = self._grid.around(x, y, radius_m, lambda i: tuple(self.nodes[i].position[:2]))
+        return [self.nodes[i] for i in sorted(ids)]
 
     def _insert(self, obs: ObjectObservation, stamp: float, embedding: np.ndarray) -> ObjectNode:
         node_id = f"object/{self._next}"

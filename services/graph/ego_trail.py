@@ -80,3 +80,13 @@ class EgoTrail:
     def _near(self, x: float, y: float) -> list[EgoNode]:
         ids = self._grid.within(x, y, self.config.join_m, lambda i: (self.nodes[i].x, self.nodes[i].y))
         return [self.nodes[i] for i in sorted(ids, key=lambda i: int(i.split("/")[1]))]
+
+    def restore(self, nodes: list[EgoNode], edges: list[EgoEdge]) -> None:
+        """Put back a trail read from the store; the newest node is where it goes on from."""
+        for node in nodes:
+            self.nodes[node.id] = node
+            self._grid.add(node.id, node.x, node.y)
+        self.edges.extend(edges)
+        if nodes:
+            self._last = max(nodes, key=lambda n: int(n.id.split("/")[1]))
+            self._next = max(self._next, int(self._last.id.split("/")[1]) + 1)

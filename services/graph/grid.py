@@ -46,3 +46,16 @@ class Grid:
                     if math.hypot(px - x, py - y) <= radius_m:
                         found.append(item)
         return found
+
+    def around(self, x: float, y: float, radius_m: float, position: Callable[[Hashable], tuple[float, float]]) -> list[Hashable]:
+        """Items within `radius_m` of (x, y), for any radius (the cells it spans are visited)."""
+        x0, y0 = self.cell(x - radius_m, y - radius_m)
+        x1, y1 = self.cell(x + radius_m, y + radius_m)
+        found = []
+        for cx in range(x0, x1 + 1):
+            for cy in range(y0, y1 + 1):
+                for item in self._cells.get((cx, cy), ()):
+                    px, py = position(item)
+                    if math.hypot(px - x, py - y) <= radius_m:
+                        found.append(item)
+        return found

@@ -452,6 +452,35 @@ class Hierarchy:
         ordered = tuple(sorted(cluster.labels.items(), key=lambda kv: (-kv[1], kv[0])))
         return ClusterBrief(cluster.level, ordered, near[0].label if near else None, near[1] if near else None)
 
+    def adopt(self, clusters: Sequence[tuple[str, int, float, float, str]], edges: Iterable[EdgeKey]) -> None:
+        """Take back the clusters of a stored graph (id, level, x, y, summary) and their edges, so
+        that the `rebuild()` after a restart keeps their ids and reports only real changes.
+        Call after every object is set."""
+        children: dict[str, list[str]] = {}
+        attached: dict[str, str] = {}
+        for source, target, kind in edges:
+            if kind == CLUSTER_CHILD:
+                children.setdefault(source, []).append(target)
+            elif kind == BUILDING_CHILD:
+                attached[target] = source
+        for cid, level, x, y, summary in sorted(clusters, key=lambda c: c[1]):
+            tile = self.tile(level, x, y)
+            cluster = Cluster(cid, level, tile, tuple(sorted(children.get(cid, ()))), x, y,
+                              np.zeros(0), 0, Counter(), summary)
+            self.clusters[cid] = cluster
+            self._tile_clusters.setdefault(tile, set()).add(cid)
+            self._next = max(self._next, int(cid.rsplit("/", 1)[1]) + 1)
+        for cluster in sorted(self.clusters.values(), key=lambda c: c.level):  # children first
+            views = [self._view(child) for child in cluster.children if child in self.objects or child in self.clusters]
+            if views:
+                cluster.embedding_sum = np.sum([v[2] for v in views], axis=0)
+                cluster.count = sum(v[3] for v in views)
+                cluster.labels = sum((v[4] for v in views), Counter())
+        for item_id, building in attached.items():
+            if item_id in self.objects or item_id in self.clusters:
+                x, y = self._view(item_id)[:2]
+                self._tile_attachment.setdefault(self.tile(self.config.levels, x, y), {})[item_id] = building
+
     # --- reading --------------------------------------------------------------------------
     def edges(self) -> set[EdgeKey]:
         out: set[EdgeKey] = set()

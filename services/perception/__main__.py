@@ -15,16 +15,11 @@ from __future__ import annotations
 
 import asyncio
 import time
-from typing import Any
-
-import numpy as np
 
 from services.perception.config import PerceptionSettings
 from services.perception.detectors import make_detector
 from services.perception.pipeline import Perception
 from shared.aio import ArrivalQueue
-from shared.geodesy import EnuFrame
-from shared.geometry import planar_transform
 from shared.messages import (
     CameraInfo,
     Detections2D,
@@ -32,26 +27,16 @@ from shared.messages import (
     GnssFix,
     Image,
     Imu,
-    LidarInfo,
-    MapInfo,
     MoverTracks,
     ObjectObservations,
     PointCloud,
     WheelOdometry,
 )
-from shared.service import ServiceContext, run
+from shared.service import ServiceContext, frame_and_mount, run
 
 NAME = "perception"
 # ample for a burst; whether stale sweeps are dropped is `perception.keep_up`
 QUEUE = 64
-
-
-async def _first(ctx: ServiceContext, subscription: Any, key: str, what: str) -> Any:
-    ctx.log.info("waiting for %s on %s", what, key)
-    try:
-        return (await subscription.recv()).message
-    finally:
-        subscription.close()
 
 
 async def main(ctx: ServiceContext) -> None:
@@ -59,19 +44,7 @@ async def main(ctx: ServiceContext) -> None:
     keys, bus = ctx.keys, ctx.bus
     detector = make_detector(options.detector)  # fails here, clearly, if it cannot run
 
-    # both subscribed at once: the driver publishes them together
-    map_info = bus.subscribe(keys.map_info, MapInfo, queue_size=1) if options.map_origin is None else None
-    lidar_info = bus.subscribe(keys.lidar_info, LidarInfo, queue_size=1) if options.lidar_mount is None else None
-    if map_info is None:
-        frame = EnuFrame(*options.map_origin)
-    else:
-        info = await _first(ctx, map_info, keys.map_info, "the map frame")
-        frame = EnuFrame(info.lat0, info.lon0, info.h0)
-    if lidar_info is None:
-        x, y, z, yaw = options.lidar_mount
-        T_base_lidar = planar_transform(x, y, yaw, z)
-    else:
-        T_base_lidar = np.asarray((await _first(ctx, lidar_info, keys.lidar_info, "the LiDAR mount")).T_base_lidar)
+    frame, T_base_lidar = await frame_and_mount(ctx, options.map_origin, options.lidar_mount)
     core = Perception(options, frame, T_base_lidar, timer=time.perf_counter)
     ctx.log.info("map frame at %.6f, %.6f; LiDAR %.2f m above the base; detector %s",
                  frame.lat0, frame.lon0, T_base_lidar[2, 3], options.detector.backend)

@@ -19,3 +19,12 @@ def test_neighbours_within_a_radius_across_cell_borders_moves_and_removals():
     assert sorted(grid.within(2.0, 2.0, 1.0, where.get)) == ["b", "c"]
     with pytest.raises(ValueError):
         grid.within(0.0, 0.0, 3.0, where.get)
+
+
+def test_around_reaches_past_one_cell() -> None:
+    grid = Grid(1.5)
+    points = {i: (float(i), 0.0) for i in range(-20, 21)}
+    for i, (x, y) in points.items():
+        grid.add(i, x, y)
+    assert sorted(grid.around(0.0, 0.0, 10.0, points.__getitem__)) == list(range(-10, 11))
+    assert grid.around(100.0, 0.0, 10.0, points.__getitem__) == []

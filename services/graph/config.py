@@ -1,0 +1,56 @@
+"""The graph service's settings: `graph:` in the YAML file, `CAUSALNAV_GRAPH__…` in the
+environment. Each core keeps its own config class; this model gathers them."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from services.graph.association import AssociationConfig
+from services.graph.corridor import CorridorConfig, VelocityConfig
+from services.graph.ego_trail import EgoTrailConfig
+from services.graph.hierarchy import HierarchyConfig
+from services.graph.temporal_window import TemporalWindowConfig
+from shared.config import ServiceSettings
+
+
+class GraphCoreConfig(BaseModel):
+    """What the pure core (`core.EmbodiedGraph`) is told."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    dynamic_filter: Literal["corridor", "velocity", "none"] = Field(
+        "corridor", description="what keeps movers out: the spatial-temporal corridor (eq. 6-7), the plain velocity "
+                                "threshold (the baseline), or nothing")
+    same_kind_similarity: float = Field(
+        0.55, ge=0, le=1, description="a node is of a mover's kind when their labels' embeddings are this alike")
+    min_points: int = Field(3, ge=0, description="observations backed by fewer LiDAR points are ignored")
+    min_score: float = Field(0.0, ge=0, le=1, description="observations scored lower are ignored")
+    ego_match_s: float = Field(0.25, gt=0, description="a camera frame takes the ego state this close in time")
+    temporal_window: bool = Field(True, description="remove objects that should have been seen and were not")
+    association: AssociationConfig = Field(default_factory=AssociationConfig)
+    corridor: CorridorConfig = Field(default_factory=CorridorConfig)
+    velocity: VelocityConfig = Field(default_factory=VelocityConfig)
+    window: TemporalWindowConfig = Field(default_factory=TemporalWindowConfig)
+    ego_trail: EgoTrailConfig = Field(default_factory=EgoTrailConfig)
+    hierarchy: HierarchyConfig = Field(default_factory=HierarchyConfig)
+
+
+class GraphOptions(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    map: Path | None = Field(None, description="the offline map (OSM PBF or GeoJSON) the buildings come from; "
+                                               "default: central Helsinki, as the simulator")
+    map_origin: tuple[float, float] | None = Field(
+        None, description="lat, lon of the map frame's origin; default: from the map/info key")
+    store: Path | None = Field(None, description="the SQLite file the graph lives in; default var/<robot>/graph.sqlite")
+    persist: bool = Field(True, description="false: keep the graph in memory only (it is lost on restart)")
+    keep_deltas: int = Field(100_000, ge=1, description="applied deltas kept in the store's log")
+    cycle_s: float = Field(1.0, gt=0, description="how often (wall or simulated seconds) the graph publishes a delta")
+    core: GraphCoreConfig = Field(default_factory=GraphCoreConfig)
+
+
+class GraphSettings(ServiceSettings):
+    graph: GraphOptions = Field(default_factory=GraphOptions)

@@ -1,0 +1,429 @@
+"""The Embodied Graph: Algorithm 1 of the paper as one pure object.
+
+    graph = EmbodiedGraph(config, embedder, frame, buildings)
+    graph.on_ego(ego)            # ego nodes: the trajectory (ego_trail)
+    graph.on_movers(tracks)      # dynamic filter: corridors of movers leave the graph (corridor)
+    graph.on_objects(frame)      # eq. 5 (association) + temporal-window removal (temporal_window)
+    delta = graph.cycle(stamp)   # at 1 Hz: the hierarchy over what changed, and one GraphDelta
+
+Between cycles the changes pile up; `cycle` re-clusters the regions they touched, turns
+everything into one `GraphDelta` with the next sequence number and applies it to the graph it
+publishes (`nodes`, `edges`). The service persists that delta before publishing it, so a
+replica never sees what a restart would lose; `EmbodiedGraph.restore` rebuilds the core from
+a stored snapshot, and the first cycle after it changes nothing that did not change.
+
+What is not stored is what heals by itself within seconds of a restart: the movers'
+corridors, the temporal window's miss counts, the 2D-track-to-node hints.
+
+Node ids: `object/<n>`, `ego/<n>`, `cluster/<n>`, `building/<map id>`. Edge kinds:
+`ego_ego` (the trajectory, weight = metres), `seen_from` (object → the ego node it was seen
+nearest from, weight = metres), `cluster_child`, `building_child`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter, deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+
+from services.graph.association import ObjectAssociator, ObjectNode
+from services.graph.config import GraphCoreConfig
+from services.graph.corridor import UNNAMED, CorridorFilter, VelocityFilter, inside
+from services.graph.ego_trail import EgoEdge, EgoNode, EgoTrail
+from services.graph.hierarchy import Building, Cluster, Hierarchy
+from services.graph.temporal_window import TemporalWindow
+from shared.embedding import Embedder
+from shared.geodesy import EnuFrame
+from shared.messages import (
+    Box3D,
+    CameraInfo,
+    EgoState,
+    GraphDelta,
+    GraphEdge,
+    GraphNode,
+    GraphSnapshot,
+    MotionState,
+    MoverTracks,
+    NodeKind,
+    ObjectObservations,
+    Vec3,
+)
+
+EdgeKey = tuple[str, str, str]
+EGO_EGO = "ego_ego"
+SEEN_FROM = "seen_from"
+
+
+@dataclass(frozen=True)
+class MapBuilding:
+    """A building of the offline map, as the graph takes it (see `buildings_from_world`)."""
+
+    id: str
+    name: str | None
+    kind: str
+    names: tuple[str, ...]
+    footprint: shapely.Geometry  # map frame
+    height_m: float = 10.0
+
+    @property
+    def label(self) -> str:
+        if self.name:
+            return self.name
+        return "a building" if self.kind in ("", "yes") else f"a {self.kind} building"
+
+
+def buildings_from_world(world) -> list[MapBuilding]:
+    """The buildings of a `shared.world.World`."""
+    return [MapBuilding(f"building/{b.id}", b.name, b.kind, tuple(dict.fromkeys(b.names.values())), b.footprint,
+                        b.height_m) for b in world.buildings]
+
+
+class EmbodiedGraph:
+    def __init__(self, config: GraphCoreConfig, embedder: Embedder, frame: EnuFrame,
+                 buildings: Sequence[MapBuilding] = ()) -> None:
+        self.config = config
+        self.embedder = embedder
+        self.frame = frame
+        self.map_buildings = {b.id: b for b in buildings}
+        self.associator = ObjectAssociator(embedder, config.association)
+        self.corridor = CorridorFilter(config.corridor, same_kind=self._same_kind)
+        self.velocity = VelocityFilter(config.velocity)
+        self.window = TemporalWindow(config.window, [b.footprint for b in buildings])
+        self.trail = EgoTrail(config.ego_trail)
+        self.hierarchy = Hierarchy(config.hierarchy, self._hierarchy_buildings(buildings))
+        # the graph as published: what every replica holds after the last delta
+        self.nodes: dict[str, GraphNode] = {}
+        self.edges: dict[EdgeKey, GraphEdge] = {}
+        self.seq = 0
+        self.counts: Counter = Counter()
+        self._ego: deque[EgoState] = deque(maxlen=64)
+        self._movers = MoverTracks()
+        self._seen_from: dict[str, tuple[str, float]] = {}  # object → (ego node, distance)
+        self._similar: dict[tuple[str, str], bool] = {}
+        self._summary_source: dict[str, str] = {}
+        self._touched_clusters: set[str] = set()
+        # changes since the last cycle
+        self._touched: set[str] = set()
+        self._removed: set[str] = set()
+        self._edges_added: dict[EdgeKey, GraphEdge] = {}
+        self._edges_removed: set[EdgeKey] = set()
+        self._publish_buildings()
+
+    # --- inputs ---------------------------------------------------------------------------
+    def on_camera_info(self, info: CameraInfo, T_base_lidar: np.ndarray) -> None:
+        self.window.set_camera(info, T_base_lidar)
+
+    def on_ego(self, ego: EgoState) -> None:
+        if self._ego and ego.stamp < self._ego[-1].stamp:
+            self._ego.clear()  # time went back (a restarted simulation): old states mean nothing now
+        self._ego.append(ego)
+        node, edges = self.trail.update(ego)
+        if node is not None:
+            self._touched.add(node.id)
+            for edge in edges:
+                self._add_edge(GraphEdge(source=edge.source, target=edge.target, kind=EGO_EGO, weight=edge.length_m))
+
+    def on_movers(self, tracks: MoverTracks) -> None:
+        self._movers = tracks
+        if self.config.dynamic_filter == "corridor":
+            for track_id in self.corridor.update(tracks):
+                self._remove_corridor(track_id)
+        elif self.config.dynamic_filter == "velocity":
+            self.velocity.update(tracks)
+
+    def on_objects(self, message: ObjectObservations) -> None:
+        """One camera frame's objects: associate each (eq. 5), then let the temporal window
+        judge the nodes the camera should have seen."""
+        c = self.config
+        observed: set[str] = set()
+        ego = self._ego_at(message.stamp)
+        for obs in message.observations:
+            if obs.points < c.min_points or obs.score < c.min_score:
+                self.counts["observations_weak"] += 1
+                continue
+            if self._dynamic(obs.position.x, obs.position.y, obs.label):
+                self.counts["observations_dynamic"] += 1
+                continue
+            node, new = self.associator.observe(obs, message.stamp)
+            self.counts["objects_inserted" if new else "objects_updated"] += 1
+            observed.add(node.id)
+            self._touch_object(node)
+            if ego is not None:
+                self._note_seen_from(node)
+        self.counts["frames"] += 1
+        if ego is not None and c.temporal_window:
+            r = c.window.max_range_m + 2.0
+            candidates = {n.id: (n.position, np.array([n.box.size.x, n.box.size.y, n.box.size.z]))
+                          for n in self.associator.around(ego.pose.x, ego.pose.y, r)}
+            occluders = [t.box for t in self._movers.tracks]
+            for node_id in self.window.frame(message.stamp, ego.pose, candidates, observed, occluders):
+                self._remove_object(node_id, "objects_unseen")
+
+    # --- the cycle ------------------------------------------------------------------------
+    def cycle(self, stamp: float) -> GraphDelta | None:
+        """Re-cluster what changed and hand out everything since the last cycle as one delta
+        (None when nothing changed)."""
+        changes = self.hierarchy.update()
+        for key in changes.edges_removed:
+            self._remove_edge(key)
+        for source, target, kind in changes.edges_added:
+            self._add_edge(GraphEdge(source=source, target=target, kind=kind))
+        clusters = {c.id: c for c in changes.upserted}
+        removed = set(self._removed) | set(changes.removed)
+        upserted: list[GraphNode] = []
+        for node_id in sorted(self._touched - removed):
+            node = self._node_message(node_id)
+            if node is not None:
+                upserted.append(node)
+        for cid in self._touched_clusters:
+            if cid in self.hierarchy.clusters and cid not in removed:
+                clusters.setdefault(cid, self.hierarchy.clusters[cid])
+        self._touched_clusters.clear()
+        upserted += [self._cluster_message(clusters[cid]) for cid in sorted(clusters)]
+        removed_nodes = sorted(r for r in removed if r in self.nodes)
+        gone = set(removed_nodes)
+        edges_removed = sorted(k for k in self._edges_removed if k in self.edges and k[0] not in gone and k[1] not in gone)
+        edges_added = [e for k, e in sorted(self._edges_added.items()) if k[0] not in gone and k[1] not in gone]
+        self._touched.clear()
+        self._removed.clear()
+        self._edges_added.clear()
+        self._edges_removed.clear()
+        if not (upserted or removed_nodes or edges_removed or edges_added):
+            return None
+        self.seq += 1
+        delta = GraphDelta(stamp=stamp, seq=self.seq, upserted_nodes=upserted, removed_nodes=removed_nodes,
+                           upserted_edges=edges_added, removed_edges=edges_removed)
+        self._apply(delta)
+        self.counts["deltas"] += 1
+        return delta
+
+    def _apply(self, delta: GraphDelta) -> None:
+        for node_id in delta.removed_nodes:
+            self.nodes.pop(node_id, None)
+        for key in delta.removed_edges:
+            self.edges.pop(tuple(key), None)
+        for node in delta.upserted_nodes:
+            self.nodes[node.id] = node
+        for edge in delta.upserted_edges:
+            self.edges[(edge.source, edge.target, edge.kind)] = edge
+        if delta.removed_nodes:
+            gone = set(delta.removed_nodes)
+            for key in [k for k in self.edges if k[0] in gone or k[1] in gone]:
+                del self.edges[key]
+
+    def snapshot(self) -> GraphSnapshot:
+        return GraphSnapshot(seq=self.seq, nodes=[self.nodes[k] for k in sorted(self.nodes)],
+                             edges=[self.edges[k] for k in sorted(self.edges)])
+
+    # --- objects --------------------------------------------------------------------------
+    def _touch_object(self, node: ObjectNode) -> None:
+        self._touched.add(node.id)
+        self.hierarchy.set_object(node.id, float(node.position[0]), float(node.position[1]), node.embedding, node.label)
+
+    def _remove_object(self, node_id: str, reason: str) -> None:
+        if self.associator.remove(node_id) is None:
+            return
+        self.counts[reason] += 1
+        self.hierarchy.remove_object(node_id)
+        self.window.forget(node_id)
+        self._seen_from.pop(node_id, None)
+        self._touched.discard(node_id)
+        self._removed.add(node_id)
+
+    def _dynamic(self, x: float, y: float, label: str) -> bool:
+        if self.config.dynamic_filter == "corridor":
+            return self.corridor.excludes(x, y, label)
+        if self.config.dynamic_filter == "velocity":
+            return self.velocity.excludes(x, y)
+        return False
+
+    def _remove_corridor(self, track_id: int) -> None:
+        """A track turned dynamic: the nodes in its corridor were it, standing still."""
+        for box in self.corridor.boxes(track_id)[::-1]:
+            reach = math.hypot(box.size.x, box.size.y) / 2 + self.config.corridor.margin_m
+            for node in self.associator.around(box.center.x, box.center.y, reach):
+                label = self.corridor.corridors[track_id].label
+                if inside(box, node.position[0], node.position[1], self.config.corridor.margin_m) and (
+                        label == UNNAMED or self._same_kind(node.label, label)):
+                    self._remove_object(node.id, "objects_dynamic")
+
+    def _same_kind(self, node_label: str, track_label: str) -> bool:
+        key = (node_label, track_label)
+        if key not in self._similar:
+            a, b = self.embedder.embed([node_label, track_label])
+            self._similar[key] = float(a @ b) >= self.config.same_kind_similarity
+        return self._similar[key]
+
+    def _note_seen_from(self, node: ObjectNode) -> None:
+        last = self.trail._last
+        if last is None:
+            return
+        d = math.hypot(last.x - node.position[0], last.y - node.position[1])
+        before = self._seen_from.get(node.id)
+        if before is not None and (before[0] == last.id or before[1] <= d):
+            return
+        if before is not None:
+            self._remove_edge((node.id, before[0], SEEN_FROM))
+        self._seen_from[node.id] = (last.id, d)
+        self._add_edge(GraphEdge(source=node.id, target=last.id, kind=SEEN_FROM, weight=round(d, 3)))
+
+    def _ego_at(self, stamp: float) -> EgoState | None:
+        best = min(self._ego, key=lambda e: abs(e.stamp - stamp), default=None)
+        if best is None or abs(best.stamp - stamp) > self.config.ego_match_s:
+            return None
+        return best
+
+    # --- edges ----------------------------------------------------------------------------
+    def _add_edge(self, edge: GraphEdge) -> None:
+        key = (edge.source, edge.target, edge.kind)
+        self._edges_removed.discard(key)
+        self._edges_added[key] = edge
+
+    def _remove_edge(self, key: EdgeKey) -> None:
+        self._edges_added.pop(key, None)
+        self._edges_removed.add(key)
+
+    # --- messages -------------------------------------------------------------------------
+    def _latlon(self, x: float, y: float, z: float = 0.0) -> tuple[float, float]:
+        lat, lon, _ = self.frame.to_wgs84(x, y, z)
+        return float(lat), float(lon)
+
+    def _node_message(self, node_id: str) -> GraphNode | None:
+        kind = node_id.split("/", 1)[0]
+        if kind == "object":
+            node = self.associator.nodes.get(node_id)
+            return None if node is None else self._object_message(node)
+        if kind == "ego":
+            ego = self.trail.nodes.get(node_id)
+            return None if ego is None else self._ego_message(ego)
+        if kind == "building":
+            building = self.map_buildings.get(node_id)
+            return None if building is None else self._building_message(building)
+        return None
+
+    def _object_message(self, node: ObjectNode) -> GraphNode:
+        x, y, z = (float(v) for v in node.position)
+        lat, lon = self._latlon(x, y, z)
+        labels = node.labels.most_common()
+        box = node.box
+        return GraphNode(
+            id=node.id, kind=NodeKind.OBJECT, label=node.label, level=0, position=Vec3(x=x, y=y, z=z),
+            lat=lat, lon=lon, first_seen=node.first_seen, last_seen=node.last_seen, observations=node.observations,
+            motion_state=self._motion_state(x, y),
+            attributes={
+                "labels": [label for label, _ in labels], "label_counts": [n for _, n in labels],
+                "box_center": [box.center.x, box.center.y, box.center.z],
+                "box_size": [box.size.x, box.size.y, box.size.z], "box_yaw": box.yaw,
+            },
+        )
+
+    def _motion_state(self, x: float, y: float) -> MotionState:
+        """Quasi-static where a mover the LiDAR tracks stands now (a parked car), else static."""
+        for track in self._movers.tracks:
+            if track.motion_state != MotionState.DYNAMIC and inside(track.box, x, y, 0.3):
+                return MotionState.QUASI_STATIC
+        return MotionState.STATIC
+
+    def _ego_message(self, ego: EgoNode) -> GraphNode:
+        lat, lon = (ego.lat, ego.lon) if ego.lat is not None else self._latlon(ego.x, ego.y)
+        return GraphNode(id=ego.id, kind=NodeKind.EGO, label="ego", level=0, position=Vec3(x=ego.x, y=ego.y),
+                         lat=lat, lon=lon, first_seen=ego.stamp, last_seen=ego.stamp,
+                         attributes={"velocity": [ego.vx, ego.vy]})
+
+    def _cluster_message(self, cluster: Cluster) -> GraphNode:
+        lat, lon = self._latlon(cluster.x, cluster.y)
+        labels = sorted(cluster.labels.items(), key=lambda kv: (-kv[1], kv[0]))
+        return GraphNode(
+            id=cluster.id, kind=NodeKind.CLUSTER, label=cluster.summary, level=cluster.level,
+            position=Vec3(x=cluster.x, y=cluster.y), lat=lat, lon=lon, observations=cluster.count,
+            attributes={"labels": [label for label, _ in labels], "label_counts": [n for _, n in labels],
+                        "summary_source": self._summary_source.get(cluster.id, "embedded-extractive")},
+        )
+
+    def _hierarchy_buildings(self, buildings: Sequence[MapBuilding]) -> list[Building]:
+        if not buildings:
+            return []
+        vectors = self.embedder.embed([b.label if b.kind in ("", "yes") else f"{b.label}, {b.kind}" for b in buildings])
+        return [Building(b.id, b.label, b.footprint, v) for b, v in zip(buildings, vectors, strict=True)]
+
+    def _publish_buildings(self) -> None:
+        """Building nodes come from the map, at the top level, in the first delta."""
+        level = self.config.hierarchy.levels + 1
+        for b in self.map_buildings.values():
+            self._touched.add(b.id)
+        self._building_level = level
+
+    def _building_message(self, b: MapBuilding) -> GraphNode:
+        c = b.footprint.centroid
+        lat, lon = self._latlon(c.x, c.y)
+        outline = max(getattr(b.footprint, "geoms", [b.footprint]), key=lambda g: g.area).exterior.simplify(0.5)
+        lonlat = self.frame.lonlat_from_xy(np.asarray(outline.coords)[:, :2])
+        return GraphNode(
+            id=b.id, kind=NodeKind.BUILDING, label=b.label, level=self._building_level,
+            position=Vec3(x=c.x, y=c.y), lat=lat, lon=lon,
+            attributes={"names": list(b.names), "building_kind": b.kind, "height_m": b.height_m,
+                        "footprint_lonlat": [round(float(v), 7) for v in lonlat.reshape(-1)]},
+        )
+
+    # --- restart --------------------------------------------------------------------------
+    @classmethod
+    def restore(cls, snapshot: GraphSnapshot, config: GraphCoreConfig, embedder: Embedder, frame: EnuFrame,
+                buildings: Sequence[MapBuilding] = ()) -> EmbodiedGraph:
+        """The core as it was when `snapshot` was taken (the graph, its ids and its clusters)."""
+        graph = cls(config, embedder, frame, buildings)
+        graph.seq = snapshot.seq
+        graph.nodes = {n.id: n for n in snapshot.nodes}
+        graph.edges = {(e.source, e.target, e.kind): e for e in snapshot.edges}
+        graph._touched.clear()
+        # buildings of the map that the stored graph does not have yet (a new map) come next cycle
+        graph._touched |= {b for b in graph.map_buildings if b not in graph.nodes}
+        graph._removed |= {n.id for n in snapshot.nodes if n.kind == NodeKind.BUILDING and n.id not in graph.map_buildings}
+        by_kind: dict[NodeKind, list[GraphNode]] = {}
+        for node in snapshot.nodes:
+            by_kind.setdefault(node.kind, []).append(node)
+        for node in by_kind.get(NodeKind.OBJECT, []):
+            obj = _object_from_message(node)
+            graph.associator.restore(obj)
+            graph.hierarchy.set_object(obj.id, float(obj.position[0]), float(obj.position[1]), obj.embedding, obj.label)
+        egos = [EgoNode(n.id, n.position.x, n.position.y, *(n.attributes.get("velocity") or [0.0, 0.0]),
+                        n.first_seen or 0.0, n.lat, n.lon) for n in by_kind.get(NodeKind.EGO, [])]
+        ego_edges = [EgoEdge(e.source, e.target, e.weight) for e in snapshot.edges if e.kind == EGO_EGO]
+        graph.trail.restore(egos, ego_edges)
+        for e in snapshot.edges:
+            if e.kind == SEEN_FROM:
+                graph._seen_from[e.source] = (e.target, e.weight)
+        graph.hierarchy.adopt(
+            [(n.id, n.level, n.position.x, n.position.y, n.label) for n in by_kind.get(NodeKind.CLUSTER, [])],
+            [(e.source, e.target, e.kind) for e in snapshot.edges],
+        )
+        graph.hierarchy.rebuild()
+        graph.counts["restored_nodes"] = len(snapshot.nodes)
+        return graph
+
+    def set_summary(self, cluster_id: str, text: str, source: str) -> bool:
+        """A cluster's description from a language model (it goes out with the next delta);
+        False when the cluster is gone or changed since it was asked for."""
+        cluster = self.hierarchy.clusters.get(cluster_id)
+        if cluster is None or not text.strip():
+            return False
+        cluster.summary = text.strip()
+        self._summary_source[cluster_id] = source
+        self._touched_clusters.add(cluster_id)
+        return True
+
+
+def _object_from_message(node: GraphNode) -> ObjectNode:
+    a = node.attributes
+    center, size = a.get("box_center") or [node.position.x, node.position.y, node.position.z], a.get("box_size") or [0, 0, 0]
+    box = Box3D(center=Vec3(x=center[0], y=center[1], z=center[2]), size=Vec3(x=size[0], y=size[1], z=size[2]),
+                yaw=float(a.get("box_yaw") or 0.0))
+    labels = Counter(dict(zip(a.get("labels") or [node.label], a.get("label_counts") or [1], strict=True)))
+    return ObjectNode(
+        id=node.id, label=node.label, position=np.array([node.position.x, node.position.y, node.position.z]),
+        box=box, embedding=np.zeros(0, np.float32), first_seen=node.first_seen or 0.0,
+        last_seen=node.last_seen or 0.0, observations=node.observations, labels=labels, lat=node.lat, lon=node.lon,
+    )

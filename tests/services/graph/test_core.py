@@ -1,0 +1,176 @@
+"""The Embodied Graph core: one delta per cycle with consecutive seqs; buildings, ego and object
+nodes with their edges; movers kept out (corridor vs velocity); a restore that changes nothing."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+
+from services.graph.config import GraphCoreConfig
+from services.graph.core import EGO_EGO, SEEN_FROM, EmbodiedGraph, MapBuilding
+from services.graph.hierarchy import BUILDING_CHILD, CLUSTER_CHILD
+from shared.embedding import default_embedder
+from shared.geodesy import EnuFrame
+from shared.graph_replica import GraphReplica
+from shared.messages import (
+    Box3D,
+    EgoState,
+    MotionState,
+    MoverTrack,
+    MoverTracks,
+    NodeKind,
+    ObjectObservation,
+    ObjectObservations,
+    Pose,
+    StampedBox,
+    Vec3,
+)
+
+FRAME = EnuFrame(60.2050, 24.9610)
+LIBRARY = MapBuilding("building/way/1", "Kaisa-talo", "library", ("Kaisa-talo", "Kaisa House"), shapely.box(20, 10, 50, 40))
+
+
+def obs(label: str, x: float, y: float, track: int, size=(0.6, 0.6, 1.0)) -> ObjectObservation:
+    box = Box3D(center=Vec3(x=x, y=y, z=size[2] / 2), size=Vec3(x=size[0], y=size[1], z=size[2]))
+    return ObjectObservation(track_id=track, label=label, labels=[label], score=0.9, box=box,
+                             position=Vec3(x=x, y=y, z=size[2] / 2), points=20)
+
+
+def ego(t: float, x: float, y: float = 0.0) -> EgoState:
+    return EgoState(stamp=t, pose=Pose(x=x, y=y), velocity=Vec3(x=1.0))
+
+
+def make(**config) -> EmbodiedGraph:
+    core = GraphCoreConfig(temporal_window=False, **config)
+    return EmbodiedGraph(core, default_embedder(), FRAME, [LIBRARY])
+
+
+def drive_past_benches(graph: EmbodiedGraph, replica: GraphReplica | None = None) -> list:
+    """The robot drives east along y = 0 for 20 s; three benches and a bin stand at y = 5."""
+    deltas = []
+    for n in range(200):
+        t = n * 0.1
+        graph.on_ego(ego(t, 1.0 * t))
+        graph.on_objects(ObjectObservations(stamp=t, observations=[
+            obs("bench", 10.0, 5.0, 1), obs("park bench" if n % 2 else "bench", 12.0, 5.0, 2),
+            obs("bench", 14.0, 5.0, 3), obs("trash can", 15.5, 5.0, 4)]))
+        if n % 10 == 9:
+            delta = graph.cycle(t)
+            if delta is not None:
+                deltas.append(delta)
+                if replica is not None:
+                    replica.apply(delta)
+    return deltas
+
+
+def test_cycles_give_consecutive_deltas_that_a_replica_follows():
+    graph, replica = make(), GraphReplica()
+    replica.load(graph.snapshot())  # seq 0, empty
+    deltas = drive_past_benches(graph, replica)
+    assert [d.seq for d in deltas] == list(range(1, len(deltas) + 1))
+    assert replica.nodes == graph.nodes and replica.edges == graph.edges
+    assert graph.cycle(20.0) is None  # nothing changed since: no delta
+
+
+def test_the_graph_has_buildings_objects_ego_and_clusters_with_their_edges():
+    graph = make()
+    drive_past_benches(graph)
+    kinds = {k: [n for n in graph.nodes.values() if n.kind == k] for k in NodeKind}
+    (building,) = kinds[NodeKind.BUILDING]
+    assert building.label == "Kaisa-talo" and building.level == graph.config.hierarchy.levels + 1
+    assert len(building.attributes["footprint_lonlat"]) >= 8 and building.lat == pytest.approx(60.2050, abs=1e-3)
+    assert sorted(n.label for n in kinds[NodeKind.OBJECT]) == ["bench", "bench", "bench", "trash can"]  # "park bench" merged into the bench at (12, 5)
+    paraphrased = next(n for n in kinds[NodeKind.OBJECT] if abs(n.position.x - 12.0) < 0.1)
+    assert set(paraphrased.attributes["labels"]) == {"bench", "park bench"} and paraphrased.observations == 200
+    assert paraphrased.motion_state == MotionState.STATIC and paraphrased.lat is not None
+    # the trajectory: a node every 2 m, chained
+    egos = kinds[NodeKind.EGO]
+    assert 8 <= len(egos) <= 11
+    assert sum(1 for k in graph.edges if k[2] == EGO_EGO) == len(egos) - 1
+    # every object links to the ego node it was seen nearest from
+    seen = {k[0]: k[1] for k in graph.edges if k[2] == SEEN_FROM}
+    assert set(seen) == {n.id for n in kinds[NodeKind.OBJECT]}
+    nearest = graph.nodes[seen[paraphrased.id]]
+    assert abs(nearest.position.x - 12.0) <= 2.0
+    # the benches and the bin 1.5-2 m apart form a cluster, described from its members and the library
+    clusters = kinds[NodeKind.CLUSTER]
+    assert clusters
+    top = max(clusters, key=lambda c: (c.level, c.observations))
+    assert top.observations == 4 and "benches" in top.label and "Kaisa-talo" in top.label
+    assert any(k[2] == CLUSTER_CHILD for k in graph.edges)
+    assert any(k[2] == BUILDING_CHILD and k[0] == building.id for k in graph.edges)
+
+
+def parked_then_leaving(graph: EmbodiedGraph) -> None:
+    """A car stands at (10, 3) for 15 s while the camera sees it, then drives off east; the robot
+    is parked at the origin, a bench stands at (6, 3)."""
+    history: list[StampedBox] = []
+    for n in range(300):
+        t = n * 0.1
+        graph.on_ego(ego(t, 0.0))
+        x = 10.0 if t < 15.0 else 10.0 + 4.0 * (t - 15.0)
+        box = Box3D(center=Vec3(x=x, y=3.0, z=0.75), size=Vec3(x=4.2, y=1.8, z=1.5))
+        history = (history + [StampedBox(stamp=t, box=box)])[-20:]
+        moving = t >= 15.0
+        graph.on_movers(MoverTracks(stamp=t, tracks=[MoverTrack(
+            track_id=7, label="car", box=box, velocity=Vec3(x=4.0 if moving else 0.0), history=list(history),
+            motion_state=MotionState.DYNAMIC if moving else MotionState.QUASI_STATIC)]))
+        seen = [obs("bench", 6.0, 3.0, 1, (1.8, 0.6, 0.9))]
+        if x < 25.0:
+            seen.append(obs("car", x, 3.0, 2, (4.2, 1.8, 1.5)))
+        graph.on_objects(ObjectObservations(stamp=t, observations=seen))
+        if n % 10 == 9:
+            graph.cycle(t)
+
+
+def object_labels(graph: EmbodiedGraph) -> list[str]:
+    return sorted(n.label for n in graph.nodes.values() if n.kind == NodeKind.OBJECT)
+
+
+def test_the_corridor_filter_takes_the_parked_car_out_and_keeps_the_bench():
+    graph = make(dynamic_filter="corridor")
+    parked_then_leaving(graph)
+    assert object_labels(graph) == ["bench"]
+    assert graph.counts["objects_dynamic"] == 1 and graph.counts["observations_dynamic"] > 0
+
+
+def test_the_velocity_filter_keeps_the_car_it_saw_parked():
+    graph = make(dynamic_filter="velocity")
+    parked_then_leaving(graph)
+    assert object_labels(graph) == ["bench", "car"]  # the known flaw of the baseline
+    car = next(n for n in graph.nodes.values() if n.label == "car")
+    assert car.position.x == pytest.approx(10.0, abs=0.5)
+
+
+def test_restore_brings_back_the_same_graph_and_the_next_cycle_changes_nothing():
+    graph = make()
+    drive_past_benches(graph)
+    snapshot = graph.snapshot()
+    again = EmbodiedGraph.restore(snapshot, graph.config, default_embedder(), FRAME, [LIBRARY])
+    assert again.seq == graph.seq and again.nodes == graph.nodes and again.edges == graph.edges
+    assert again.cycle(20.0) is None
+    assert set(again.hierarchy.clusters) == set(graph.hierarchy.clusters)
+    # it goes on where it stopped: the same bench, the trail continued, the next seq
+    again.on_ego(ego(30.0, 30.0))
+    again.on_objects(ObjectObservations(stamp=30.0, observations=[obs("bench", 10.05, 5.0, 99)]))
+    delta = again.cycle(30.0)
+    assert delta.seq == graph.seq + 1
+    ids = {n.id for n in delta.upserted_nodes}
+    assert any(i.startswith("object/") for i in ids) and sum(1 for n in again.nodes.values() if n.kind == NodeKind.OBJECT) == 4
+    new_ego = next(n for n in delta.upserted_nodes if n.kind == NodeKind.EGO)
+    assert int(new_ego.id.split("/")[1]) == max(int(n.id.split("/")[1]) for n in graph.nodes.values() if n.kind == NodeKind.EGO) + 1
+
+
+def test_a_removed_object_takes_its_edges_and_its_cluster_with_it():
+    graph = make()
+    drive_past_benches(graph)
+    victims = [n.id for n in graph.nodes.values() if n.kind == NodeKind.OBJECT and n.position.x > 13.0]
+    for node_id in victims:
+        graph._remove_object(node_id, "objects_removed_by_test")
+    delta = graph.cycle(21.0)
+    assert set(victims) <= set(delta.removed_nodes)
+    assert not any(k[0] in victims or k[1] in victims for k in graph.edges)
+    for cluster in (n for n in graph.nodes.values() if n.kind == NodeKind.CLUSTER):
+        assert cluster.observations == 2  # the two benches left
+    np.testing.assert_equal(sorted(object_labels(graph)), ["bench", "bench"])
