@@ -23,7 +23,14 @@ from services.graph.config import GraphSettings
 from services.graph.core import EmbodiedGraph, buildings_from_world
 from services.graph.store import GraphStore
 from shared.embedding import default_embedder
-from shared.messages import CameraInfo, EgoState, GraphDelta, GraphSnapshot, MoverTracks, ObjectObservations
+from shared.messages import (
+    CameraInfo,
+    EgoState,
+    GraphDelta,
+    GraphSnapshot,
+    MoverTracks,
+    ObjectObservations,
+)
 from shared.service import ServiceContext, frame_and_mount, run
 from shared.world import load_world
 

@@ -157,8 +157,7 @@ class EmbodiedGraph:
         self.counts["frames"] += 1
         if ego is not None and c.temporal_window:
             r = c.window.max_range_m + 2.0
-            candidates = {n.id: (n.position, np.array([n.box.size.x, n.box.size.y, n.box.size.z]))
-                          for n in self.associator.around(ego.pose.x, ego.pose.y, r)}
+            candidates = {n.id: self._extent(n, ego.pose.z) for n in self.associator.around(ego.pose.x, ego.pose.y, r)}
             occluders = [t.box for t in self._movers.tracks]
             for node_id in self.window.frame(message.stamp, ego.pose, candidates, observed, occluders):
                 self._remove_object(node_id, "objects_unseen")
@@ -233,6 +232,17 @@ class EmbodiedGraph:
         self._seen_from.pop(node_id, None)
         self._touched.discard(node_id)
         self._removed.add(node_id)
+
+    @staticmethod
+    def _extent(node: ObjectNode, ground_z: float) -> tuple[np.ndarray, np.ndarray]:
+        """Centre and size of what the camera sees of a node: from the ground (the robot stands
+        on it) to the top of its box. LiDAR boxes start above the ground returns and miss tops
+        between beams, so they are lower than the things they fit."""
+        size = node.box.size
+        top = float(node.position[2]) + size.z / 2
+        height = max(size.z, top - ground_z)
+        centre = np.array([node.position[0], node.position[1], ground_z + height / 2])
+        return centre, np.array([size.x, size.y, height])
 
     def _dynamic(self, x: float, y: float, label: str) -> bool:
         if self.config.dynamic_filter == "corridor":

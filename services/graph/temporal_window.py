@@ -69,16 +69,18 @@ def _angle_gap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 @dataclass
 class TemporalWindowConfig:
-    window_s: float = 5.0  # unseen-while-expected this long (camera time) ...
-    min_misses: int = 10  # ... and over at least this many frames -> removed
+    # unseen-while-expected this long (camera time) and over this many frames: removed. A robot
+    # walking past a bench at 1.5 m/s has it in view and big enough for two or three seconds.
+    window_s: float = 1.5
+    min_misses: int = 15
     min_range_m: float = 1.0
     max_range_m: float = 15.0
     image_margin_px: float = 8.0  # the object's centre must project this far inside the image
-    min_height_px: float = 20.0  # its projected height must be at least this (tiny things are missed by detectors)
+    min_height_px: float = 12.0  # its projected height must be at least this (tiny things are missed by detectors)
     # and its projected area (height x smaller side's width) this: a thin pole can be tall in
     # pixels and still cover too few of them (the simulator's detector finds a fully visible
-    # 100 px object one frame in five)
-    min_area_px: float = 100.0
+    # 150 px object about one frame in three; it has to miss 15 in a row here)
+    min_area_px: float = 150.0
     occluder_margin_m: float = 0.2
 
     def __post_init__(self) -> None:

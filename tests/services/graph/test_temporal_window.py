@@ -25,8 +25,13 @@ def obj(x: float, y: float, size: tuple[float, float, float] = BIN) -> tuple[np.
     return np.array([x, y, size[2] / 2]), np.array(size, float)
 
 
+# The figures these tests reason with (a 5 s window of 10 frames, 20 px tall, 100 px area),
+# pinned so that tuning the defaults does not rewrite every case.
+PINNED = TemporalWindowConfig(window_s=5.0, min_misses=10, min_height_px=20.0, min_area_px=100.0)
+
+
 def window(config: TemporalWindowConfig | None = None, buildings=()) -> TemporalWindow:
-    tw = TemporalWindow(config, buildings)
+    tw = TemporalWindow(config or PINNED, buildings)
     tw.set_camera(Camera().info(), default_T_base_lidar())
     return tw
 
