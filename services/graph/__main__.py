@@ -47,7 +47,7 @@ async def main(ctx: ServiceContext) -> None:
     keys, bus = ctx.keys, ctx.bus
     store = GraphStore(store_path(ctx.settings), keep_deltas=options.keep_deltas) if options.persist else None
 
-    frame, T_base_lidar = await frame_and_mount(ctx, options.map_origin, None)
+    frame, T_base_lidar = await frame_and_mount(ctx, options.map_origin, options.lidar_mount)
     t = time.perf_counter()
     world = await asyncio.to_thread(load_world, options.map, origin=frame, synthetic_density=0)
     buildings = buildings_from_world(world)

@@ -45,6 +45,8 @@ class GraphOptions(BaseModel):
                                                "default: central Helsinki, as the simulator")
     map_origin: tuple[float, float] | None = Field(
         None, description="lat, lon of the map frame's origin; default: from the map/info key")
+    lidar_mount: tuple[float, float, float, float] | None = Field(
+        None, description="x, y, z, yaw of the LiDAR on the base (the camera hangs off it); default: from sensors/lidar/info")
     store: Path | None = Field(None, description="the SQLite file the graph lives in; default var/<robot>/graph.sqlite")
     persist: bool = Field(True, description="false: keep the graph in memory only (it is lost on restart)")
     keep_deltas: int = Field(100_000, ge=1, description="applied deltas kept in the store's log")
