@@ -154,6 +154,58 @@ def monitor(
 
 
 @app.command()
+def graph(
+    fmt: Annotated[str, typer.Option("--format", help="json or geojson")] = "geojson",
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="file to write (default: standard output)")] = None,
+    store: Annotated[Path | None, typer.Option("--store", help="read this graph store (SQLite) instead of asking the live service")] = None,
+    robot: Annotated[str | None, typer.Option(help="robot id (default from config)")] = None,
+    timeout: Annotated[float, typer.Option(help="seconds to wait for the graph service's snapshot")] = 5.0,
+    hub: HubOption = None,
+    config: ConfigOption = None,
+) -> None:
+    """Export the Embodied Graph as JSON or GeoJSON: the live graph (the graph service's
+    snapshot), or a store file offline."""
+    from shared.graph_export import to_geojson, to_json
+    from shared.messages import GraphSnapshot
+
+    if fmt not in ("json", "geojson"):
+        raise typer.BadParameter("--format is json or geojson")
+    if store is not None:
+        from services.graph.store import GraphStore, StoreError
+
+        if not store.exists():
+            raise typer.BadParameter(f"{store}: no such file")
+        try:
+            with GraphStore(store) as opened:
+                snapshot = opened.load()
+        except StoreError as exc:
+            raise typer.BadParameter(str(exc)) from None
+    else:
+        from shared.bus import Bus
+        from shared.keys import KeySpace
+
+        settings = tool_settings(hub, config)
+
+        async def fetch() -> GraphSnapshot | None:
+            async with Bus(settings.zenoh, settings.bus) as bus:
+                replies = await bus.get(KeySpace(robot or settings.robot).graph_snapshot, GraphSnapshot, timeout=timeout)
+            answers = [r.message for r in replies if r.message is not None]
+            return max(answers, key=lambda a: a.seq) if answers else None
+
+        snapshot = asyncio.run(fetch())
+        if snapshot is None:
+            typer.echo("no graph service answered (is it running, and the hub reachable?)", err=True)
+            raise typer.Exit(1)
+    document = to_json(snapshot) if fmt == "json" else to_geojson(snapshot)
+    text = json.dumps(document, ensure_ascii=False)
+    if out is None:
+        typer.echo(text)
+    else:
+        out.write_text(text + "\n")
+        typer.echo(f"wrote {len(snapshot.nodes)} nodes, {len(snapshot.edges)} edges (seq {snapshot.seq}) to {out}", err=True)
+
+
+@app.command()
 def demo(
     seconds: Annotated[float, typer.Option(help="how long to watch the bus")] = 4.0,
     hub: Annotated[str, typer.Option("--hub", help="hub endpoint for the demo stack")] = "tcp/127.0.0.1:7457",

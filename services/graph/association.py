@@ -62,6 +62,7 @@ class ObjectAssociator:
         # Nodes with the same labels share one embedding array: the vocabulary is small and a
         # 100k-node graph would otherwise hold 100k copies of a few hundred vectors.
         self._embeddings: dict[tuple[tuple[str, int], ...], np.ndarray] = {}
+        self._label_vectors: dict[str, np.ndarray] = {}
 
     def near(self, x: float, y: float) -> list[ObjectNode]:
         """Nodes within `gate_m` of (x, y)."""
@@ -103,12 +104,18 @@ class ObjectAssociator:
         return best, False
 
     def _embedding(self, labels: Counter) -> np.ndarray:
-        key = tuple(sorted(labels.items()))
+        # only the proportions matter: a node seen as "bench" 5 times or 50 has one embedding
+        key = ((next(iter(labels)), 1),) if len(labels) == 1 else tuple(sorted(labels.items()))
         cached = self._embeddings.get(key)
         if cached is not None:
             return cached
         names = [name for name, _ in key]
-        vectors = self.embedder.embed(names)
+        missing = [name for name in names if name not in self._label_vectors]
+        if missing:
+            if len(self._label_vectors) > 50_000:  # an open vocabulary is open: bound what is kept
+                self._label_vectors.clear()
+            self._label_vectors.update(zip(missing, self.embedder.embed(missing), strict=True))
+        vectors = np.array([self._label_vectors[name] for name in names])
         weights = np.array([n for _, n in key], np.float32)[:, None]
         mean = (vectors * weights).sum(axis=0)
         unit = mean / max(float(np.linalg.norm(mean)), 1e-12)

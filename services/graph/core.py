@@ -183,6 +183,7 @@ class EmbodiedGraph:
                 clusters.setdefault(cid, self.hierarchy.clusters[cid])
         self._touched_clusters.clear()
         upserted += [self._cluster_message(clusters[cid]) for cid in sorted(clusters)]
+        self._place_on_earth(upserted)
         removed_nodes = sorted(r for r in removed if r in self.nodes)
         gone = set(removed_nodes)
         edges_removed = sorted(k for k in self._edges_removed if k in self.edges and k[0] not in gone and k[1] not in gone)
@@ -298,9 +299,14 @@ class EmbodiedGraph:
         self._edges_removed.add(key)
 
     # --- messages -------------------------------------------------------------------------
-    def _latlon(self, x: float, y: float, z: float = 0.0) -> tuple[float, float]:
-        lat, lon, _ = self.frame.to_wgs84(x, y, z)
-        return float(lat), float(lon)
+    def _place_on_earth(self, nodes: list[GraphNode]) -> None:
+        """lat/lon of every node still without, in one conversion (one at a time, WGS84 costs
+        a third of a millisecond a node)."""
+        todo = [n for n in nodes if n.lat is None]
+        if todo:
+            lat, lon, _ = self.frame.to_wgs84(*np.array([[n.position.x, n.position.y, n.position.z] for n in todo]).T)
+            for node, a, b in zip(todo, np.atleast_1d(lat).tolist(), np.atleast_1d(lon).tolist(), strict=True):
+                node.lat, node.lon = a, b
 
     def _node_message(self, node_id: str) -> GraphNode | None:
         kind = node_id.split("/", 1)[0]
@@ -317,12 +323,11 @@ class EmbodiedGraph:
 
     def _object_message(self, node: ObjectNode) -> GraphNode:
         x, y, z = (float(v) for v in node.position)
-        lat, lon = self._latlon(x, y, z)
         labels = node.labels.most_common()
         box = node.box
         return GraphNode(
             id=node.id, kind=NodeKind.OBJECT, label=node.label, level=0, position=Vec3(x=x, y=y, z=z),
-            lat=lat, lon=lon, first_seen=node.first_seen, last_seen=node.last_seen, observations=node.observations,
+            first_seen=node.first_seen, last_seen=node.last_seen, observations=node.observations,
             motion_state=self._motion_state(x, y),
             attributes={
                 "labels": [label for label, _ in labels], "label_counts": [n for _, n in labels],
@@ -339,17 +344,15 @@ class EmbodiedGraph:
         return MotionState.STATIC
 
     def _ego_message(self, ego: EgoNode) -> GraphNode:
-        lat, lon = (ego.lat, ego.lon) if ego.lat is not None else self._latlon(ego.x, ego.y)
         return GraphNode(id=ego.id, kind=NodeKind.EGO, label="ego", level=0, position=Vec3(x=ego.x, y=ego.y),
-                         lat=lat, lon=lon, first_seen=ego.stamp, last_seen=ego.stamp,
+                         lat=ego.lat, lon=ego.lon, first_seen=ego.stamp, last_seen=ego.stamp,
                          attributes={"velocity": [ego.vx, ego.vy]})
 
     def _cluster_message(self, cluster: Cluster) -> GraphNode:
-        lat, lon = self._latlon(cluster.x, cluster.y)
         labels = sorted(cluster.labels.items(), key=lambda kv: (-kv[1], kv[0]))
         return GraphNode(
             id=cluster.id, kind=NodeKind.CLUSTER, label=cluster.summary, level=cluster.level,
-            position=Vec3(x=cluster.x, y=cluster.y), lat=lat, lon=lon, observations=cluster.count,
+            position=Vec3(x=cluster.x, y=cluster.y), observations=cluster.count,
             attributes={"labels": [label for label, _ in labels], "label_counts": [n for _, n in labels],
                         "summary_source": self._summary_source.get(cluster.id, "embedded-extractive")},
         )
@@ -369,12 +372,11 @@ class EmbodiedGraph:
 
     def _building_message(self, b: MapBuilding) -> GraphNode:
         c = b.footprint.centroid
-        lat, lon = self._latlon(c.x, c.y)
         outline = max(getattr(b.footprint, "geoms", [b.footprint]), key=lambda g: g.area).exterior.simplify(0.5)
         lonlat = self.frame.lonlat_from_xy(np.asarray(outline.coords)[:, :2])
         return GraphNode(
             id=b.id, kind=NodeKind.BUILDING, label=b.label, level=self._building_level,
-            position=Vec3(x=c.x, y=c.y), lat=lat, lon=lon,
+            position=Vec3(x=c.x, y=c.y),
             attributes={"names": list(b.names), "building_kind": b.kind, "height_m": b.height_m,
                         "footprint_lonlat": [round(float(v), 7) for v in lonlat.reshape(-1)]},
         )

@@ -145,60 +145,67 @@ def agglomerate(xy: np.ndarray, embedding_sums: np.ndarray, counts: np.ndarray, 
     rows = np.repeat(np.arange(n), k)
     cols = index.reshape(-1)
     ok = np.isfinite(distance.reshape(-1)) & (cols != rows) & (cols < n)
-    pairs = np.unique(np.sort(np.stack([rows[ok], cols[ok]], axis=1), axis=1), axis=0)
+    low, high = np.minimum(rows[ok], cols[ok]), np.maximum(rows[ok], cols[ok])
+    codes = np.unique(low * n + high)  # each pair once, as one integer
+    pairs = np.stack([codes // n, codes % n], axis=1)
     if not len(pairs):
         return []
-    # Grown as clusters form: index k < n is an input item, k >= n a merged cluster.
-    sums = np.asarray(embedding_sums, np.float64)
-    units = sums / np.maximum(np.linalg.norm(sums, axis=1, keepdims=True), 1e-12)
-    xy = np.asarray(xy, float)
-    d = np.hypot(*(xy[pairs[:, 0]] - xy[pairs[:, 1]]).T)
+    # Index k < n is an input item, k >= n a merged cluster (at most n - 1 of them). Centres and
+    # weights are plain floats and only the embeddings are numpy (allocated once): a merge costs
+    # a few microseconds of Python, not a dozen small-array numpy calls.
+    size = 2 * n - 1
+    sums = np.zeros((size, embedding_sums.shape[1]), np.float32)  # float32: half the memory traffic
+    sums[:n] = embedding_sums
+    units = np.zeros_like(sums)
+    units[:n] = sums[:n] / np.maximum(np.linalg.norm(sums[:n], axis=1, keepdims=True), 1e-12)
+    cx, cy = [float(v) for v in xy[:, 0]], [float(v) for v in xy[:, 1]]
+    weights = [float(c) for c in counts]
+    d = np.hypot(xy[pairs[:, 0], 0] - xy[pairs[:, 1], 0], xy[pairs[:, 0], 1] - xy[pairs[:, 1], 1])
     cos = np.einsum("ij,ij->i", units[pairs[:, 0]], units[pairs[:, 1]])
     kappa = (1.0 - alpha) * np.exp(-d / theta) + alpha * cos
     keep = kappa >= min_affinity
-    heap = [(-float(k), int(i), int(j)) for k, (i, j) in zip(kappa[keep], pairs[keep], strict=True)]
+    heap = [(-k, i, j) for k, (i, j) in zip(kappa[keep].tolist(), pairs[keep].tolist(), strict=True)]
     heapq.heapify(heap)
 
-    centres = [tuple(p) for p in xy]
-    sum_list = list(sums)
-    unit_list = list(units)
-    weights = [int(c) for c in counts]
     members: list[list[int]] = [[i] for i in range(n)]
     alive = [True] * n
     neighbours: list[set[int]] = [set() for _ in range(n)]
     for i, j in pairs.tolist():
         neighbours[i].add(j)
         neighbours[j].add(i)
+    spatial, semantic, exp, hypot = 1.0 - alpha, alpha, math.exp, math.hypot
+    m = n
     while heap:
         _, i, j = heapq.heappop(heap)
         if not (alive[i] and alive[j]):
             continue  # one of them merged already: this pair is stale
-        m = len(centres)
         wi, wj = weights[i], weights[j]
-        centre = ((centres[i][0] * wi + centres[j][0] * wj) / (wi + wj), (centres[i][1] * wi + centres[j][1] * wj) / (wi + wj))
-        total = sum_list[i] + sum_list[j]
-        unit = total / max(float(np.linalg.norm(total)), 1e-12)
-        centres.append(centre)
-        sum_list.append(total)
-        unit_list.append(unit)
-        weights.append(wi + wj)
+        w = wi + wj
+        x, y = (cx[i] * wi + cx[j] * wj) / w, (cy[i] * wi + cy[j] * wj) / w
+        cx.append(x)
+        cy.append(y)
+        weights.append(w)
+        total = sums[i] + sums[j]
+        sums[m] = total
+        units[m] = total / max(float(np.linalg.norm(total)), 1e-12)
         members.append(members[i] + members[j])
         alive[i] = alive[j] = False
         alive.append(True)
-        around = sorted(q for q in (neighbours[i] | neighbours[j]) if alive[q])
+        around = [q for q in (neighbours[i] | neighbours[j]) if alive[q]]
         neighbours.append(set(around))
         for q in around:
-            neighbours[q].discard(i)
-            neighbours[q].discard(j)
-            neighbours[q].add(m)
+            nq = neighbours[q]
+            nq.discard(i)
+            nq.discard(j)
+            nq.add(m)
         if around:
-            other = np.array([centres[q] for q in around])
-            dist = np.hypot(other[:, 0] - centre[0], other[:, 1] - centre[1])
-            kappa = (1.0 - alpha) * np.exp(-dist / theta) + alpha * (np.array([unit_list[q] for q in around]) @ unit)
-            for q, k in zip(around, kappa.tolist(), strict=True):
+            cosines = (units[around] @ units[m]).tolist() if semantic else [0.0] * len(around)
+            for q, c in zip(around, cosines, strict=True):
+                k = spatial * exp(-hypot(cx[q] - x, cy[q] - y) / theta) + semantic * c
                 if k >= min_affinity:
                     heapq.heappush(heap, (-k, q, m))
-    return [sorted(members[k]) for k in range(n, len(centres)) if alive[k]]
+        m += 1
+    return [sorted(members[k]) for k in range(n, m) if alive[k]]
 
 
 class Hierarchy:
