@@ -240,6 +240,11 @@ def filters(args: argparse.Namespace) -> dict[str, Any]:
         matched = {nearest_static(node.position.x, node.position.y) for node in nodes} - {None}
         false = [node for node in nodes if nearest_static(node.position.x, node.position.y) is None
                  and not mover_there(node.position.x, node.position.y)]
+        if args.verbose:
+            for node in false:
+                d = float(np.min(np.hypot(route[:, 0] - node.position.x, route[:, 1] - node.position.y)))
+                print(f"    false {name}: {node.id} {node.label!r} {node.attributes.get('labels')} seen {node.observations}x "
+                      f"{node.first_seen:.1f}-{node.last_seen:.1f} s, {d:.1f} m from the route, {node.motion_state}")
         scored[name] = {"nodes": len(nodes), "matched": matched, "false": len(false),
                         "false_labels": Counter(node.label for node in false).most_common(6), "counts": dict(graph.counts)}
     for name in ("corridor", "velocity"):
@@ -260,6 +265,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--map", type=Path, default=None)
     parser.add_argument("--quick", action="store_true", help="sizes 1000,10000 and a 60 m route: a smoke run")
+    parser.add_argument("--filters-only", action="store_true", help="only the corridor vs velocity run")
+    parser.add_argument("--verbose", action="store_true", help="list every false node of the filter run")
     parser.add_argument("--child", choices=("scale", "scipy"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     sizes = [int(s) for s in args.sizes.split(",") if s]
@@ -270,6 +277,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.quick:
         sizes, args.length = [s for s in sizes if s <= 10_000] or [1000], 60.0
 
+    if args.filters_only:
+        sizes = []
     print("scale: update time and memory against the number of objects", flush=True)
     per_size = {n: in_child("scale", n, args.seed) for n in sizes}
     reference = in_child("scipy", 10_000, args.seed) if 10_000 in sizes else None

@@ -32,7 +32,7 @@ import shapely
 
 from services.graph.association import ObjectAssociator, ObjectNode
 from services.graph.config import GraphCoreConfig
-from services.graph.corridor import UNNAMED, CorridorFilter, VelocityFilter, inside
+from services.graph.corridor import CorridorFilter, VelocityFilter, inside
 from services.graph.ego_trail import EgoEdge, EgoNode, EgoTrail
 from services.graph.hierarchy import Building, Cluster, Hierarchy
 from services.graph.temporal_window import TemporalWindow
@@ -145,7 +145,7 @@ class EmbodiedGraph:
             if obs.points < c.min_points or obs.score < c.min_score:
                 self.counts["observations_weak"] += 1
                 continue
-            if self._dynamic(obs.position.x, obs.position.y, obs.label):
+            if self._dynamic(obs.position.x, obs.position.y, obs.labels or [obs.label]):
                 self.counts["observations_dynamic"] += 1
                 continue
             node, new = self.associator.observe(obs, message.stamp)
@@ -245,9 +245,9 @@ class EmbodiedGraph:
         centre = np.array([node.position[0], node.position[1], ground_z + height / 2])
         return centre, np.array([size.x, size.y, height])
 
-    def _dynamic(self, x: float, y: float, label: str) -> bool:
+    def _dynamic(self, x: float, y: float, labels: list[str]) -> bool:
         if self.config.dynamic_filter == "corridor":
-            return self.corridor.excludes(x, y, label)
+            return self.corridor.excludes(x, y, labels)
         if self.config.dynamic_filter == "velocity":
             return self.velocity.excludes(x, y)
         return False
@@ -257,17 +257,21 @@ class EmbodiedGraph:
         for box in self.corridor.boxes(track_id)[::-1]:
             reach = math.hypot(box.size.x, box.size.y) / 2 + self.config.corridor.margin_m
             for node in self.associator.around(box.center.x, box.center.y, reach):
-                label = self.corridor.corridors[track_id].label
                 if inside(box, node.position[0], node.position[1], self.config.corridor.margin_m) and (
-                        label == UNNAMED or self._same_kind(node.label, label)):
+                        self.corridor.could_be(track_id, list(node.labels))):
                     self._remove_object(node.id, "objects_dynamic")
 
-    def _same_kind(self, node_label: str, track_label: str) -> bool:
-        key = (node_label, track_label)
-        if key not in self._similar:
-            a, b = self.embedder.embed([node_label, track_label])
-            self._similar[key] = float(a @ b) >= self.config.same_kind_similarity
-        return self._similar[key]
+    def _same_kind(self, labels, names) -> bool:
+        """Whether any of a node's labels means what any of a mover's names means."""
+        for a in labels:
+            for b in names:
+                key = (a, b)
+                if key not in self._similar:
+                    u, v = self.embedder.embed([a, b])
+                    self._similar[key] = float(u @ v) >= self.config.same_kind_similarity
+                if self._similar[key]:
+                    return True
+        return False
 
     def _note_seen_from(self, node: ObjectNode) -> None:
         last = self.trail._last

@@ -13,9 +13,10 @@ keeps the node an intermittent mover left behind while it stood still — the fa
 corridor filter removes.
 
 A corridor is a mover's, so it only excludes what could be that mover: when the tracker has
-named the track (perception names a mover after the camera object on it), a node of another
-kind inside the corridor — the bench a pedestrian walked past — stays; `same_kind(node label,
-track label)` decides, and an unnamed track excludes everything in it. The boxes of dynamic
+named the track (perception names a mover after the camera object on it; every name it was
+given is kept: "person" one frame, "pedestrian" the next), a node of another kind inside the
+corridor — the bench a pedestrian walked past — stays; `same_kind(node labels, track names)`
+decides, and an unnamed track excludes everything in it. The boxes of dynamic
 corridors sit on a hashed grid, so asking about a node costs the boxes near it, not every box
 of every corridor.
 
@@ -25,7 +26,7 @@ Pure: mover tracks in, membership answers out.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 
 from services.graph.grid import Grid
@@ -58,14 +59,14 @@ class Corridor:
     boxes: list[StampedBox] = field(default_factory=list)
     dynamic: bool = False
     last_seen: float = -math.inf
-    label: str = UNNAMED
+    names: set[str] = field(default_factory=set)  # every label the track was given; empty: unnamed
 
 
 class CorridorFilter:
     def __init__(self, config: CorridorConfig | None = None,
-                 same_kind: Callable[[str, str], bool] | None = None) -> None:
+                 same_kind: Callable[[Sequence[str], Iterable[str]], bool] | None = None) -> None:
         self.config = config or CorridorConfig()
-        self.same_kind = same_kind or (lambda node_label, track_label: True)
+        self.same_kind = same_kind or (lambda node_labels, track_names: True)
         self.corridors: dict[int, Corridor] = {}
         self._grid = Grid(self.config.grid_m)  # boxes of dynamic corridors, by (track, stamp)
         self._boxes: dict[tuple[int, float], Box3D] = {}
@@ -87,7 +88,7 @@ class CorridorFilter:
                 del corridor.boxes[: -c.max_boxes]
             corridor.last_seen = tracks.stamp
             if track.label and track.label != UNNAMED:
-                corridor.label = track.label
+                corridor.names.add(track.label)
             if not corridor.dynamic and new and self._moved(corridor.boxes, len(new)):
                 corridor.dynamic = True
                 self._index(track.track_id, corridor.boxes)
@@ -115,12 +116,17 @@ class CorridorFilter:
                 return True
         return False
 
-    def excludes(self, x: float, y: float, label: str | None = None) -> bool:
-        """Whether a node at (x, y) (of kind `label`, if known) lies in the corridor of a
+    def excludes(self, x: float, y: float, labels: Sequence[str] | None = None) -> bool:
+        """Whether a node at (x, y) (with these labels, if known) lies in the corridor of a
         dynamic track that could be it."""
-        return bool(self.excluding(x, y, label))
+        return bool(self.excluding(x, y, labels))
 
-    def excluding(self, x: float, y: float, label: str | None = None) -> list[int]:
+    def could_be(self, track_id: int, labels: Sequence[str] | None) -> bool:
+        """Whether a node with these labels could be this track's mover."""
+        names = self.corridors[track_id].names
+        return labels is None or not names or self.same_kind(labels, names)
+
+    def excluding(self, x: float, y: float, labels: Sequence[str] | None = None) -> list[int]:
         """The dynamic tracks whose corridors exclude a node at (x, y)."""
         m = self.config.margin_m
         tracks: set[int] = set()
@@ -128,8 +134,7 @@ class CorridorFilter:
             track_id = key[0]
             if track_id in tracks or not inside(self._boxes[key], x, y, m):
                 continue
-            track_label = self.corridors[track_id].label
-            if label is None or track_label == UNNAMED or self.same_kind(label, track_label):
+            if self.could_be(track_id, labels):
                 tracks.add(track_id)
         return sorted(tracks)
 

@@ -90,8 +90,8 @@ def test_inside_respects_yaw_and_margin():
 
 
 def test_a_named_pedestrian_corridor_keeps_the_bench_it_passed_but_not_a_person_node():
-    def same_kind(node_label: str, track_label: str) -> bool:
-        return node_label in {"person", "pedestrian"} and track_label == "person"
+    def same_kind(node_labels, track_names) -> bool:
+        return bool(set(node_labels) & {"person", "pedestrian"}) and "person" in track_names
 
     corridor = CorridorFilter(same_kind=same_kind)
     scene = Scene()
@@ -100,9 +100,9 @@ def test_a_named_pedestrian_corridor_keeps_the_bench_it_passed_but_not_a_person_
         message.tracks[0].label = "person"
         corridor.update(message)
     assert corridor.corridors[5].dynamic
-    assert corridor.excludes(3.0, 0.0, "person") and corridor.excluding(3.0, 0.0) == [5]
-    assert not corridor.excludes(3.0, 0.0, "bench")
-    assert not corridor.excludes(3.0, 2.0, "person")  # beside the corridor, not in it
+    assert corridor.excludes(3.0, 0.0, ["person"]) and corridor.excluding(3.0, 0.0) == [5]
+    assert not corridor.excludes(3.0, 0.0, ["bench"])
+    assert not corridor.excludes(3.0, 2.0, ["person"])  # beside the corridor, not in it
 
 
 def test_trimmed_and_forgotten_boxes_leave_the_index():
