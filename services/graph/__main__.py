@@ -23,6 +23,7 @@ from services.graph.config import GraphSettings
 from services.graph.core import EmbodiedGraph, buildings_from_world
 from services.graph.store import GraphStore
 from shared.embedding import default_embedder
+from shared.llm import EmbeddedModel, LanguageModel
 from shared.messages import (
     CameraInfo,
     EgoState,
@@ -88,6 +89,28 @@ async def main(ctx: ServiceContext) -> None:
 
     for key, kind, handler in inputs:
         ctx.spawn(pump(key, kind, handler), f"pump {key}")
+
+    model: LanguageModel = EmbeddedModel()
+
+    async def describe() -> None:
+        """Cluster summaries from the language model, one at a time, off the cycle: a chat
+        model's answer lands in a later delta; the extractive summary stands meanwhile."""
+        while True:
+            if not core.summary_requests:
+                await asyncio.sleep(0.2)
+                continue
+            cluster_id = next(iter(core.summary_requests))
+            brief = core.summary_requests.pop(cluster_id)
+            try:
+                text = await asyncio.wait_for(model.summarize_cluster(brief), timeout=30.0)
+            except Exception as exc:  # a model that fails keeps the extractive summary
+                core.counts["summaries_failed"] += 1
+                ctx.log.warning("summary of %s by %s failed: %s", cluster_id, model.name, exc)
+                continue
+            if core.set_summary(cluster_id, text, model.name):
+                core.counts["summaries_by_model"] += 1
+
+    ctx.spawn(describe(), "describe clusters")
 
     try:
         while True:

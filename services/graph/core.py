@@ -38,6 +38,7 @@ from services.graph.hierarchy import Building, Cluster, Hierarchy
 from services.graph.temporal_window import TemporalWindow
 from shared.embedding import Embedder
 from shared.geodesy import EnuFrame
+from shared.llm import ClusterBrief
 from shared.messages import (
     Box3D,
     CameraInfo,
@@ -106,6 +107,9 @@ class EmbodiedGraph:
         self._similar: dict[tuple[str, str], bool] = {}
         self._summary_source: dict[str, str] = {}
         self._touched_clusters: set[str] = set()
+        # clusters (re)described extractively since a language model last looked: the shell
+        # asks its model for better words, off the cycle (a chat model takes seconds)
+        self.summary_requests: dict[str, ClusterBrief] = {}
         # changes since the last cycle
         self._touched: set[str] = set()
         self._removed: set[str] = set()
@@ -178,6 +182,13 @@ class EmbodiedGraph:
             node = self._node_message(node_id)
             if node is not None:
                 upserted.append(node)
+        for cid in clusters:
+            self._summary_source.pop(cid, None)  # its members changed: the extractive summary is current
+            self.summary_requests[cid] = self.hierarchy.brief(clusters[cid])
+        for cid in removed:
+            self.summary_requests.pop(cid, None)
+        while len(self.summary_requests) > 10_000:  # a model far behind: the oldest requests go
+            del self.summary_requests[next(iter(self.summary_requests))]
         for cid in self._touched_clusters:
             if cid in self.hierarchy.clusters and cid not in removed:
                 clusters.setdefault(cid, self.hierarchy.clusters[cid])
@@ -424,7 +435,7 @@ class EmbodiedGraph:
         """A cluster's description from a language model (it goes out with the next delta);
         False when the cluster is gone or changed since it was asked for."""
         cluster = self.hierarchy.clusters.get(cluster_id)
-        if cluster is None or not text.strip():
+        if cluster is None or not text.strip() or text.strip() == cluster.summary:
             return False
         cluster.summary = text.strip()
         self._summary_source[cluster_id] = source

@@ -174,3 +174,17 @@ def test_a_removed_object_takes_its_edges_and_its_cluster_with_it():
     for cluster in (n for n in graph.nodes.values() if n.kind == NodeKind.CLUSTER):
         assert cluster.observations == 2  # the two benches left
     np.testing.assert_equal(sorted(object_labels(graph)), ["bench", "bench"])
+
+
+def test_a_language_model_summary_replaces_the_extractive_one_until_the_cluster_changes():
+    graph = make()
+    drive_past_benches(graph)
+    assert graph.summary_requests  # every described cluster is offered to the model
+    cluster_id, brief = next(iter(graph.summary_requests.items()))
+    assert brief.label_counts and brief.building == "Kaisa-talo"
+    assert not graph.set_summary(cluster_id, graph.hierarchy.clusters[cluster_id].summary, "embedded-extractive")
+    assert graph.set_summary(cluster_id, "a row of benches by the library", "test-model")
+    delta = graph.cycle(25.0)
+    (node,) = [n for n in delta.upserted_nodes if n.id == cluster_id]
+    assert node.label == "a row of benches by the library" and node.attributes["summary_source"] == "test-model"
+    assert not graph.set_summary("cluster/999", "nothing", "test-model")
