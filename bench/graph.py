@@ -17,7 +17,8 @@ scipy's full linkage of the same 10k positions (what a non-incremental hierarchy
 
 **Filters.** The simulator's busy campus (the default world; 300 people, 40 cars, 60 parked
 cars, carts and scooters that park for 1–10 minutes and move on) is driven along a
-`--length` metre route by the autopilot; the real perception core turns its sensors into ego
+`--length` metre route by the autopilot, then again with restless parking (120 parked things
+that stand 5–40 s: intermittent movers, the case the corridor filter is for); the real perception core turns its sensors into ego
 states, mover tracks and object observations; three graph cores take the same messages: the
 corridor filter, the velocity filter and no filter. At the end, an object node is **false**
 when no static object of the world lies within 1.5 m and no mover stands there now (a car
@@ -30,6 +31,7 @@ The last line of stdout is one JSON object.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import resource
@@ -44,12 +46,13 @@ from typing import Any
 import services.sim  # noqa: F401  (first: the simulator's thread settings precede numpy)
 import numpy as np
 
-from bench.perception import BUSY, feed_ego, pct
+from bench.perception import BUSY, pct
 from services.graph.config import GraphCoreConfig
 from services.graph.core import EmbodiedGraph, buildings_from_world
 from services.graph.store import GraphStore
 from services.perception.config import PerceptionOptions
 from services.perception.pipeline import Perception
+from services.sim.agents import CrowdConfig
 from services.sim.autopilot import follow, long_route, start_state
 from services.sim.core import Simulation, SimulationConfig
 from shared.embedding import default_embedder
@@ -186,10 +189,15 @@ def in_child(what: str, n: int, seed: int) -> dict[str, Any]:
 # --- filters ------------------------------------------------------------------------------
 
 
-def filters(args: argparse.Namespace) -> dict[str, Any]:
+# Parked cars, carts and scooters that stand for seconds, not minutes: the intermittent movers
+# whose parked-time nodes the corridor filter exists to remove.
+RESTLESS = dataclasses.replace(BUSY, quasi_static=120, quasi_static_dwell_s=(5.0, 40.0))
+
+
+def filters(args: argparse.Namespace, crowd: CrowdConfig) -> dict[str, Any]:
     world = load_world(args.map, seed=args.seed)
     route = long_route(world.walk_network.largest_component(), (0.0, 0.0), args.length, np.random.default_rng(args.seed))
-    sim = Simulation(world, SimulationConfig(crowd=BUSY), seed=args.seed, start=start_state(route))
+    sim = Simulation(world, SimulationConfig(crowd=crowd), seed=args.seed, start=start_state(route))
     perception = Perception(PerceptionOptions(), world.frame, sim.config.lidar.T_base_lidar, timer=time.perf_counter)
     perception.on_camera_info(sim.camera.info())
     buildings = buildings_from_world(world)
@@ -201,8 +209,9 @@ def filters(args: argparse.Namespace) -> dict[str, Any]:
     started = time.perf_counter()
     for n, out in enumerate(follow(sim, route, speed=1.3), start=1):
         m = out.messages
-        feed_ego(perception, m, gnss=True)
-        produced = perception.on_cloud(m["lidar"])
+        produced = perception.on_gnss(m["gnss"]) if "gnss" in m else []
+        produced += perception.on_imu(m["imu"]) + perception.on_odometry(m["wheel_odometry"])
+        produced += perception.on_cloud(m["lidar"])
         if "camera_detections" in m:
             produced += perception.on_detections(m["camera_detections"])
         for message in produced:
@@ -247,8 +256,14 @@ def filters(args: argparse.Namespace) -> dict[str, Any]:
                       f"{node.first_seen:.1f}-{node.last_seen:.1f} s, {d:.1f} m from the route, {node.motion_state}")
         scored[name] = {"nodes": len(nodes), "matched": matched, "false": len(false),
                         "false_labels": Counter(node.label for node in false).most_common(6), "counts": dict(graph.counts)}
+    by_id = {o.id: o for o in world.objects}
     for name in ("corridor", "velocity"):
-        scored[name]["lost"] = len(scored["none"]["matched"] - scored[name]["matched"])
+        lost = scored["none"]["matched"] - scored[name]["matched"]
+        scored[name]["lost"] = len(lost)
+        if args.verbose:
+            for object_id in sorted(lost):
+                o = by_id[object_id]
+                print(f"    lost {name}: {object_id} {o.label!r} at ({o.position[0]:.1f}, {o.position[1]:.1f})")
     for name, s in scored.items():
         print(f"  {name:<9} {s['nodes']} object nodes, {len(s['matched'])} of them world objects, {s['false']} false "
               f"{s['false_labels']}" + (f", {s['lost']} lost" if "lost" in s else "")
@@ -285,8 +300,11 @@ def main(argv: list[str] | None = None) -> int:
     if reference:
         print(f"  reference: scipy average linkage of 10k positions {reference['linkage_s']} s, "
               f"peak RSS {reference['rss_mb']} MB ({reference['rss_mb_base']} MB before)", flush=True)
-    print(f"filters: corridor vs velocity on one simulator run ({args.length:.0f} m, busy campus)", flush=True)
-    compared = filters(args)
+    print(f"filters: corridor vs velocity on the busy campus ({args.length:.0f} m; parked things stand 1-10 min)", flush=True)
+    compared = filters(args, BUSY)
+    print(f"filters: the same with restless parking ({RESTLESS.quasi_static} parked things "
+          f"that stand {RESTLESS.quasi_static_dwell_s[0]:.0f}-{RESTLESS.quasi_static_dwell_s[1]:.0f} s)", flush=True)
+    restless = filters(args, RESTLESS)
 
     result: dict[str, Any] = {}
     for n, r in per_size.items():
@@ -303,7 +321,9 @@ def main(argv: list[str] | None = None) -> int:
         result["scipy_linkage_rss_mb_10k"] = reference["rss_mb"]
     result.update({"corridor_false_nodes": compared["corridor_false"], "velocity_false_nodes": compared["velocity_false"],
                    "unfiltered_false_nodes": compared["none_false"], "corridor_lost_nodes": compared["corridor_lost"],
-                   "velocity_lost_nodes": compared["velocity_lost"], "filter_run_m": compared["distance_m"]})
+                   "velocity_lost_nodes": compared["velocity_lost"], "filter_run_m": compared["distance_m"],
+                   "restless": {f"{k}_nodes": restless[k] for k in ("corridor_false", "velocity_false", "none_false",
+                                                                    "corridor_lost", "velocity_lost")}})
     print(json.dumps(result))
     return 0
 

@@ -28,6 +28,9 @@ class GraphCoreConfig(BaseModel):
         0.55, ge=0, le=1, description="a node is of a mover's kind when their labels' embeddings are this alike")
     min_points: int = Field(3, ge=0, description="observations backed by fewer LiDAR points are ignored")
     min_score: float = Field(0.0, ge=0, le=1, description="observations scored lower are ignored")
+    max_range_m: float = Field(
+        25.0, gt=0, description="observations farther than this from the robot are ignored: their LiDAR support is "
+                                "thin and the mover tracker does not reach them, so nothing could keep a far car out")
     ego_match_s: float = Field(0.25, gt=0, description="a camera frame takes the ego state this close in time")
     temporal_window: bool = Field(True, description="remove objects that should have been seen and were not")
     association: AssociationConfig = Field(default_factory=AssociationConfig)

@@ -149,6 +149,9 @@ class EmbodiedGraph:
             if obs.points < c.min_points or obs.score < c.min_score:
                 self.counts["observations_weak"] += 1
                 continue
+            if ego is not None and math.hypot(obs.position.x - ego.pose.x, obs.position.y - ego.pose.y) > c.max_range_m:
+                self.counts["observations_far"] += 1
+                continue
             if self._dynamic(obs.position.x, obs.position.y, obs.labels or [obs.label]):
                 self.counts["observations_dynamic"] += 1
                 continue

@@ -30,14 +30,21 @@ async def test_service_reports_health_holds_a_token_and_stops_cleanly(hub, make_
 
     service = asyncio.create_task(serve("echo", main, settings_for(hub, robot)))
     assert await feed.wait_for_subscribers(10)
-    for _ in range(30):
-        feed.put(Text(text="tick"))
-        await asyncio.sleep(0.02)
+
+    async def ticks() -> None:  # until a report has seen them: a busy machine may be slow to
+        while True:
+            feed.put(Text(text="tick"))
+            await asyncio.sleep(0.02)
+
+    ticking = asyncio.ensure_future(ticks())
     report = None
-    for _ in range(20):
-        report = (await health.recv(timeout=5)).message
-        if report.rates_hz.get(f"sub:causalnav/{robot}/test/in", 0) > 0:
-            break
+    try:
+        for _ in range(50):
+            report = (await health.recv(timeout=5)).message
+            if report.rates_hz.get(f"sub:causalnav/{robot}/test/in", 0) > 0:
+                break
+    finally:
+        ticking.cancel()
     assert report.service == "echo" and report.robot == robot and report.pid == os.getpid()
     assert report.extra == {"answer": 42}
     assert report.dropped == {f"causalnav/{robot}/test/in": 0}

@@ -25,8 +25,8 @@ from services.sim.scene import transform
 from services.sim.sensors.lidar import LidarConfig
 from shared.angles import wrap_angle
 from shared.world import load_world
+from tests import campus as campus_module
 from tests.campus import CAMPUS
-from tests.services.sim import conftest as sim_conftest
 
 # east along the campus walk, a left turn at B, north towards C (see tests/services/sim/conftest.py)
 CAMPUS_ROUTE = [(10.0, -20.0), (40.0, -20.0), (40.0, 30.0)]
@@ -108,7 +108,7 @@ def record(outputs, T_base_lidar: np.ndarray, config: LidarOdometryConfig | None
 
 @pytest.fixture(scope="module")
 def campus_world(tmp_path_factory):
-    path = sim_conftest.campus_file.__wrapped__(tmp_path_factory.mktemp("campus"))
+    path = campus_module.campus_file.__wrapped__(tmp_path_factory.mktemp("campus"))
     return load_world(path, seed=0, synthetic_density=2.0, origin=(CAMPUS.lat0, CAMPUS.lon0))
 
 
