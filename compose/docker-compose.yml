@@ -53,6 +53,13 @@ services:
   graph:
     <<: *causalnav-service
     command: ["python", "-m", "services.graph"]
+    environment:
+      <<: *causalnav-env
+      # The graph is the robot's memory: its SQLite store lives on a named volume, so it
+      # survives the container being recreated (and a crash: every delta is committed first).
+      CAUSALNAV_GRAPH__STORE: /var/lib/causalnav/graph.sqlite
+    volumes:
+      - graph-store:/var/lib/causalnav
 
   retrieval:
     <<: *causalnav-service
@@ -81,3 +88,6 @@ services:
   control:
     <<: *causalnav-service
     command: ["python", "-m", "services.control"]
+
+volumes:
+  graph-store:

@@ -273,7 +273,9 @@ def test_every_causalnav_variable_is_a_settings_field(
     for key, value in env.items():
         path = field_path(cls, key)
         assert path is not None
-        assert resolve(settings, path) == expected_value(value), (
+        actual = resolve(settings, path)
+        actual = str(actual) if isinstance(actual, Path) else actual  # a path setting reads back as a Path
+        assert actual == expected_value(value), (
             f"{name}: {key}={value!r} did not take effect"
         )
 
@@ -343,3 +345,12 @@ def test_dockerignore_keeps_the_sources() -> None:
     assert ".venv" in patterns and ".git" in patterns
     for needed in ("pyproject.toml", "README.md", "shared", "services", "bench", "*", "**"):
         assert needed not in patterns, f".dockerignore drops {needed}"
+
+
+def test_the_graph_store_lives_on_a_named_volume(compose: dict[str, Any], services: dict[str, Any]) -> None:
+    graph = services["graph"]
+    store = graph["environment"]["CAUSALNAV_GRAPH__STORE"]
+    (mount,) = graph["volumes"]
+    volume, target = mount.split(":")
+    assert store.startswith(target + "/") and volume in compose["volumes"]
+    assert graph["environment"]["CAUSALNAV_ROBOT"] == "r1"  # the shared environment is merged in, not replaced
