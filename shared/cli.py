@@ -187,10 +187,14 @@ def graph(
         settings = tool_settings(hub, config)
 
         async def fetch() -> GraphSnapshot | None:
+            from shared.graph_replica import fetch_snapshot
+
             async with Bus(settings.zenoh, settings.bus) as bus:
-                replies = await bus.get(KeySpace(robot or settings.robot).graph_snapshot, GraphSnapshot, timeout=timeout)
-            answers = [r.message for r in replies if r.message is not None]
-            return max(answers, key=lambda a: a.seq) if answers else None
+                for _ in range(3):  # a seq that went away while paging: ask again
+                    snapshot = await fetch_snapshot(bus, KeySpace(robot or settings.robot).graph_snapshot, timeout=timeout)
+                    if snapshot is not None:
+                        return snapshot
+            return None
 
         snapshot = asyncio.run(fetch())
         if snapshot is None:

@@ -11,9 +11,10 @@ from collections import Counter
 
 from shared.bus import Bus
 from shared.config import ZenohSettings
+from shared.graph_replica import fetch_snapshot
 from shared.keys import SERVICES, KeySpace, alive_pattern, everything, parse_alive, sim_key
 from shared.launcher import Supervisor, service_specs
-from shared.messages import EgoState, GraphSnapshot
+from shared.messages import EgoState
 from shared.monitor import RateMeter, describe
 
 
@@ -77,9 +78,8 @@ async def run_demo(hub: str, seconds: float, http_port: int = 8088) -> int:
                     print(f"   health {h['service']:<10} pid {h['pid']:<7} uptime {h['uptime_s']:6.1f} s  loop lag {h['loop_lag_ms']:.1f} ms", flush=True)
             for line in meter.report(seconds):
                 print(f"   {line['key']:<40} {line['type'] or '?':<10} {line['hz']:7.1f} Hz {line['bytes_per_s']:9.0f} B/s", flush=True)
-            replies = [r.message for r in await bus.get(KeySpace().graph_snapshot, GraphSnapshot, timeout=5.0) if r.message]
-            if replies:
-                graph = replies[0]
+            graph = await fetch_snapshot(bus, KeySpace().graph_snapshot, timeout=5.0)
+            if graph is not None:
                 kinds = Counter(n.kind.value for n in graph.nodes)
                 print(f"== the Embodied Graph at seq {graph.seq}: " + ", ".join(f"{n} {k}" for k, n in sorted(kinds.items())), flush=True)
                 for node in sorted((n for n in graph.nodes if n.kind.value == "object"), key=lambda n: -n.observations)[:5]:

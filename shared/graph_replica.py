@@ -8,6 +8,11 @@ than the snapshot applied after it, so nothing is applied twice or out of order.
 
 `follow_graph(bus, keys, replica)` runs it on the bus: it subscribes to the deltas, asks the
 snapshot queryable on start and after every gap, and retries a snapshot that did not come.
+
+A big graph does not fit one payload, so a snapshot travels in pages (`snapshot_pages`): the
+first answer says how many there are and at which seq, and `fetch_snapshot` asks for the rest
+of that seq (`?seq=<seq>;page=<k>`); the graph service keeps the pages of its last few seqs,
+and a seq gone meanwhile means asking again from the first page.
 """
 
 from __future__ import annotations
@@ -97,6 +102,40 @@ class GraphReplica:
         return GraphSnapshot(seq=self.seq or 0, nodes=list(self.nodes.values()), edges=list(self.edges.values()))
 
 
+def snapshot_pages(snapshot: GraphSnapshot, nodes_per_page: int = 5_000, edges_per_page: int = 20_000) -> list[GraphSnapshot]:
+    """The snapshot cut into pages of at most so many nodes and edges (a few MB each)."""
+    pages = max(1, -(-len(snapshot.nodes) // nodes_per_page), -(-len(snapshot.edges) // edges_per_page))
+    return [GraphSnapshot(stamp=snapshot.stamp, frame=snapshot.frame, seq=snapshot.seq, page=k, pages=pages,
+                          nodes=snapshot.nodes[k * nodes_per_page:(k + 1) * nodes_per_page],
+                          edges=snapshot.edges[k * edges_per_page:(k + 1) * edges_per_page]) for k in range(pages)]
+
+
+def join_pages(pages: list[GraphSnapshot]) -> GraphSnapshot:
+    pages = sorted(pages, key=lambda p: p.page)
+    if not pages or {p.seq for p in pages} != {pages[0].seq} or [p.page for p in pages] != list(range(pages[0].pages)):
+        raise ValueError("pages of different seqs, or some missing")
+    return GraphSnapshot(stamp=pages[0].stamp, frame=pages[0].frame, seq=pages[0].seq,
+                         nodes=[n for p in pages for n in p.nodes], edges=[e for p in pages for e in p.edges])
+
+
+async def fetch_snapshot(bus: Any, snapshot_key: str, timeout: float = 2.0) -> GraphSnapshot | None:
+    """The whole graph from the snapshot queryable (every page of one seq), or None when no
+    answer came or the seq went away while paging (ask again)."""
+    replies = [r.message for r in await bus.get(snapshot_key, GraphSnapshot, timeout=timeout) if r.message is not None]
+    if not replies:
+        return None
+    first = max(replies, key=lambda s: s.seq)
+    pages = [first]
+    for k in range(1, first.pages):
+        got = [r.message for r in await bus.get(f"{snapshot_key}?seq={first.seq};page={k}", GraphSnapshot, timeout=timeout)
+               if r.message is not None and r.message.seq == first.seq and r.message.page == k]
+        if not got:
+            log.info("graph snapshot seq %d went away while paging: asking again", first.seq)
+            return None
+        pages.append(got[0])
+    return join_pages(pages)
+
+
 async def follow_graph(
     bus: Any,
     deltas_key: str,
@@ -110,9 +149,9 @@ async def follow_graph(
 
     async def sync() -> None:
         while not replica.in_sync:
-            replies = [r for r in await bus.get(snapshot_key, GraphSnapshot, timeout=retry_s) if r.message is not None]
-            if replies:
-                replica.load(max((r.message for r in replies), key=lambda s: s.seq))
+            snapshot = await fetch_snapshot(bus, snapshot_key, timeout=retry_s)
+            if snapshot is not None:
+                replica.load(snapshot)
                 log.info("graph replica synced at seq %d: %d nodes", replica.seq, len(replica.nodes))
                 return
             await asyncio.sleep(retry_s)

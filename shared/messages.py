@@ -340,8 +340,14 @@ class GraphDelta(Message):
 
 
 class GraphSnapshot(Message):
+    """The graph at `seq`, or page `page` of `pages` of it: a large graph travels in pages (a
+    payload has a size limit), fetched by `?seq=<seq>;page=<k>` (`shared.graph_replica`)."""
+
+    SCHEMA_VERSION: ClassVar[int] = 2
     frame: str = "map"
     seq: int
+    page: int = 0
+    pages: int = 1
     nodes: list[GraphNode] = Field(default_factory=list)
     edges: list[GraphEdge] = Field(default_factory=list)
 

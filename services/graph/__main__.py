@@ -23,6 +23,7 @@ from services.graph.config import GraphSettings
 from services.graph.core import EmbodiedGraph, buildings_from_world
 from services.graph.store import GraphStore
 from shared.embedding import default_embedder
+from shared.graph_replica import snapshot_pages
 from shared.llm import EmbeddedModel, LanguageModel
 from shared.messages import (
     CameraInfo,
@@ -64,8 +65,25 @@ async def main(ctx: ServiceContext) -> None:
 
     deltas = bus.publisher(keys.graph_deltas, GraphDelta)
 
-    async def answer_snapshot(_request: Any) -> GraphSnapshot:
-        return core.snapshot()  # the published graph: every delta in it is committed already
+    pages: dict[int, list[GraphSnapshot]] = {}  # seq → its pages, for the last few seqs
+
+    async def answer_snapshot(request: Any) -> GraphSnapshot:
+        """Page `page` of the graph at `seq` (default: page 0 of the graph now). The published
+        graph: every delta in it is committed already."""
+        try:
+            page = int(request.parameters.get("page", 0))
+            seq = int(request.parameters["seq"]) if "seq" in request.parameters else core.seq
+        except ValueError:
+            raise ValueError(f"bad snapshot parameters {request.parameters}: page and seq are integers") from None
+        if seq not in pages:
+            if seq != core.seq:
+                raise LookupError(f"the snapshot at seq {seq} is gone (now {core.seq}): start again from page 0")
+            pages[seq] = snapshot_pages(core.snapshot())
+            for old in sorted(pages)[:-3]:
+                del pages[old]
+        if not 0 <= page < len(pages[seq]):
+            raise LookupError(f"no page {page}: the snapshot at seq {seq} has {len(pages[seq])}")
+        return pages[seq][page]
 
     bus.queryable(keys.graph_snapshot, answer_snapshot)
 

@@ -5,7 +5,16 @@ from __future__ import annotations
 
 import asyncio
 
-from shared.graph_replica import Applied, GraphReplica, follow_graph
+import pytest
+
+from shared.graph_replica import (
+    Applied,
+    GraphReplica,
+    fetch_snapshot,
+    follow_graph,
+    join_pages,
+    snapshot_pages,
+)
 from shared.messages import GraphDelta, GraphEdge, GraphNode, GraphSnapshot, NodeKind
 
 
@@ -93,3 +102,42 @@ async def test_over_the_bus_a_lost_delta_is_healed_from_the_snapshot_queryable(m
     finally:
         follower.cancel()
         await asyncio.gather(follower, return_exceptions=True)
+
+
+def test_a_big_snapshot_is_cut_into_pages_and_joined_back():
+    snapshot = GraphSnapshot(seq=9, nodes=[node(i) for i in range(12)],
+                             edges=[GraphEdge(source=f"obj/{i}", target=f"obj/{i + 1}", kind="near") for i in range(11)])
+    pages = snapshot_pages(snapshot, nodes_per_page=5, edges_per_page=4)
+    assert [(p.page, p.pages, len(p.nodes), len(p.edges)) for p in pages] == [(0, 3, 5, 4), (1, 3, 5, 4), (2, 3, 2, 3)]
+    assert join_pages(pages[::-1]).model_dump() == GraphSnapshot(seq=9, nodes=snapshot.nodes, edges=snapshot.edges).model_dump()
+    with pytest.raises(ValueError):
+        join_pages(pages[:2])  # one missing
+    assert len(snapshot_pages(GraphSnapshot(seq=0))) == 1  # an empty graph is one page
+
+
+async def test_over_the_bus_a_paged_snapshot_is_fetched_whole_and_a_vanished_seq_asked_again(make_bus):
+    server, client = await make_bus(), await make_bus()
+    key = "causalnav/paging_test/graph/snapshot"
+    state = {"seq": 4, "asked": []}
+
+    async def answer(request):
+        state["asked"].append(dict(request.parameters))
+        seq = int(request.parameters.get("seq", state["seq"]))
+        if seq != state["seq"]:
+            raise LookupError("gone")
+        return snapshot_pages(GraphSnapshot(seq=seq, nodes=[node(i) for i in range(7)]), nodes_per_page=3)[
+            int(request.parameters.get("page", 0))]
+
+    server.queryable(key, answer)
+    got = await fetch_snapshot(client, key)
+    assert got.seq == 4 and [n.id for n in got.nodes] == [f"obj/{i}" for i in range(7)]
+    assert state["asked"] == [{}, {"seq": "4", "page": "1"}, {"seq": "4", "page": "2"}]
+
+    async def moving(request):  # the graph moves on between the first page and the second
+        reply = await answer(request)
+        state["seq"] += 1
+        return reply
+
+    server.queryables[-1].close()
+    server.queryable(key, moving)
+    assert await fetch_snapshot(client, key) is None  # page 1 of a seq that is gone: ask again
