@@ -68,7 +68,13 @@ TARGET_UPDATE_MS_10K = 50.0
 
 
 def rss_mb() -> float:
+    """Peak resident memory of this process."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def rss_now_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * resource.getpagesize() / 2**20
 
 
 def vocabulary() -> list[tuple[str, ...]]:
@@ -155,12 +161,14 @@ def scale(n: int, seed: int) -> dict[str, Any]:
     out = {
         "n": n, "update_ms_p50": pct(update_ms, 50), "update_ms_p95": pct(update_ms, 95),
         "commit_ms_p50": pct(commit_ms, 50), "rebuild_s": round(rebuild_s, 2), "store_snapshot_s": round(store_s, 2),
-        "insert_s": round(insert_s, 2), "rss_mb": round(rss_mb(), 1), "rss_mb_base": round(base_rss, 1),
+        "insert_s": round(insert_s, 2), "rss_mb": round(rss_mb(), 1), "rss_mb_now": round(rss_now_mb(), 1),
+        "rss_mb_base": round(base_rss, 1),
         "clusters": clusters, "observed_per_cycle": 10 * len(near),
     }
     print(f"  cycle (10 frames of ~{len(near)} objects + 10 ego states + hierarchy + delta): p50 {out['update_ms_p50']} ms, "
           f"p95 {out['update_ms_p95']} ms; commit p50 {out['commit_ms_p50']} ms; full re-clustering {rebuild_s:.2f} s; "
-          f"snapshot to SQLite {store_s:.2f} s; peak RSS {out['rss_mb']} MB ({base_rss:.0f} MB before the graph)", flush=True)
+          f"snapshot to SQLite {store_s:.2f} s; peak RSS {out['rss_mb']} MB, {out['rss_mb_now']} MB at the end "
+          f"({base_rss:.0f} MB before the graph)", flush=True)
     return out
 
 
@@ -312,6 +320,7 @@ def main(argv: list[str] | None = None) -> int:
         result[f"update_ms_{tag}"] = r["update_ms_p95"]
         result[f"update_ms_{tag}_p50"] = r["update_ms_p50"]
         result[f"rss_mb_{tag}"] = r["rss_mb"]
+        result[f"rss_mb_{tag}_end"] = r["rss_mb_now"]
         result[f"rebuild_s_{tag}"] = r["rebuild_s"]
         result[f"commit_ms_{tag}"] = r["commit_ms_p50"]
     if "update_ms_10k" in result:

@@ -152,7 +152,7 @@ class EmbodiedGraph:
             if ego is not None and math.hypot(obs.position.x - ego.pose.x, obs.position.y - ego.pose.y) > c.max_range_m:
                 self.counts["observations_far"] += 1
                 continue
-            if self._dynamic(obs.position.x, obs.position.y, obs.labels or [obs.label]):
+            if self._dynamic(obs.position.x, obs.position.y, obs.labels or [obs.label], obs.box.size):
                 self.counts["observations_dynamic"] += 1
                 continue
             node, new = self.associator.observe(obs, message.stamp)
@@ -259,9 +259,9 @@ class EmbodiedGraph:
         centre = np.array([node.position[0], node.position[1], ground_z + height / 2])
         return centre, np.array([size.x, size.y, height])
 
-    def _dynamic(self, x: float, y: float, labels: list[str]) -> bool:
+    def _dynamic(self, x: float, y: float, labels: list[str], size: Vec3) -> bool:
         if self.config.dynamic_filter == "corridor":
-            return self.corridor.excludes(x, y, labels)
+            return self.corridor.excludes(x, y, labels, size)
         if self.config.dynamic_filter == "velocity":
             return self.velocity.excludes(x, y)
         return False
@@ -272,7 +272,7 @@ class EmbodiedGraph:
             reach = math.hypot(box.size.x, box.size.y) / 2 + self.config.corridor.margin_m
             for node in self.associator.around(box.center.x, box.center.y, reach):
                 if inside(box, node.position[0], node.position[1], self.config.corridor.margin_m) and (
-                        self.corridor.could_be(track_id, list(node.labels))):
+                        self.corridor.could_be(track_id, list(node.labels), node.box.size)):
                     self._remove_object(node.id, "objects_dynamic")
 
     def _same_kind(self, labels, names) -> bool:

@@ -16,7 +16,9 @@ A corridor is a mover's, so it only excludes what could be that mover: when the 
 named the track (perception names a mover after the camera object on it; every name it was
 given is kept: "person" one frame, "pedestrian" the next), a node of another kind inside the
 corridor — the bench a pedestrian walked past — stays; `same_kind(node labels, track names)`
-decides, and an unnamed track excludes everything in it. The boxes of dynamic
+decides, and an unnamed track excludes everything in it. Size decides too: a node much larger
+than the mover's box (a bike-share station beside a walker) or much smaller is not it; a
+smaller one may be (the camera often sees only a car's front). The boxes of dynamic
 corridors sit on a hashed grid, so asking about a node costs the boxes near it, not every box
 of every corridor.
 
@@ -30,7 +32,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 
 from services.graph.grid import Grid
-from shared.messages import Box3D, MoverTracks, StampedBox
+from shared.messages import Box3D, MoverTracks, StampedBox, Vec3
 
 UNNAMED = "unknown"
 
@@ -116,17 +118,22 @@ class CorridorFilter:
                 return True
         return False
 
-    def excludes(self, x: float, y: float, labels: Sequence[str] | None = None) -> bool:
-        """Whether a node at (x, y) (with these labels, if known) lies in the corridor of a
-        dynamic track that could be it."""
-        return bool(self.excluding(x, y, labels))
+    def excludes(self, x: float, y: float, labels: Sequence[str] | None = None, size: Vec3 | None = None) -> bool:
+        """Whether a node at (x, y) (with these labels and box size, if known) lies in the
+        corridor of a dynamic track that could be it."""
+        return bool(self.excluding(x, y, labels, size))
 
-    def could_be(self, track_id: int, labels: Sequence[str] | None) -> bool:
-        """Whether a node with these labels could be this track's mover."""
-        names = self.corridors[track_id].names
-        return labels is None or not names or self.same_kind(labels, names)
+    def could_be(self, track_id: int, labels: Sequence[str] | None, size: Vec3 | None = None) -> bool:
+        """Whether a node with these labels (and this box size) could be this track's mover."""
+        corridor = self.corridors[track_id]
+        if size is not None and corridor.boxes:
+            node_side = max(size.x, size.y)
+            mover_side = max(corridor.boxes[-1].box.size.x, corridor.boxes[-1].box.size.y)
+            if node_side > 1.5 * mover_side + 0.5 or node_side < 0.2 * mover_side:
+                return False
+        return labels is None or not corridor.names or self.same_kind(labels, corridor.names)
 
-    def excluding(self, x: float, y: float, labels: Sequence[str] | None = None) -> list[int]:
+    def excluding(self, x: float, y: float, labels: Sequence[str] | None = None, size: Vec3 | None = None) -> list[int]:
         """The dynamic tracks whose corridors exclude a node at (x, y)."""
         m = self.config.margin_m
         tracks: set[int] = set()
@@ -134,7 +141,7 @@ class CorridorFilter:
             track_id = key[0]
             if track_id in tracks or not inside(self._boxes[key], x, y, m):
                 continue
-            if self.could_be(track_id, labels):
+            if self.could_be(track_id, labels, size):
                 tracks.add(track_id)
         return sorted(tracks)
 

@@ -114,3 +114,14 @@ def test_trimmed_and_forgotten_boxes_leave_the_index():
     assert len(corridor._boxes) == 20
     corridor.update(scene.message(30.0, {}))
     assert not corridor.corridors and not corridor._boxes
+
+
+def test_an_unnamed_walker_does_not_take_a_much_larger_thing_it_passed():
+    corridor = CorridorFilter()
+    scene = Scene()
+    for n in range(60):  # an unnamed track, person-sized, walks past a bike-share station at (3, 0)
+        corridor.update(scene.message(n * DT, {5: (n * 0.15, 0.0, 1.5, Vec3(x=0.6, y=0.6, z=1.75))}))
+    assert corridor.excludes(3.0, 0.0, ["person"], Vec3(x=0.5, y=0.5, z=1.7))  # what it could be
+    assert not corridor.excludes(3.0, 0.0, ["bike-share station"], Vec3(x=6.0, y=1.0, z=1.2))
+    assert not corridor.excludes(3.0, 0.0, ["bicycle"], Vec3(x=1.8, y=0.6, z=1.0))
+    assert corridor.excludes(3.0, 0.0)  # nothing known about the node: the corridor decides
