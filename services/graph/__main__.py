@@ -150,11 +150,8 @@ async def main(ctx: ServiceContext) -> None:
 
 
 def health(core: EmbodiedGraph, cycle_ms: float) -> dict[str, Any]:
-    kinds: dict[str, int] = {}
-    for node in core.nodes.values():
-        kinds[node.kind.value] = kinds.get(node.kind.value, 0) + 1
     return {"seq": core.seq, "cycle_ms": round(cycle_ms, 2), "edges": len(core.edges),
-            **{f"nodes_{k}": n for k, n in sorted(kinds.items())}, **dict(core.counts)}
+            **{f"nodes_{k}": n for k, n in sorted(core.kind_counts.items())}, **dict(core.counts)}
 
 
 if __name__ == "__main__":

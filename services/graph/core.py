@@ -100,6 +100,7 @@ class EmbodiedGraph:
         self.nodes: dict[str, GraphNode] = {}
         self.edges: dict[EdgeKey, GraphEdge] = {}
         self.seq = 0
+        self.kind_counts: Counter = Counter()  # published nodes by kind
         self.counts: Counter = Counter()
         self._ego: deque[EgoState] = deque(maxlen=64)
         self._movers = MoverTracks()
@@ -217,10 +218,14 @@ class EmbodiedGraph:
 
     def _apply(self, delta: GraphDelta) -> None:
         for node_id in delta.removed_nodes:
-            self.nodes.pop(node_id, None)
+            gone = self.nodes.pop(node_id, None)
+            if gone is not None:
+                self.kind_counts[gone.kind.value] -= 1
         for key in delta.removed_edges:
             self.edges.pop(tuple(key), None)
         for node in delta.upserted_nodes:
+            if node.id not in self.nodes:
+                self.kind_counts[node.kind.value] += 1
             self.nodes[node.id] = node
         for edge in delta.upserted_edges:
             self.edges[(edge.source, edge.target, edge.kind)] = edge
@@ -288,7 +293,7 @@ class EmbodiedGraph:
         return False
 
     def _note_seen_from(self, node: ObjectNode) -> None:
-        last = self.trail._last
+        last = self.trail.last
         if last is None:
             return
         d = math.hypot(last.x - node.position[0], last.y - node.position[1])
@@ -383,17 +388,14 @@ class EmbodiedGraph:
 
     def _publish_buildings(self) -> None:
         """Building nodes come from the map, at the top level, in the first delta."""
-        level = self.config.hierarchy.levels + 1
-        for b in self.map_buildings.values():
-            self._touched.add(b.id)
-        self._building_level = level
+        self._touched.update(self.map_buildings)
 
     def _building_message(self, b: MapBuilding) -> GraphNode:
         c = b.footprint.centroid
         outline = max(getattr(b.footprint, "geoms", [b.footprint]), key=lambda g: g.area).exterior.simplify(0.5)
         lonlat = self.frame.lonlat_from_xy(np.asarray(outline.coords)[:, :2])
         return GraphNode(
-            id=b.id, kind=NodeKind.BUILDING, label=b.label, level=self._building_level,
+            id=b.id, kind=NodeKind.BUILDING, label=b.label, level=self.config.hierarchy.levels + 1,
             position=Vec3(x=c.x, y=c.y),
             attributes={"names": list(b.names), "building_kind": b.kind, "height_m": b.height_m,
                         "footprint_lonlat": [round(float(v), 7) for v in lonlat.reshape(-1)]},
@@ -407,6 +409,7 @@ class EmbodiedGraph:
         graph = cls(config, embedder, frame, buildings)
         graph.seq = snapshot.seq
         graph.nodes = {n.id: n for n in snapshot.nodes}
+        graph.kind_counts = Counter(n.kind.value for n in snapshot.nodes)
         graph.edges = {(e.source, e.target, e.kind): e for e in snapshot.edges}
         graph._touched.clear()
         # buildings of the map that the stored graph does not have yet (a new map) come next cycle

@@ -77,6 +77,11 @@ class EgoTrail:
         self._last = node
         return node, edges
 
+    @property
+    def last(self) -> EgoNode | None:
+        """The newest ego node: where the robot is on its trail."""
+        return self._last
+
     def _near(self, x: float, y: float) -> list[EgoNode]:
         ids = self._grid.within(x, y, self.config.join_m, lambda i: (self.nodes[i].x, self.nodes[i].y))
         return [self.nodes[i] for i in sorted(ids, key=lambda i: int(i.split("/")[1]))]

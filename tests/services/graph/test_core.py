@@ -188,3 +188,12 @@ def test_a_language_model_summary_replaces_the_extractive_one_until_the_cluster_
     (node,) = [n for n in delta.upserted_nodes if n.id == cluster_id]
     assert node.label == "a row of benches by the library" and node.attributes["summary_source"] == "test-model"
     assert not graph.set_summary("cluster/999", "nothing", "test-model")
+
+
+def test_node_counts_by_kind_follow_every_delta_and_a_restore():
+    graph = make()
+    drive_past_benches(graph)
+    expected = {k.value: sum(1 for n in graph.nodes.values() if n.kind == k) for k in NodeKind}
+    assert {k: n for k, n in graph.kind_counts.items() if n} == {k: n for k, n in expected.items() if n}
+    again = EmbodiedGraph.restore(graph.snapshot(), graph.config, default_embedder(), FRAME, [LIBRARY])
+    assert again.kind_counts == graph.kind_counts
