@@ -118,26 +118,27 @@ def test_a_big_snapshot_is_cut_into_pages_and_joined_back():
 async def test_over_the_bus_a_paged_snapshot_is_fetched_whole_and_a_vanished_seq_asked_again(make_bus):
     server, client = await make_bus(), await make_bus()
     key = "causalnav/paging_test/graph/snapshot"
-    state = {"seq": 4, "asked": []}
+    state = {"seq": 4, "asked": [], "moving": False}
 
     async def answer(request):
         state["asked"].append(dict(request.parameters))
         seq = int(request.parameters.get("seq", state["seq"]))
         if seq != state["seq"]:
             raise LookupError("gone")
-        return snapshot_pages(GraphSnapshot(seq=seq, nodes=[node(i) for i in range(7)]), nodes_per_page=3)[
+        reply = snapshot_pages(GraphSnapshot(seq=seq, nodes=[node(i) for i in range(7)]), nodes_per_page=3)[
             int(request.parameters.get("page", 0))]
-
-    server.queryable(key, answer)
-    got = await fetch_snapshot(client, key)
-    assert got.seq == 4 and [n.id for n in got.nodes] == [f"obj/{i}" for i in range(7)]
-    assert state["asked"] == [{}, {"seq": "4", "page": "1"}, {"seq": "4", "page": "2"}]
-
-    async def moving(request):  # the graph moves on between the first page and the second
-        reply = await answer(request)
-        state["seq"] += 1
+        if state["moving"]:  # the graph moves on after every answer
+            state["seq"] += 1
         return reply
 
-    server.queryables[-1].close()
-    server.queryable(key, moving)
+    server.queryable(key, answer)
+    got = None
+    for _ in range(50):  # until the hub routes queries to the new queryable
+        if (got := await fetch_snapshot(client, key, timeout=0.5)) is not None:
+            break
+    assert got is not None and got.seq == 4 and [n.id for n in got.nodes] == [f"obj/{i}" for i in range(7)]
+    assert state["asked"][-3:] == [{}, {"seq": "4", "page": "1"}, {"seq": "4", "page": "2"}]
+
+    state["moving"], state["asked"] = True, []
     assert await fetch_snapshot(client, key) is None  # page 1 of a seq that is gone: ask again
+    assert state["asked"] == [{}, {"seq": "4", "page": "1"}]

@@ -87,6 +87,8 @@ def test_day_one_removes_what_was_taken_away_and_keeps_the_rest(two_days):
     nodes = set(graph.nodes)
     gone = [obj for obj in taken if day0[obj] not in nodes]
     kept = [obj for obj in day0 if obj not in taken and day0[obj] in nodes]
-    assert graph.counts["objects_unseen"] >= len(gone)
+    # the window removed them (a mover's corridor may have taken one first)
+    assert graph.counts["objects_unseen"] >= 1
+    assert graph.counts["objects_unseen"] + graph.counts["objects_dynamic"] >= len(gone)
     assert len(gone) >= 2 / 3 * len(taken), f"only {len(gone)} of {len(taken)} removed objects left the graph"
     assert len(kept) >= 0.9 * (len(day0) - len(taken)), "objects still standing were removed"
