@@ -1,7 +1,8 @@
 """The language-model interface every service uses, and its embedded default.
 
-The graph asks it to describe a cluster of objects; retrieval (its own module) asks it to score
-candidates for a query. Behind the interface sit either the embedded default, which runs on a
+The graph asks it to describe a cluster of objects (`summarize_cluster`); retrieval asks it to
+score the candidates of one level of the graph for a query (`score`: one call per level,
+answers restricted to the candidate ids). Behind the interface sit either the embedded default, which runs on a
 fresh machine with no server and no key, or a chat model (GPT-4o, or a local Ollama / vLLM /
 llama.cpp server). Callers never depend on which: they hand over structured facts (a
 `ClusterBrief`, never a free-form prompt with labels pasted into it) and get text back.
@@ -16,7 +17,11 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from shared.embedding import Embedder, default_embedder
 
 NUMBER_WORDS = ("no", "a", "two", "three", "four", "five", "six", "seven", "eight", "nine", "ten")
 IRREGULAR_PLURALS = {"person": "people", "man": "men", "woman": "women", "child": "children", "bus": "buses"}
@@ -33,6 +38,31 @@ class ClusterBrief:
     building_distance_m: float | None = None
 
 
+@dataclass(frozen=True)
+class Candidate:
+    """One node offered for a query: its id (the only thing an answer may name) and what it is,
+    in words ("post box, mailbox; by Kaisa-talo")."""
+
+    id: str
+    text: str
+
+
+@dataclass
+class Scores:
+    """A backend's relevance of each candidate to the query, in [0, 1] (every candidate has
+    one; 0 where the answer left it out). `degraded`: the backend failed (timeout, HTTP
+    error, an answer that did not parse or named no candidate) and the embedded scorer
+    answered instead; `reason` says why."""
+
+    scores: dict[str, float]
+    backend: str
+    degraded: bool = False
+    reason: str = ""
+    prompt_tokens: int = 0
+    calls: int = 1
+    extra: dict[str, float] = field(default_factory=dict)
+
+
 class LanguageModel(ABC):
     """One backend. `name` identifies it in answers and health ("embedded-extractive",
     "gpt-4o", "ollama:llama3.1", ...)."""
@@ -45,15 +75,41 @@ class LanguageModel(ABC):
         """A short noun phrase describing the cluster ("three benches and a trash can by
         Kaisa-talo")."""
 
+    @abstractmethod
+    async def score(self, query: str, candidates: Sequence[Candidate]) -> Scores:
+        """How well each candidate answers the query, in one call."""
+
 
 class EmbeddedModel(LanguageModel):
-    """The default: no server, no key, no network; extractive, not generative."""
+    """The default: no server, no key, no network. Not generative: cluster summaries are
+    extractive and scores are sentence-embedding similarities (cosine mapped to [0, 1])."""
 
     name = "embedded-extractive"
     is_llm = False
 
+    def __init__(self, embedder: Embedder | None = None) -> None:
+        self._embedder = embedder
+
+    @property
+    def embedder(self) -> Embedder:
+        if self._embedder is None:
+            self._embedder = default_embedder()
+        return self._embedder
+
     async def summarize_cluster(self, brief: ClusterBrief) -> str:
         return extractive_summary(brief)
+
+    async def score(self, query: str, candidates: Sequence[Candidate]) -> Scores:
+        return self.score_now(query, candidates)
+
+    def score_now(self, query: str, candidates: Sequence[Candidate]) -> Scores:
+        """The same, synchronously (it never waits on anything but the CPU)."""
+        if not candidates:
+            return Scores({}, self.name, calls=0)
+        vectors = self.embedder.embed([query, *(c.text for c in candidates)])
+        cos = vectors[1:] @ vectors[0]
+        relevance = np.clip((cos + 1.0) / 2.0, 0.0, 1.0)
+        return Scores({c.id: float(r) for c, r in zip(candidates, relevance, strict=True)}, self.name)
 
 
 def plural(noun: str) -> str:

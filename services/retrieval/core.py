@@ -1,0 +1,306 @@
+"""Hierarchical retrieval over the Embodied Graph (paper §III-C3): a query in words, the node
+it means out, with the reasons.
+
+The graph's top level is its roots: the map's buildings and whatever no building took (top
+clusters, lone objects). One call to the language model scores every candidate of a level
+(`LanguageModel.score`, relevance s ∈ [0, 1]); the level's selection probabilities are
+
+    π(n | q) = softmax over the level's candidates of γ · s(n)
+
+taken over the candidates that share a parent (a container is weighed against its siblings,
+never against the leaves of another branch), and the `beam` candidates with the best path
+score that have children open the next level: their children, scored in one more call. So a query costs one call per level (depth + 1 at most),
+not one per node. The path score of a node reached down ζ = (n_1 … n_l) is
+
+    Λ(ζ) = Π π(n_i | q) · φ(n_i, n_{i−1})      (φ = 1: every edge of the hierarchy is "contains")
+
+Λ shrinks with depth by construction (a product of probabilities), so it cannot rank a
+building against an object inside it: it chooses the beam and explains the answer. The answer
+ranks every node the search visited by its own relevance s(n), so "the library" is answered by
+the library and "the mailbox" by the mailbox wherever it stands. A query with a relation ("the
+bench near the library") is split (`split_relation`): the anchor scores the top level, the
+head everything below it, and a node is backed by its ancestors, score(n) = s(n) · Π π̃(a),
+π̃ = π / max π among siblings (1 for the best), so the bench under the library beats the bench
+under the hall. (A chat model gets the whole query and reads the relation itself; its
+candidates carry the building they are by.) When the robot's position L is known, the
+ranking is
+
+    η(n) = β · exp(−d(n, L) / θ) + (1 − β) · score(n)
+
+`flat()` scores every node in one call: the baseline the hierarchy saves calls and prompt
+tokens against. Pure: a graph (nodes and edges, e.g. a `GraphReplica`) and a model in,
+answers out.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from shared.llm import Candidate, LanguageModel, Scores
+from shared.messages import GraphEdge, GraphNode, NodeKind
+
+CHILD_EDGES = ("cluster_child", "building_child")
+SEARCHABLE = (NodeKind.BUILDING, NodeKind.CLUSTER, NodeKind.OBJECT)
+
+
+class RetrievalConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    beta: float = Field(0.3, ge=0, le=1, description="weight of nearness to the robot in the final ranking (η)")
+    gamma: float = Field(10.0, gt=0, description="sharpness of a level's softmax over relevance (π)")
+    theta_m: float = Field(100.0, gt=0, description="distance scale of nearness to the robot, metres")
+    beam: int = Field(3, ge=1, description="candidates per level whose children are opened")
+    max_depth: int = Field(6, ge=1, description="levels at most (the graph has buildings, up to 3 cluster levels, objects)")
+
+
+@dataclass
+class Hit:
+    node_id: str
+    kind: str
+    label: str
+    x: float
+    y: float
+    z: float
+    lat: float | None
+    lon: float | None
+    score: float  # the ranking value (η with a location, else score(n))
+    relevance: float  # s(n): the model's relevance of the node itself
+    path: list[str]  # from the root down to the node
+    path_score: float  # Λ(ζ)
+
+
+@dataclass
+class LevelTrace:
+    depth: int
+    candidates: int
+    top: list[dict]  # the best few: id, label, relevance, probability
+    opened: list[str]  # the beam: candidates whose children came next
+    backend: str
+    degraded: bool
+    reason: str
+
+
+@dataclass
+class Answer:
+    query: str
+    hits: list[Hit]
+    levels: list[LevelTrace] = field(default_factory=list)
+    calls: int = 0
+    prompt_tokens: int = 0
+    backend: str = ""
+    degraded: bool = False
+    reasons: list[str] = field(default_factory=list)
+    latency_ms: float = 0.0
+    mode: str = "hierarchical"
+
+
+class GraphView:
+    """The hierarchy of a graph as retrieval walks it: children, parents, roots, and each
+    node in words."""
+
+    def __init__(self, nodes: Mapping[str, GraphNode], edges: Mapping[tuple, GraphEdge] | list[GraphEdge]) -> None:
+        self.nodes = nodes
+        self.children: dict[str, list[str]] = {}
+        self.parent: dict[str, str] = {}
+        for edge in edges.values() if isinstance(edges, Mapping) else edges:
+            if edge.kind in CHILD_EDGES and edge.source in nodes and edge.target in nodes:
+                self.children.setdefault(edge.source, []).append(edge.target)
+                self.parent[edge.target] = edge.source
+        for kids in self.children.values():
+            kids.sort()
+        self.roots = sorted(n.id for n in nodes.values() if n.kind in SEARCHABLE and n.id not in self.parent)
+        self._texts: dict[str, str] = {}
+
+    def building_of(self, node_id: str) -> GraphNode | None:
+        seen = set()
+        while node_id in self.parent and node_id not in seen:
+            seen.add(node_id)
+            node_id = self.parent[node_id]
+        node = self.nodes.get(node_id)
+        return node if node is not None and node.kind == NodeKind.BUILDING else None
+
+    def text(self, node_id: str, context: bool = True) -> str:
+        """The node in words, for the model: what it is, and (with `context`) the building it
+        is by. A chat model reads "bench, by Main Hall" as a bench; a sentence embedding
+        matches it to "Main Hall" nearly as well as the hall itself, so the embedded scorer
+        gets the node alone and the hierarchy carries the "by" (a bench under the best
+        building is backed by it)."""
+        key = f"{node_id}\0{context}"
+        if key in self._texts:
+            return self._texts[key]
+        node = self.nodes[node_id]
+        if node.kind == NodeKind.BUILDING:
+            names = [n for n in node.attributes.get("names") or [] if n != node.label]
+            kind = node.attributes.get("building_kind") or ""
+            what = "building" if kind in ("", "yes") else f"{kind} building"
+            text = f"{node.label}, {what}" + (f" (also {', '.join(names[:3])})" if names else "")
+        else:
+            labels = [str(v) for v in node.attributes.get("labels") or [node.label]]
+            text = ", ".join(labels[:3]) if node.kind == NodeKind.OBJECT else node.label
+            if not context and node.kind == NodeKind.CLUSTER:
+                text = split_relation(text)[0]  # "three benches by Library": the benches
+            building = self.building_of(node_id) if context else None
+            if building is not None and (node.kind == NodeKind.OBJECT or building.label not in text):
+                text += f", by {building.label}"
+        self._texts[key] = text
+        return text
+
+    def position(self, node_id: str) -> tuple[float, float]:
+        p = self.nodes[node_id].position
+        return p.x, p.y
+
+
+RELATIONS = (" next to ", " in front of ", " behind ", " beside ", " outside ", " opposite ", " near ", " by ",
+             " at ", " in ")
+
+
+def split_relation(text: str) -> tuple[str, str | None]:
+    """"the bench near the library" → ("the bench", "the library"); no relation → (text, None).
+    A sentence embedding scores a whole relational phrase by its loudest noun; split, the
+    head is what to find and the anchor where to look."""
+    padded = f" {' '.join(text.split())} "
+    low = padded.casefold()
+    for relation in RELATIONS:
+        at = low.find(relation)
+        if at > 0:
+            head, anchor = padded[:at].strip(), padded[at + len(relation):].strip()
+            if head and anchor:
+                return head, anchor
+    return text, None
+
+
+def softmax(values: np.ndarray, gamma: float) -> np.ndarray:
+    z = gamma * (values - values.max())
+    e = np.exp(z)
+    return e / e.sum()
+
+
+class Retriever:
+    def __init__(self, config: RetrievalConfig | None = None) -> None:
+        self.config = config or RetrievalConfig()
+
+    async def query(self, view: GraphView, text: str, model: LanguageModel, k: int = 3,
+                    location: tuple[float, float] | None = None) -> Answer:
+        """Top-k nodes for `text`, down the hierarchy."""
+        c = self.config
+        started = time.perf_counter()
+        answer = Answer(query=text, hits=[], backend=model.name)
+        # a chat model reads the relation itself; the embedded scorer looks for the anchor at
+        # the top and for the head below it
+        head, anchor = (text, None) if model.is_llm else split_relation(text)
+        relevance: dict[str, float] = {}
+        support: dict[str, float] = {}  # Π π̃ of the ancestors
+        lam: dict[str, float] = {}  # Λ of the path down to the node
+        paths: dict[str, list[str]] = {}
+        level = list(view.roots)
+        depth = 0
+        while level and depth < c.max_depth:
+            asked = anchor if anchor is not None and depth == 0 else head
+            scores = await self._score(view, asked, level, model)
+            self._account(answer, scores)
+            s = np.array([scores.scores.get(n, 0.0) for n in level])
+            # π over each parent's children (a hierarchical softmax): a container is weighed
+            # against its siblings, never against the leaves of another branch
+            pi = np.zeros(len(level))
+            groups: dict[str | None, list[int]] = {}
+            for i, node_id in enumerate(level):
+                groups.setdefault(view.parent.get(node_id), []).append(i)
+            tilde = np.zeros(len(level))
+            for members in groups.values():
+                group_pi = softmax(s[members], c.gamma)
+                pi[members] = group_pi
+                tilde[members] = group_pi / group_pi.max()
+            for node_id, own, p, t in zip(level, s, pi, tilde, strict=True):
+                parent = view.parent.get(node_id)
+                above = support.get(parent, 1.0) if parent is not None else 1.0
+                relevance[node_id] = float(own)
+                support[node_id] = above * float(t)
+                lam[node_id] = (lam.get(parent, 1.0) if parent is not None else 1.0) * float(p)
+                paths[node_id] = [*paths.get(parent, []), node_id] if parent is not None else [node_id]
+            order = sorted(range(len(level)), key=lambda i: (-lam[level[i]], level[i]))
+            opened = [level[i] for i in order if view.children.get(level[i])][: c.beam]
+            answer.levels.append(LevelTrace(
+                depth=depth, candidates=len(level),
+                top=[{"id": level[i], "label": view.nodes[level[i]].label, "relevance": round(float(s[i]), 4),
+                      "probability": round(float(pi[i]), 4), "path_score": round(lam[level[i]], 6)} for i in order[:5]],
+                opened=opened, backend=scores.backend, degraded=scores.degraded, reason=scores.reason))
+            level = sorted({child for parent in opened for child in view.children[parent]})
+            depth += 1
+        # with an anchor the top level only says where: the answer lies below it
+        visited = [n for n in relevance if anchor is None or n not in view.roots or not view.children.get(n)]
+        ranked = []
+        for node_id in visited:
+            parent = view.parent.get(node_id)
+            # backed by its ancestors only where the query named them ("by the library"):
+            # otherwise a building that happens to sound like "mailbox" would bury the mailbox
+            backing = support.get(parent, 1.0) if parent is not None and anchor is not None else 1.0
+            score = relevance[node_id] * backing
+            ranked.append((self._eta(view, node_id, score, location), score, node_id))
+        ranked.sort(key=lambda r: (-r[0], r[2]))
+        answer.hits = [self._hit(view, node_id, eta, relevance[node_id], paths[node_id], lam[node_id])
+                       for eta, _, node_id in ranked[:k]]
+        answer.latency_ms = round((time.perf_counter() - started) * 1e3, 3)
+        return answer
+
+    async def flat(self, view: GraphView, text: str, model: LanguageModel, k: int = 3,
+                   location: tuple[float, float] | None = None) -> Answer:
+        """Every searchable node in one call: the baseline."""
+        started = time.perf_counter()
+        answer = Answer(query=text, hits=[], backend=model.name, mode="flat")
+        ids = sorted(n.id for n in view.nodes.values() if n.kind in SEARCHABLE)
+        scores = await self._score(view, text, ids, model)
+        self._account(answer, scores)
+        ranked = sorted(((self._eta(view, n, scores.scores.get(n, 0.0), location), n) for n in ids),
+                        key=lambda r: (-r[0], r[1]))
+        answer.hits = [self._hit(view, n, eta, scores.scores.get(n, 0.0), [n], 1.0) for eta, n in ranked[:k]]
+        answer.latency_ms = round((time.perf_counter() - started) * 1e3, 3)
+        return answer
+
+    @staticmethod
+    async def _score(view: GraphView, query: str, ids: list[str], model: LanguageModel) -> Scores:
+        """One call for these nodes. The embedded scorer also gets each building's other names
+        as candidates of their own (a name in Finnish drowns in an English description) and a
+        building scores its best name."""
+        candidates = [Candidate(n, view.text(n, model.is_llm)) for n in ids]
+        if not model.is_llm:
+            for n in ids:
+                node = view.nodes[n]
+                if node.kind == NodeKind.BUILDING:
+                    names = dict.fromkeys(str(v) for v in node.attributes.get("names") or [])
+                    candidates += [Candidate(f"{n}\0{k}", name) for k, name in enumerate(names) if name != node.label]
+        scores = await model.score(query, candidates)
+        folded: dict[str, float] = {}
+        for key, value in scores.scores.items():
+            node_id = key.split("\0", 1)[0]
+            folded[node_id] = max(folded.get(node_id, 0.0), value)
+        scores.scores = folded
+        return scores
+
+    def _eta(self, view: GraphView, node_id: str, score: float, location: tuple[float, float] | None) -> float:
+        if location is None:
+            return score
+        x, y = view.position(node_id)
+        near = math.exp(-math.hypot(x - location[0], y - location[1]) / self.config.theta_m)
+        return self.config.beta * near + (1.0 - self.config.beta) * score
+
+    @staticmethod
+    def _account(answer: Answer, scores: Scores) -> None:
+        answer.calls += scores.calls
+        answer.prompt_tokens += scores.prompt_tokens
+        if scores.degraded:
+            answer.degraded = True
+            if scores.reason and scores.reason not in answer.reasons:
+                answer.reasons.append(scores.reason)
+
+    @staticmethod
+    def _hit(view: GraphView, node_id: str, score: float, relevance: float, path: list[str], lam: float) -> Hit:
+        node = view.nodes[node_id]
+        return Hit(node_id=node_id, kind=node.kind.value, label=node.label, x=node.position.x, y=node.position.y,
+                   z=node.position.z, lat=node.lat, lon=node.lon, score=round(score, 6), relevance=round(relevance, 6),
+                   path=path, path_score=round(lam, 8))
