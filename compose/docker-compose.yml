@@ -69,6 +69,9 @@ services:
       # Inside the container the API listens on every interface so the port can be published.
       CAUSALNAV_RETRIEVAL__HTTP_HOST: 0.0.0.0
       CAUSALNAV_RETRIEVAL__HTTP_PORT: "8080"
+      # Listening beyond loopback, the API requires a bearer token for goals and the LLM
+      # setting; compose refuses to start without one: CAUSALNAV_API_TOKEN=... docker compose up
+      CAUSALNAV_RETRIEVAL__API_TOKEN: ${CAUSALNAV_API_TOKEN:?set CAUSALNAV_API_TOKEN, the bearer token goals need}
     ports:
       # Published on the host's loopback only. To serve other machines, publish on every
       # interface ("8080:8080") or on one address ("192.168.1.10:8080:8080").

@@ -370,6 +370,18 @@ class NavGoal(Message):
     cancel: bool = False
 
 
+class LLMSetting(Message):
+    """Which language model the system uses now (set over HTTP on the retrieval service; the
+    graph service follows it for its cluster summaries). Names the key's environment
+    variable, never the key."""
+
+    backend: str = "embedded"
+    model: str | None = None
+    base_url: str | None = None
+    api_key_env: str | None = None
+    timeout_s: float = 20.0
+
+
 class NavState(StrEnum):
     IDLE = "idle"
     PLANNING = "planning"

@@ -1,24 +1,130 @@
-"""Shell of the retrieval service: the HTTP API inside the service's event loop."""
+"""Shell of the retrieval service: the HTTP API inside the service's event loop, over a replica
+of the Embodied Graph.
+
+    python -m services.retrieval [--config FILE]
+
+It keeps a `GraphReplica` in step with the graph service (`shared.graph_replica.follow_graph`),
+the robot's latest position (`perception/ego`) and the planner's word on each goal
+(`planner/status`); a resolved goal goes out on `retrieval/goal`, a new LLM setting on
+`retrieval/llm` (the graph service follows it for its cluster summaries).
+"""
 
 from __future__ import annotations
 
+import ipaddress
 import time
 
 from services.retrieval.api import create_app
 from services.retrieval.config import RetrievalSettings
+from services.retrieval.core import GraphView, Retriever
+from services.retrieval.goals import GoalBook
+from shared.config import ConfigError
+from shared.graph_replica import GraphReplica, follow_graph
 from shared.keys import alive_pattern
+from shared.llm import EmbeddedModel, LanguageModel
+from shared.llm_chat import LLMSettings, make_model
+from shared.messages import EgoState, GraphSnapshot, LLMSetting, NavGoal, NavStatus
 from shared.service import ServiceContext, run, serve_http
 
 NAME = "retrieval"
 
 
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+class Backend:
+    """What the API reads and does, on the service's bus and clock."""
+
+    def __init__(self, ctx: ServiceContext) -> None:
+        options = ctx.settings.retrieval
+        self.ctx = ctx
+        self.goals = GoalBook()
+        self.retriever = Retriever(options.search)
+        self.llm_settings = options.llm
+        self.token = options.api_token.get_secret_value() if options.api_token else None
+        self.default_k = options.default_k
+        self.tolerance_m = options.goal_tolerance_m
+        self.max_text_chars = options.max_text_chars
+        self.replica = GraphReplica()
+        self.embedded = EmbeddedModel()
+        self._model: LanguageModel = make_model(self.llm_settings, self.embedded)
+        self._view: tuple[int | None, GraphView] = (None, GraphView({}, []))
+        self._ego: EgoState | None = None
+        self._goal_pub = ctx.bus.publisher(ctx.keys.nav_goal, NavGoal)
+        self._llm_pub = ctx.bus.publisher(ctx.keys.llm_setting, LLMSetting)
+
+    def graph(self) -> tuple[GraphView, int, bool]:
+        seq = self.replica.seq
+        if self._view[0] != seq or seq is None:  # rebuilt once per delta, not per request
+            self._view = (seq, GraphView(dict(self.replica.nodes), list(self.replica.edges.values())))
+        return self._view[1], seq or 0, self.replica.in_sync
+
+    def snapshot(self) -> GraphSnapshot:
+        return self.replica.snapshot()
+
+    def model(self, override: LLMSettings | None = None) -> LanguageModel:
+        return self._model if override is None else make_model(override, self.embedded)
+
+    async def set_llm(self, settings: LLMSettings) -> None:
+        old = self._model
+        self._model, self.llm_settings = make_model(settings, self.embedded), settings
+        if old is not self.embedded and hasattr(old, "aclose"):
+            await old.aclose()
+        self._llm_pub.put(LLMSetting(stamp=self.now(), backend=settings.backend, model=settings.model,
+                                     base_url=settings.base_url, api_key_env=settings.api_key_env,
+                                     timeout_s=settings.timeout_s))
+        self.ctx.log.info("language model now %s", settings.name)
+
+    def location(self) -> tuple[float, float] | None:
+        return None if self._ego is None else (self._ego.pose.x, self._ego.pose.y)
+
+    def send_goal(self, goal: NavGoal) -> None:
+        self._goal_pub.put(goal)
+        self.ctx.log.info("goal %s%s: %r → %s", goal.goal_id, " cancelled" if goal.cancel else "", goal.instruction,
+                          goal.target_node)
+
+    def now(self) -> float:
+        return self.ctx.clock.now()
+
+    async def alive_keys(self) -> list[str]:
+        return await self.ctx.bus.alive(alive_pattern(self.ctx.keys.robot), timeout=0.5)
+
+    def uptime(self) -> float:
+        return time.monotonic() - self.ctx.started_at
+
+    async def follow_ego(self) -> None:
+        async for received in self.ctx.bus.subscribe(self.ctx.keys.ego_state, EgoState, queue_size=4):
+            self._ego = received.message
+
+    async def follow_status(self) -> None:
+        async for received in self.ctx.bus.subscribe(self.ctx.keys.nav_status, NavStatus, queue_size=64):
+            self.goals.on_status(received.message)
+
+
 async def main(ctx: ServiceContext) -> None:
     options = ctx.settings.retrieval
-    app = create_app(
-        alive_keys=lambda: ctx.bus.alive(alive_pattern(ctx.keys.robot), timeout=0.5),
-        uptime=lambda: time.monotonic() - ctx.started_at,
-    )
-    await serve_http(ctx, app, options.http_host, options.http_port)
+    if options.api_token is None and not is_loopback(options.http_host):
+        raise ConfigError(f"retrieval.http_host is {options.http_host}, reachable from other machines, but no "
+                          "retrieval.api_token is set: set one (CAUSALNAV_RETRIEVAL__API_TOKEN) so goals need it")
+    if options.api_token is None:
+        ctx.log.warning("no retrieval.api_token: anyone on this machine can send goals")
+    backend = Backend(ctx)
+    keys = ctx.keys
+
+    def on_change(replica: GraphReplica) -> None:
+        ctx.health_extra.update({"graph_seq": replica.seq or 0, "graph_nodes": len(replica.nodes)})
+
+    ctx.spawn(follow_graph(ctx.bus, keys.graph_deltas, keys.graph_snapshot, backend.replica, on_change), "graph replica")
+    ctx.spawn(backend.follow_ego(), "ego")
+    ctx.spawn(backend.follow_status(), "planner status")
+    ctx.health_extra["llm"] = backend.llm_settings.name
+    await serve_http(ctx, create_app(backend), options.http_host, options.http_port)
 
 
 if __name__ == "__main__":

@@ -1,8 +1,13 @@
+"""The retrieval service's settings: `retrieval:` in the YAML file, `CAUSALNAV_RETRIEVAL__…` in
+the environment."""
+
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, SecretStr
 
+from services.retrieval.core import RetrievalConfig
 from shared.config import ServiceSettings
+from shared.llm_chat import LLMSettings
 
 
 class RetrievalOptions(BaseModel):
@@ -12,6 +17,14 @@ class RetrievalOptions(BaseModel):
     # interfaces (compose sets that for its container).
     http_host: str = "127.0.0.1"
     http_port: int = Field(8080, ge=0, le=65535)
+    api_token: SecretStr | None = Field(
+        None, description="bearer token the mutating endpoints (goals, the LLM setting) require; without one they "
+                          "are open, which is only allowed while the API listens on loopback")
+    llm: LLMSettings = Field(default_factory=LLMSettings)
+    search: RetrievalConfig = Field(default_factory=RetrievalConfig)
+    default_k: int = Field(3, ge=1, le=50, description="answers per query unless the request asks for more")
+    goal_tolerance_m: float = Field(2.0, gt=0, description="how close the robot must come to a goal")
+    max_text_chars: int = Field(500, ge=1, description="longer goals and queries are refused (422)")
 
 
 class RetrievalSettings(ServiceSettings):

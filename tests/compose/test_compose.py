@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 import yaml
-from pydantic import BaseModel
+from pydantic import BaseModel, SecretStr
 
 from shared.config import ServiceSettings, load_settings
 from shared.keys import SERVICES, KeySpace
@@ -275,6 +275,7 @@ def test_every_causalnav_variable_is_a_settings_field(
         assert path is not None
         actual = resolve(settings, path)
         actual = str(actual) if isinstance(actual, Path) else actual  # a path setting reads back as a Path
+        actual = actual.get_secret_value() if isinstance(actual, SecretStr) else actual
         assert actual == expected_value(value), (
             f"{name}: {key}={value!r} did not take effect"
         )
@@ -354,3 +355,9 @@ def test_the_graph_store_lives_on_a_named_volume(compose: dict[str, Any], servic
     volume, target = mount.split(":")
     assert store.startswith(target + "/") and volume in compose["volumes"]
     assert graph["environment"]["CAUSALNAV_ROBOT"] == "r1"  # the shared environment is merged in, not replaced
+
+
+def test_the_retrieval_api_needs_a_token_from_the_host(services: dict[str, Any]) -> None:
+    token = services["retrieval"]["environment"]["CAUSALNAV_RETRIEVAL__API_TOKEN"]
+    # compose interpolation with ":?": `docker compose up` stops with this message when it is unset
+    assert token.startswith("${CAUSALNAV_API_TOKEN:?") and token.endswith("}")

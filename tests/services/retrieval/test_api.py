@@ -1,18 +1,168 @@
+"""The HTTP API over a real graph and the embedded model: goals resolved and sent, their state
+from the planner, cancel, queries, the graph, the LLM setting; and every bad request refused
+with a reason (422, 401, 404, 409)."""
+
+from __future__ import annotations
+
 import httpx
+import pytest
 
 from services.retrieval.api import create_app
+from services.retrieval.core import GraphView, Retriever
+from services.retrieval.goals import GoalBook
+from shared.llm import EmbeddedModel
+from shared.llm_chat import LLMSettings, make_model
+from shared.messages import GraphSnapshot, NavState, NavStatus
+
+TOKEN = "s3cret-token"
 
 
-async def test_health_and_live_services():
-    async def alive_keys():
-        return ["causalnav/r1/alive/graph", "causalnav/r1/alive/retrieval"]
+class FakeBackend:
+    """The service shell's part, without a bus: what it would publish is kept."""
 
-    app = create_app(alive_keys, uptime=lambda: 12.5)
-    async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test") as client:
-        health = await client.get("/healthz")
-        assert health.status_code == 200
-        assert health.json() == {"service": "retrieval", "status": "ok", "uptime_s": 12.5}
-        services = await client.get("/v1/services")
-        assert services.json() == [{"robot": "r1", "service": "graph"}, {"robot": "r1", "service": "retrieval"}]
-        assert (await client.get("/nope")).status_code == 404
-        assert "/v1/services" in (await client.get("/openapi.json")).json()["paths"]
+    def __init__(self, graph_view: GraphView, token: str | None = TOKEN) -> None:
+        self.view = graph_view
+        self.goals = GoalBook()
+        self.retriever = Retriever()
+        self.llm_settings = LLMSettings()
+        self.token = token
+        self.default_k = 3
+        self.tolerance_m = 2.0
+        self.max_text_chars = 200
+        self.embedded = EmbeddedModel()
+        self.sent: list = []
+        self.in_sync = True
+        self.robot: tuple[float, float] | None = None
+        self.clock = 100.0
+
+    def graph(self):
+        return self.view, 7, self.in_sync
+
+    def snapshot(self) -> GraphSnapshot:
+        return GraphSnapshot(seq=7, nodes=list(self.view.nodes.values()), edges=[])
+
+    def model(self, override=None):
+        return self.embedded if override is None else make_model(override, self.embedded)
+
+    async def set_llm(self, settings: LLMSettings) -> None:
+        self.llm_settings = settings
+
+    def location(self):
+        return self.robot
+
+    def send_goal(self, goal) -> None:
+        self.sent.append(goal)
+
+    def now(self) -> float:
+        return self.clock
+
+    async def alive_keys(self) -> list[str]:
+        return ["causalnav/r1/alive/retrieval", "causalnav/r1/alive/graph"]
+
+    def uptime(self) -> float:
+        return 1.5
+
+
+@pytest.fixture
+def backend(view):
+    return FakeBackend(view)
+
+
+@pytest.fixture
+async def client(backend):
+    transport = httpx.ASGITransport(app=create_app(backend))
+    async with httpx.AsyncClient(transport=transport, base_url="http://api") as c:
+        yield c
+
+
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+
+
+async def test_a_goal_is_resolved_sent_followed_and_cancelled(client, backend):
+    reply = await client.post("/v1/goals", json={"instruction": "the mailbox"}, headers=AUTH)
+    assert reply.status_code == 201, reply.text
+    goal = reply.json()
+    assert goal["target"]["label"] == "post box" and goal["state"] == "planning"
+    assert goal["explanation"] and goal["alternatives"] and goal["backend"] == "embedded-extractive"
+    (sent,) = backend.sent
+    assert sent.goal_id == goal["goal_id"] and sent.target_node == goal["target"]["node_id"] and not sent.cancel
+    assert sent.target.x == pytest.approx(15.0, abs=0.5) and sent.tolerance_m == 2.0
+    # the planner reports progress
+    backend.goals.on_status(NavStatus(stamp=101.0, goal_id=goal["goal_id"], state=NavState.NAVIGATING,
+                                      distance_remaining_m=12.5))
+    state = (await client.get(f"/v1/goals/{goal['goal_id']}")).json()
+    assert state["state"] == "navigating" and state["distance_remaining_m"] == 12.5
+    cancelled = await client.delete(f"/v1/goals/{goal['goal_id']}", headers=AUTH)
+    assert cancelled.json()["state"] == "cancelled" and backend.sent[-1].cancel
+    backend.goals.on_status(NavStatus(stamp=102.0, goal_id=goal["goal_id"], state=NavState.NAVIGATING))
+    assert (await client.get(f"/v1/goals/{goal['goal_id']}")).json()["state"] == "cancelled"
+
+
+async def test_mutating_endpoints_need_the_token(client, backend):
+    for method, path, body in (("post", "/v1/goals", {"instruction": "the library"}),
+                               ("put", "/v1/llm", {"backend": "embedded"}),
+                               ("delete", "/v1/goals/abc", None)):
+        for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": f"Basic {TOKEN}"}):
+            reply = await client.request(method, path, json=body, headers=headers)
+            assert reply.status_code == 401 and "Bearer" in reply.json()["detail"], (method, path, headers)
+            assert reply.headers["www-authenticate"] == "Bearer"
+    assert not backend.sent
+    assert (await client.post("/v1/query", json={"text": "the library"})).status_code == 200  # reading is open
+
+
+async def test_bad_requests_get_a_reason(client, backend):
+    cases = [
+        ("post", "/v1/goals", {"instruction": ""}, 422),
+        ("post", "/v1/goals", {"instruction": "   "}, 422),
+        ("post", "/v1/goals", {"instruction": "x" * 300}, 422),
+        ("post", "/v1/goals", {"goal": "the library"}, 422),
+        ("post", "/v1/query", {"text": "bench", "k": 0}, 422),
+        ("post", "/v1/query", {"text": "bench", "mode": "psychic"}, 422),
+        ("put", "/v1/llm", {"backend": "ollama"}, 422),  # a model is needed
+        ("put", "/v1/llm", {"backend": "openai", "base_url": "ftp://x"}, 422),
+        ("get", "/v1/goals/nope", None, 404),
+        ("delete", "/v1/goals/nope", None, 404),
+        ("get", "/v1/graph/nodes/object/999", None, 404),
+        ("get", "/v1/graph?format=svg", None, 422),
+    ]
+    for method, path, body, status in cases:
+        reply = await client.request(method, path, json=body, headers=AUTH)
+        assert reply.status_code == status, (path, body, reply.text)
+        assert reply.json()["detail"], (path, body)
+    assert not backend.sent
+
+
+async def test_an_empty_graph_refuses_goals(view):
+    empty = FakeBackend(GraphView({}, []))
+    empty.in_sync = False
+    async with httpx.AsyncClient(transport=httpx.ASGITransport(app=create_app(empty)), base_url="http://api") as c:
+        reply = await c.post("/v1/goals", json={"instruction": "the library"}, headers=AUTH)
+        assert reply.status_code == 409 and "empty" in reply.json()["detail"]
+        ready = await c.get("/readyz")
+        assert ready.status_code == 503 and "snapshot" in ready.json()["reason"]
+
+
+async def test_queries_the_graph_and_the_llm_setting(client, backend):
+    answer = (await client.post("/v1/query", json={"text": "the bench near the library", "k": 2})).json()
+    assert len(answer["hits"]) == 2 and answer["hits"][0]["label"] == "bench" and answer["explanation"]
+    flat = (await client.post("/v1/query", json={"text": "the mailbox", "mode": "flat"})).json()
+    assert flat["calls"] == 1 and flat["hits"][0]["label"] == "post box"
+    assert (await client.get("/readyz")).json()["ready"] is True
+    geo = (await client.get("/v1/graph", params={"format": "geojson"})).json()
+    assert geo["type"] == "FeatureCollection" and geo["features"]
+    post_box = answer_id = flat["hits"][0]["node_id"]
+    node = (await client.get(f"/v1/graph/nodes/{answer_id}")).json()
+    assert node["node"]["id"] == post_box and node["parent"]
+    assert (await client.get("/v1/llm")).json()["backend"] == "embedded"
+    changed = await client.put("/v1/llm", json={"backend": "ollama", "model": "llama3.1"}, headers=AUTH)
+    assert changed.status_code == 200 and changed.json()["name"] == "ollama:llama3.1"
+    assert changed.json()["base_url"].startswith("http://127.0.0.1:11434")
+    services = (await client.get("/v1/services")).json()
+    assert {"robot": "r1", "service": "graph"} in services
+
+
+async def test_without_a_token_configured_goals_are_open(view):
+    open_backend = FakeBackend(view, token=None)
+    async with httpx.AsyncClient(transport=httpx.ASGITransport(app=create_app(open_backend)), base_url="http://api") as c:
+        assert (await c.post("/v1/goals", json={"instruction": "the library"})).status_code == 201
+    assert open_backend.sent[0].instruction == "the library"

@@ -1,0 +1,64 @@
+"""The goals the API was given and what became of them (pure bookkeeping).
+
+A goal is created resolved (its target node chosen), then follows the planner's `NavStatus`
+for its id; a cancelled or finished goal stays readable. Old finished goals are forgotten
+beyond `keep` so the book does not grow without end.
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections import OrderedDict
+from dataclasses import dataclass, field
+
+from shared.messages import NavState, NavStatus
+
+FINAL = (NavState.REACHED, NavState.FAILED, NavState.CANCELLED)
+
+
+@dataclass
+class GoalRecord:
+    goal_id: str
+    instruction: str
+    created: float
+    target: dict
+    state: NavState = NavState.PLANNING
+    reason: str = ""
+    distance_remaining_m: float | None = None
+    updated: float = 0.0
+    answer: dict = field(default_factory=dict)
+
+
+class GoalBook:
+    def __init__(self, keep: int = 1000) -> None:
+        self.keep = keep
+        self.goals: OrderedDict[str, GoalRecord] = OrderedDict()
+
+    def create(self, instruction: str, target: dict, answer: dict, now: float) -> GoalRecord:
+        record = GoalRecord(uuid.uuid4().hex[:12], instruction, now, target, answer=answer, updated=now)
+        self.goals[record.goal_id] = record
+        finished = [g for g, r in self.goals.items() if r.state in FINAL]
+        for goal_id in finished[: max(0, len(self.goals) - self.keep)]:
+            del self.goals[goal_id]
+        return record
+
+    def get(self, goal_id: str) -> GoalRecord | None:
+        return self.goals.get(goal_id)
+
+    def on_status(self, status: NavStatus) -> bool:
+        """Take the planner's word for a goal; False for a goal this book does not know."""
+        record = self.goals.get(status.goal_id or "")
+        if record is None:
+            return False
+        if record.state == NavState.CANCELLED:
+            return True  # cancelled here: a late "navigating" from the planner does not revive it
+        record.state, record.reason = status.state, status.reason
+        record.distance_remaining_m = status.distance_remaining_m
+        record.updated = status.stamp
+        return True
+
+    def cancel(self, goal_id: str, now: float) -> GoalRecord | None:
+        record = self.goals.get(goal_id)
+        if record is not None and record.state not in FINAL:
+            record.state, record.reason, record.updated = NavState.CANCELLED, "cancelled over HTTP", now
+        return record

@@ -1,0 +1,114 @@
+"""The retrieval service as a process: it follows the graph service's graph over the bus,
+answers a goal over real HTTP, sends it to the planner's key, reports the planner's status,
+publishes a new LLM setting; and refuses to listen beyond loopback without a token."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import sys
+
+import httpx
+
+from shared.messages import (
+    Box3D,
+    EgoState,
+    LLMSetting,
+    NavGoal,
+    NavState,
+    NavStatus,
+    ObjectObservation,
+    ObjectObservations,
+    Pose,
+    Vec3,
+)
+from tests.campus import CAMPUS
+from tests.conftest import free_port, spawn, stop
+
+TOKEN = "integration-token"
+
+
+async def poll(url: str, ok, timeout: float = 90.0, headers=None):
+    async with httpx.AsyncClient() as client:
+        for _ in range(int(timeout / 0.25)):
+            try:
+                reply = await client.get(url, headers=headers, timeout=2.0)
+                if ok(reply):
+                    return reply
+            except httpx.HTTPError:
+                pass
+            await asyncio.sleep(0.25)
+    raise AssertionError(f"{url} never became ready")
+
+
+async def test_a_goal_in_words_goes_from_http_to_the_planner_key(campus_file, tmp_path, hub_env, make_bus):
+    robot, port = f"retr{free_port()}", free_port()
+    common = {**hub_env, "CAUSALNAV_ROBOT": robot}
+    graph_env = {**common, "CAUSALNAV_GRAPH__MAP": str(campus_file),
+                 "CAUSALNAV_GRAPH__MAP_ORIGIN": json.dumps([CAMPUS.lat0, CAMPUS.lon0]),
+                 "CAUSALNAV_GRAPH__LIDAR_MOUNT": "[0, 0, 0.8, 0]", "CAUSALNAV_GRAPH__STORE": str(tmp_path / "g.sqlite"),
+                 "CAUSALNAV_GRAPH__CYCLE_S": "0.2"}
+    retrieval_env = {**common, "CAUSALNAV_RETRIEVAL__HTTP_PORT": str(port), "CAUSALNAV_RETRIEVAL__API_TOKEN": TOKEN}
+    keys = f"causalnav/{robot}"
+    bus = await make_bus()
+    ego = bus.publisher(f"{keys}/perception/ego", EgoState)
+    seen = bus.publisher(f"{keys}/perception/objects", ObjectObservations)
+    status = bus.publisher(f"{keys}/planner/status", NavStatus)
+    goals = bus.subscribe(f"{keys}/retrieval/goal", NavGoal, queue_size=16)
+    llm = bus.subscribe(f"{keys}/retrieval/llm", LLMSetting, queue_size=4)
+    graph = spawn([sys.executable, "-m", "services.graph"], env=graph_env)
+    retrieval = spawn([sys.executable, "-m", "services.retrieval"], env=retrieval_env)
+    base = f"http://127.0.0.1:{port}"
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    try:
+        await poll(f"{base}/readyz", lambda r: r.status_code == 200)  # the replica synced
+        box = Box3D(center=Vec3(x=15.0, y=-3.0, z=0.6), size=Vec3(x=0.5, y=0.4, z=1.3))
+        for n in range(20):
+            ego.put(EgoState(stamp=n * 0.1, pose=Pose(x=10.0, y=-10.0)))
+            seen.put(ObjectObservations(stamp=n * 0.1, observations=[ObjectObservation(
+                track_id=1, label="post box", labels=["post box"], score=0.9, box=box, position=box.center, points=30)]))
+            await asyncio.sleep(0.02)
+        async with httpx.AsyncClient(base_url=base, timeout=10.0) as client:
+            for _ in range(80):  # until the object has come through graph → deltas → replica
+                answer = (await client.post("/v1/query", json={"text": "the mailbox"})).json()
+                if answer["hits"] and answer["hits"][0]["label"] == "post box":
+                    break
+                await asyncio.sleep(0.25)
+            assert answer["hits"][0]["label"] == "post box", answer
+            refused = await client.post("/v1/goals", json={"instruction": "the mailbox"})
+            assert refused.status_code == 401
+            created = await client.post("/v1/goals", json={"instruction": "the mailbox by the library"}, headers=auth)
+            assert created.status_code == 201, created.text
+            goal = created.json()
+            sent = (await goals.recv(timeout=10)).message
+            assert sent.goal_id == goal["goal_id"] and sent.target_node == goal["target"]["node_id"]
+            assert abs(sent.target.x - 15.0) < 0.5 and sent.lat is not None
+            status.put(NavStatus(stamp=5.0, goal_id=goal["goal_id"], state=NavState.NAVIGATING, distance_remaining_m=9.0))
+            for _ in range(40):
+                state = (await client.get(f"/v1/goals/{goal['goal_id']}")).json()
+                if state["state"] == "navigating":
+                    break
+                await asyncio.sleep(0.1)
+            assert state["state"] == "navigating" and state["distance_remaining_m"] == 9.0
+            put = await client.put("/v1/llm", json={"backend": "ollama", "model": "llama3.1"}, headers=auth)
+            assert put.status_code == 200
+            setting = (await llm.recv(timeout=10)).message
+            assert setting.backend == "ollama" and setting.model == "llama3.1"
+            geo = (await client.get("/v1/graph", params={"format": "geojson"})).json()
+            assert any(f["properties"].get("label") == "Library" for f in geo["features"])
+    finally:
+        codes = stop(retrieval), stop(graph)
+    assert codes == (0, 0), retrieval.stdout.read()
+
+
+async def test_beyond_loopback_without_a_token_it_refuses_to_start(hub_env):
+    # 192.0.2.0/24 is TEST-NET-1: not an address of this machine; the service stops before binding
+    retrieval = spawn([sys.executable, "-m", "services.retrieval"],
+                      env={**hub_env, "CAUSALNAV_RETRIEVAL__HTTP_HOST": "192.0.2.10", "CAUSALNAV_RETRIEVAL__HTTP_PORT": str(free_port())})
+    try:
+        code = await asyncio.to_thread(retrieval.wait, 60)
+    finally:
+        stop(retrieval)
+    output = retrieval.stdout.read()
+    assert code == 2, output
+    assert "api_token" in output
