@@ -25,11 +25,13 @@ from services.graph.store import GraphStore
 from shared.embedding import default_embedder
 from shared.graph_replica import snapshot_pages
 from shared.llm import EmbeddedModel, LanguageModel
+from shared.llm_chat import LLMSettings, make_model
 from shared.messages import (
     CameraInfo,
     EgoState,
     GraphDelta,
     GraphSnapshot,
+    LLMSetting,
     MoverTracks,
     ObjectObservations,
 )
@@ -108,7 +110,27 @@ async def main(ctx: ServiceContext) -> None:
     for key, kind, handler in inputs:
         ctx.spawn(pump(key, kind, handler), f"pump {key}")
 
-    model: LanguageModel = EmbeddedModel()
+    embedded = EmbeddedModel(embedder)
+    current: dict[str, LanguageModel] = {"model": embedded}
+
+    async def follow_llm_setting() -> None:
+        """The language model retrieval was told to use (PUT /v1/llm) writes the summaries too."""
+        async for received in bus.subscribe(keys.llm_setting, LLMSetting, queue_size=4):
+            m = received.message
+            try:
+                settings = LLMSettings(backend=m.backend, model=m.model, base_url=m.base_url,
+                                       api_key_env=m.api_key_env, timeout_s=m.timeout_s)
+            except ValueError as exc:
+                ctx.log.warning("ignoring an unusable LLM setting: %s", exc)
+                core.counts["llm_settings_refused"] += 1
+                continue
+            old, current["model"] = current["model"], make_model(settings, embedded)
+            if old is not embedded and hasattr(old, "aclose"):
+                await old.aclose()
+            ctx.health_extra["llm"] = settings.name
+            ctx.log.info("cluster summaries now by %s", settings.name)
+
+    ctx.spawn(follow_llm_setting(), "llm setting")
 
     async def describe() -> None:
         """Cluster summaries from the language model, one at a time, off the cycle: a chat
@@ -119,6 +141,7 @@ async def main(ctx: ServiceContext) -> None:
                 continue
             cluster_id = next(iter(core.summary_requests))
             brief = core.summary_requests.pop(cluster_id)
+            model = current["model"]
             try:
                 text = await asyncio.wait_for(model.summarize_cluster(brief), timeout=30.0)
             except Exception as exc:  # a model that fails keeps the extractive summary

@@ -13,6 +13,7 @@ import httpx
 from shared.messages import (
     Box3D,
     EgoState,
+    Health,
     LLMSetting,
     NavGoal,
     NavState,
@@ -44,7 +45,7 @@ async def poll(url: str, ok, timeout: float = 90.0, headers=None):
 async def test_a_goal_in_words_goes_from_http_to_the_planner_key(campus_file, tmp_path, hub_env, make_bus):
     robot, port = f"retr{free_port()}", free_port()
     common = {**hub_env, "CAUSALNAV_ROBOT": robot}
-    graph_env = {**common, "CAUSALNAV_GRAPH__MAP": str(campus_file),
+    graph_env = {**common, "CAUSALNAV_HEALTH_PERIOD_S": "0.3", "CAUSALNAV_GRAPH__MAP": str(campus_file),
                  "CAUSALNAV_GRAPH__MAP_ORIGIN": json.dumps([CAMPUS.lat0, CAMPUS.lon0]),
                  "CAUSALNAV_GRAPH__LIDAR_MOUNT": "[0, 0, 0.8, 0]", "CAUSALNAV_GRAPH__STORE": str(tmp_path / "g.sqlite"),
                  "CAUSALNAV_GRAPH__CYCLE_S": "0.2"}
@@ -56,6 +57,7 @@ async def test_a_goal_in_words_goes_from_http_to_the_planner_key(campus_file, tm
     status = bus.publisher(f"{keys}/planner/status", NavStatus)
     goals = bus.subscribe(f"{keys}/retrieval/goal", NavGoal, queue_size=16)
     llm = bus.subscribe(f"{keys}/retrieval/llm", LLMSetting, queue_size=4)
+    graph_health = bus.subscribe(f"{keys}/graph/health", Health, queue_size=16)
     graph = spawn([sys.executable, "-m", "services.graph"], env=graph_env)
     retrieval = spawn([sys.executable, "-m", "services.retrieval"], env=retrieval_env)
     base = f"http://127.0.0.1:{port}"
@@ -94,6 +96,12 @@ async def test_a_goal_in_words_goes_from_http_to_the_planner_key(campus_file, tm
             assert put.status_code == 200
             setting = (await llm.recv(timeout=10)).message
             assert setting.backend == "ollama" and setting.model == "llama3.1"
+            for _ in range(30):  # the graph service follows: its summaries now come from that model
+                report = (await graph_health.recv(timeout=5)).message
+                if report.extra.get("llm") == "ollama:llama3.1":
+                    break
+            else:
+                raise AssertionError(f"the graph service did not take the new LLM setting: {report.extra}")
             geo = (await client.get("/v1/graph", params={"format": "geojson"})).json()
             assert any(f["properties"].get("label") == "Library" for f in geo["features"])
     finally:
