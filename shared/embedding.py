@@ -42,7 +42,7 @@ class UniversalSentenceEncoder:
 
     dimensions = DIMENSIONS
 
-    def __init__(self, threads: int = 1, cache_size: int = 4096) -> None:
+    def __init__(self, threads: int = 1, cache_size: int = 16384) -> None:
         self.threads = threads
         self.cache_size = cache_size
         self._model = None

@@ -15,15 +15,17 @@ not one per node. The path score of a node reached down ζ = (n_1 … n_l) is
     Λ(ζ) = Π π(n_i | q) · φ(n_i, n_{i−1})      (φ = 1: every edge of the hierarchy is "contains")
 
 Λ shrinks with depth by construction (a product of probabilities), so it cannot rank a
-building against an object inside it: it chooses the beam and explains the answer. The answer
-ranks every node the search visited by its own relevance s(n), so "the library" is answered by
-the library and "the mailbox" by the mailbox wherever it stands. A query with a relation ("the
-bench near the library") is split (`split_relation`): the anchor scores the top level, the
-head everything below it, and a node is backed by its ancestors, score(n) = s(n) · Π π̃(a),
-π̃ = π / max π among siblings (1 for the best), so the bench under the library beats the bench
-under the hall. (A chat model gets the whole query and reads the relation itself; its
-candidates carry the building they are by.) When the robot's position L is known, the
-ranking is
+building against an object inside it: it chooses the beam (with the robot's position known,
+nearer candidates open first) and explains the answer. The answer ranks every node the search
+visited by its own relevance s(n), so "the library" is answered by the library and "the
+mailbox" by the mailbox wherever it stands; with the robot's position known, the objects
+around it (`local_radius_m`) are candidates too, in one more call. A query with a relation
+("the bench near the library") is split (`split_relation`) for the embedded scorer: the
+anchor is found among the roots (one call), the head among the objects within
+`relation_radius_m` of the anchor's outline (one more call) — nearness in the world, not the
+hierarchy's attachments, decides what is "by" a building. (A chat model gets the whole query
+and reads the relation itself; its candidates carry the building they are by.) When the
+robot's position L is known, the ranking is
 
     η(n) = β · exp(−d(n, L) / θ) + (1 − β) · score(n)
 
@@ -34,6 +36,7 @@ answers out.
 
 from __future__ import annotations
 
+import difflib
 import math
 import time
 from collections.abc import Mapping
@@ -55,8 +58,10 @@ class RetrievalConfig(BaseModel):
     beta: float = Field(0.3, ge=0, le=1, description="weight of nearness to the robot in the final ranking (η)")
     gamma: float = Field(10.0, gt=0, description="sharpness of a level's softmax over relevance (π)")
     theta_m: float = Field(100.0, gt=0, description="distance scale of nearness to the robot, metres")
-    beam: int = Field(3, ge=1, description="candidates per level whose children are opened")
+    beam: int = Field(5, ge=1, description="candidates per level whose children are opened")
     max_depth: int = Field(6, ge=1, description="levels at most (the graph has buildings, up to 3 cluster levels, objects)")
+    relation_radius_m: float = Field(40.0, gt=0, description='"X by Y": X within this of Y\'s outline')
+    local_radius_m: float = Field(80.0, gt=0, description="with the robot's position known, objects this near it are always candidates")
 
 
 @dataclass
@@ -155,6 +160,34 @@ class GraphView:
         p = self.nodes[node_id].position
         return p.x, p.y
 
+    def _objects(self) -> tuple[list[str], np.ndarray]:
+        if not hasattr(self, "_object_index"):
+            ids = sorted(n.id for n in self.nodes.values() if n.kind == NodeKind.OBJECT)
+            xy = np.array([self.position(i) for i in ids]).reshape(-1, 2)
+            self._object_index = (ids, xy)
+        return self._object_index
+
+    def objects_near(self, x: float, y: float, radius_m: float) -> list[tuple[str, float]]:
+        """Object nodes within `radius_m` of (x, y), with their distances, nearest first."""
+        ids, xy = self._objects()
+        if not ids:
+            return []
+        d = np.hypot(xy[:, 0] - x, xy[:, 1] - y)
+        near = np.flatnonzero(d <= radius_m)
+        return [(ids[i], float(d[i])) for i in near[np.argsort(d[near], kind="stable")]]
+
+    def extent_m(self, node_id: str) -> float:
+        """How far a node reaches from its centre: a building's outline (from its lon/lat
+        ring), 0 for anything else."""
+        node = self.nodes[node_id]
+        ring = node.attributes.get("footprint_lonlat")
+        if node.kind != NodeKind.BUILDING or not isinstance(ring, list) or len(ring) < 4 or node.lat is None:
+            return 0.0
+        lon, lat = np.array(ring[0::2], float), np.array(ring[1::2], float)
+        east = (lon - node.lon) * 111_320.0 * math.cos(math.radians(node.lat))
+        north = (lat - node.lat) * 110_574.0
+        return float(np.hypot(east, north).max())
+
 
 RELATIONS = (" next to ", " in front of ", " behind ", " beside ", " outside ", " opposite ", " near ", " by ",
              " at ", " in ")
@@ -173,6 +206,27 @@ def split_relation(text: str) -> tuple[str, str | None]:
             if head and anchor:
                 return head, anchor
     return text, None
+
+
+ARTICLES = ("the ", "a ", "an ")
+
+
+def name_key(text: str) -> str:
+    key = " ".join(text.casefold().split())
+    for article in ARTICLES:
+        if key.startswith(article):
+            key = key[len(article):]
+    return key
+
+
+def spelled_alike(query: str, name: str) -> float:
+    """1 for the name itself, near 1 for a typo of it, low for anything else (difflib's ratio,
+    squared so that a few shared letters do not count)."""
+    if not query or not name:
+        return 0.0
+    if query == name:
+        return 1.0
+    return difflib.SequenceMatcher(None, query, name).ratio() ** 2
 
 
 def softmax(values: np.ndarray, gamma: float) -> np.ndarray:
@@ -195,13 +249,14 @@ class Retriever:
         # the top and for the head below it
         head, anchor = (text, None) if model.is_llm else split_relation(text)
         relevance: dict[str, float] = {}
-        support: dict[str, float] = {}  # Π π̃ of the ancestors
         lam: dict[str, float] = {}  # Λ of the path down to the node
         paths: dict[str, list[str]] = {}
         level = list(view.roots)
         depth = 0
+        if anchor is not None:
+            return await self._by_anchor(view, text, head, anchor, model, k, location, answer, started)
         while level and depth < c.max_depth:
-            asked = anchor if anchor is not None and depth == 0 else head
+            asked = head
             scores = await self._score(view, asked, level, model)
             self._account(answer, scores)
             s = np.array([scores.scores.get(n, 0.0) for n in level])
@@ -211,19 +266,16 @@ class Retriever:
             groups: dict[str | None, list[int]] = {}
             for i, node_id in enumerate(level):
                 groups.setdefault(view.parent.get(node_id), []).append(i)
-            tilde = np.zeros(len(level))
             for members in groups.values():
-                group_pi = softmax(s[members], c.gamma)
-                pi[members] = group_pi
-                tilde[members] = group_pi / group_pi.max()
-            for node_id, own, p, t in zip(level, s, pi, tilde, strict=True):
+                pi[members] = softmax(s[members], c.gamma)
+            for node_id, own, p in zip(level, s, pi, strict=True):
                 parent = view.parent.get(node_id)
-                above = support.get(parent, 1.0) if parent is not None else 1.0
                 relevance[node_id] = float(own)
-                support[node_id] = above * float(t)
                 lam[node_id] = (lam.get(parent, 1.0) if parent is not None else 1.0) * float(p)
                 paths[node_id] = [*paths.get(parent, []), node_id] if parent is not None else [node_id]
-            order = sorted(range(len(level)), key=lambda i: (-lam[level[i]], level[i]))
+            best_lam = max(lam[n] for n in level)
+            order = sorted(range(len(level)), key=lambda i: (-self._eta(view, level[i], lam[level[i]] / best_lam, location),
+                                                             level[i]))
             opened = [level[i] for i in order if view.children.get(level[i])][: c.beam]
             answer.levels.append(LevelTrace(
                 depth=depth, candidates=len(level),
@@ -232,21 +284,73 @@ class Retriever:
                 opened=opened, backend=scores.backend, degraded=scores.degraded, reason=scores.reason))
             level = sorted({child for parent in opened for child in view.children[parent]})
             depth += 1
-        # with an anchor the top level only says where: the answer lies below it
-        visited = [n for n in relevance if anchor is None or n not in view.roots or not view.children.get(n)]
+        if location is not None:
+            # the robot's surroundings are always candidates: "a bench" means a near one, and
+            # the beam may have gone down other branches
+            local = [n for n, _ in view.objects_near(*location, c.local_radius_m) if n not in relevance]
+            if local:
+                scores = await self._score(view, head, local, model)
+                self._account(answer, scores)
+                for node_id in local:
+                    relevance[node_id] = scores.scores.get(node_id, 0.0)
+                    lam[node_id], paths[node_id] = 0.0, self._path(view, node_id)
         ranked = []
-        for node_id in visited:
-            parent = view.parent.get(node_id)
-            # backed by its ancestors only where the query named them ("by the library"):
-            # otherwise a building that happens to sound like "mailbox" would bury the mailbox
-            backing = support.get(parent, 1.0) if parent is not None and anchor is not None else 1.0
-            score = relevance[node_id] * backing
+        for node_id in relevance:
+            score = relevance[node_id]
             ranked.append((self._eta(view, node_id, score, location), score, node_id))
         ranked.sort(key=lambda r: (-r[0], r[2]))
         answer.hits = [self._hit(view, node_id, eta, relevance[node_id], paths[node_id], lam[node_id])
                        for eta, _, node_id in ranked[:k]]
         answer.latency_ms = round((time.perf_counter() - started) * 1e3, 3)
         return answer
+
+    async def _by_anchor(self, view: GraphView, text: str, head: str, anchor: str, model: LanguageModel, k: int,
+                         location: tuple[float, float] | None, answer: Answer, started: float) -> Answer:
+        """"X by Y": find Y among the roots (one call), then X among the objects within
+        `relation_radius_m` of Y's outline (one more call); nearer to Y breaks ties."""
+        c = self.config
+        roots = list(view.roots)
+        scores = await self._score(view, anchor, roots, model)
+        self._account(answer, scores)
+        s = np.array([scores.scores.get(n, 0.0) for n in roots])
+        pi = softmax(s, c.gamma)
+        order = np.argsort(-pi, kind="stable")
+        anchors = [roots[i] for i in order[: c.beam]]
+        answer.levels.append(LevelTrace(
+            depth=0, candidates=len(roots),
+            top=[{"id": roots[i], "label": view.nodes[roots[i]].label, "relevance": round(float(s[i]), 4),
+                  "probability": round(float(pi[i]), 4)} for i in order[:5]],
+            opened=anchors[:1], backend=scores.backend, degraded=scores.degraded, reason=scores.reason))
+        where = anchors[0]
+        x, y = view.position(where)
+        near = view.objects_near(x, y, view.extent_m(where) + c.relation_radius_m)
+        ids = [n for n, _ in near]
+        if not ids:
+            answer.latency_ms = round((time.perf_counter() - started) * 1e3, 3)
+            return answer
+        distance = dict(near)
+        scores = await self._score(view, head, ids, model)
+        self._account(answer, scores)
+        ranked = []
+        for node_id in ids:
+            own = scores.scores.get(node_id, 0.0)
+            score = own * (0.9 + 0.1 * math.exp(-distance[node_id] / c.relation_radius_m))
+            ranked.append((self._eta(view, node_id, score, location), own, node_id))
+        ranked.sort(key=lambda r: (-r[0], r[2]))
+        answer.levels.append(LevelTrace(
+            depth=1, candidates=len(ids),
+            top=[{"id": n, "label": view.nodes[n].label, "relevance": round(own, 4)} for _, own, n in ranked[:5]],
+            opened=[], backend=scores.backend, degraded=scores.degraded, reason=scores.reason))
+        answer.hits = [self._hit(view, n, eta, own, [where, n], float(pi[order[0]])) for eta, own, n in ranked[:k]]
+        answer.latency_ms = round((time.perf_counter() - started) * 1e3, 3)
+        return answer
+
+    @staticmethod
+    def _path(view: GraphView, node_id: str) -> list[str]:
+        path = [node_id]
+        while path[-1] in view.parent and len(path) < 16:
+            path.append(view.parent[path[-1]])
+        return path[::-1]
 
     async def flat(self, view: GraphView, text: str, model: LanguageModel, k: int = 3,
                    location: tuple[float, float] | None = None) -> Answer:
@@ -279,6 +383,15 @@ class Retriever:
         for key, value in scores.scores.items():
             node_id = key.split("\0", 1)[0]
             folded[node_id] = max(folded.get(node_id, 0.0), value)
+        if not model.is_llm:
+            # a sentence embedding knows words, not proper names ("Kasvimuseo" scores like any
+            # Finnish word): a building whose name is spelled in the query scores by spelling
+            wanted = name_key(query)
+            for c in candidates:
+                node_id = c.id.split("\0", 1)[0]
+                if view.nodes[node_id].kind == NodeKind.BUILDING:
+                    name = name_key(c.text.split(",")[0] if "\0" not in c.id else c.text)
+                    folded[node_id] = max(folded.get(node_id, 0.0), spelled_alike(wanted, name))
         scores.scores = folded
         return scores
 
