@@ -17,10 +17,18 @@ from shared.launcher import Supervisor, service_specs
 from shared.messages import EgoState
 from shared.monitor import RateMeter, describe
 
+DEMO_GOAL = "the National Library, Kansalliskirjasto"
+
 
 def _http_get(url: str) -> str:
     with urllib.request.urlopen(url, timeout=2) as reply:  # loopback only
         return reply.read().decode()
+
+
+def _http_post(url: str, body: dict) -> dict:
+    request = urllib.request.Request(url, data=json.dumps(body).encode(), headers={"Content-Type": "application/json"})
+    with urllib.request.urlopen(request, timeout=10) as reply:  # loopback only
+        return json.loads(reply.read().decode())
 
 
 async def run_demo(hub: str, seconds: float, http_port: int = 8088) -> int:
@@ -86,6 +94,12 @@ async def run_demo(hub: str, seconds: float, http_port: int = 8088) -> int:
                     print(f"   object {node.label!r} seen {node.observations}x at {node.lat:.6f}, {node.lon:.6f}", flush=True)
             else:
                 print("== the graph service did not answer its snapshot query", flush=True)
+            goal = await asyncio.to_thread(_http_post, f"http://127.0.0.1:{http_port}/v1/goals",
+                                           {"instruction": DEMO_GOAL})
+            target = goal["target"]
+            print(f"== POST /v1/goals {{'instruction': {DEMO_GOAL!r}}} → goal {goal['goal_id']}: {target['kind']} "
+                  f"{target['label']!r} at {target['lat']:.6f}, {target['lon']:.6f} (score {target['score']:.3f}, "
+                  f"{goal['backend']}); alternatives: {', '.join(repr(a['label']) for a in goal['alternatives'][:2])}", flush=True)
             reply = await asyncio.to_thread(_http_get, f"http://127.0.0.1:{http_port}/v1/services")
             print(f"== GET /v1/services on the retrieval API: {len(json.loads(reply))} services listed", flush=True)
             ok = True

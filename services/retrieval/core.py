@@ -226,6 +226,8 @@ def spelled_alike(query: str, name: str) -> float:
         return 0.0
     if query == name:
         return 1.0
+    if len(name) >= 4 and f" {name} " in f" {query.replace(',', ' ')} ":
+        return 0.97  # the name within a longer phrase: "the national library, kansalliskirjasto"
     return difflib.SequenceMatcher(None, query, name).ratio() ** 2
 
 
