@@ -74,7 +74,7 @@ class MapBuilding:
     def label(self) -> str:
         if self.name:
             return self.name
-        return "a building" if self.kind in ("", "yes") else f"a {self.kind} building"
+        return "a building" if self.kind in ("", "yes", "building") else f"a {self.kind} building"
 
 
 def buildings_from_world(world) -> list[MapBuilding]:

@@ -143,7 +143,7 @@ class GraphView:
         if node.kind == NodeKind.BUILDING:
             names = [n for n in node.attributes.get("names") or [] if n != node.label]
             kind = node.attributes.get("building_kind") or ""
-            what = "building" if kind in ("", "yes") else f"{kind} building"
+            what = "building" if kind in ("", "yes", "building") else f"{kind} building"
             text = f"{node.label}, {what}" + (f" (also {', '.join(names[:3])})" if names else "")
         else:
             labels = [str(v) for v in node.attributes.get("labels") or [node.label]]
