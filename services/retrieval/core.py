@@ -228,7 +228,10 @@ def spelled_alike(query: str, name: str) -> float:
         return 1.0
     if len(name) >= 4 and f" {name} " in f" {query.replace(',', ' ')} ":
         return 0.97  # the name within a longer phrase: "the national library, kansalliskirjasto"
-    return difflib.SequenceMatcher(None, query, name).ratio() ** 2
+    matcher = difflib.SequenceMatcher(None, query, name)
+    if matcher.real_quick_ratio() < 0.5 or matcher.quick_ratio() < 0.5:
+        return 0.0  # not even the letters agree (cheap bounds first: hundreds of names a query)
+    return matcher.ratio() ** 2
 
 
 def softmax(values: np.ndarray, gamma: float) -> np.ndarray:
