@@ -1,0 +1,77 @@
+"""The global route: the footpath network's shortest paths (checked against networkx), the
+driven trajectory when it joins robot and goal, the map otherwise, and blocked ways avoided."""
+
+from __future__ import annotations
+
+import itertools
+
+import networkx as nx
+import numpy as np
+import pytest
+
+from services.planner.global_route import (
+    GlobalPlanner,
+    MapRouter,
+    TrajectoryRouter,
+    polyline_length,
+)
+from shared.messages import GraphEdge, GraphNode, NodeKind, Vec3
+from shared.world import load_world
+from tests.campus import CAMPUS, write_campus
+
+
+@pytest.fixture(scope="module")
+def network(tmp_path_factory):
+    world = load_world(write_campus(tmp_path_factory.mktemp("campus")), seed=0, synthetic_density=0,
+                       origin=(CAMPUS.lat0, CAMPUS.lon0))
+    return world.walk_network.largest_component()
+
+
+def trail(points, start_id: int = 1):
+    nodes = {f"ego/{start_id + i}": GraphNode(id=f"ego/{start_id + i}", kind=NodeKind.EGO, position=Vec3(x=x, y=y))
+             for i, (x, y) in enumerate(points)}
+    ids = list(nodes)
+    edges = [GraphEdge(source=a, target=b, kind="ego_ego", weight=float(np.hypot(*np.subtract(points[i + 1], points[i]))))
+             for i, (a, b) in enumerate(zip(ids, ids[1:], strict=False))]
+    return nodes, edges
+
+
+def test_map_routes_are_the_networks_shortest_paths(network):
+    router = MapRouter(network)
+    nodes = sorted(network.graph.nodes)
+    xy = {n: (network.graph.nodes[n]["x"], network.graph.nodes[n]["y"]) for n in nodes}
+    for u, v in itertools.islice(itertools.combinations(nodes, 2), 40):
+        route = router.route(xy[u], xy[v])
+        expected = nx.shortest_path_length(network.graph, u, v, weight="length_m")
+        assert route is not None and route.source == "road_network"
+        assert route.length_m == pytest.approx(expected, rel=1e-6, abs=1e-6)
+        assert tuple(route.waypoints[0]) == pytest.approx(xy[u]) and tuple(route.waypoints[-1]) == pytest.approx(xy[v])
+
+
+def test_the_trajectory_is_used_when_it_joins_robot_and_goal(network):
+    # the robot drove east along the campus walk (y = -20) from x = -55 to 35
+    nodes, edges = trail([(x, -20.0) for x in np.arange(-55.0, 36.0, 2.0)])
+    planner = GlobalPlanner([TrajectoryRouter(nodes, edges), MapRouter(network)])
+    route = planner.plan((-54.0, -19.0), (30.0, -21.0))
+    assert route.source == "trajectory" and route.via[0] == "ego/1"
+    assert route.length_m == pytest.approx(polyline_length(route.waypoints)) and 84.0 < route.length_m < 90.0
+    # an object seen from the trail but standing 12 m off it: the trail leads to where it was seen from
+    nodes["object/9"] = GraphNode(id="object/9", kind=NodeKind.OBJECT, position=Vec3(x=10.0, y=-8.0))
+    seen = [*edges, GraphEdge(source="object/9", target="ego/33", kind="seen_from", weight=12.0)]
+    route = GlobalPlanner([TrajectoryRouter(nodes, seen)]).plan((-54.0, -19.0), (10.0, -8.0), goal_node="object/9")
+    assert route is not None and route.via[-1] == "ego/33"
+    # a goal the trail never came near: the map
+    route = planner.plan((-54.0, -19.0), (40.0, 29.0))
+    assert route.source == "road_network"
+
+
+def test_a_blocked_way_is_avoided(network):
+    nodes, edges = trail([(x, -20.0) for x in np.arange(-55.0, 36.0, 2.0)])
+    planner = GlobalPlanner([TrajectoryRouter(nodes, edges), MapRouter(network)])
+    first = planner.plan((-54.0, -19.0), (30.0, -21.0))
+    planner.block((0.0, -20.5), (0.0, -19.5))  # something across the walk at x = 0
+    second = planner.plan((-54.0, -19.0), (30.0, -21.0))
+    assert first.source == "trajectory" and second.source == "road_network"
+    # and the map route goes around by the diagonal path (A-E-C), longer than straight along
+    assert not any(abs(x) < 1.0 and abs(y + 20.0) < 1.0 for x, y in second.waypoints)
+    assert second.length_m > first.length_m
