@@ -170,7 +170,6 @@ def curvature(points: np.ndarray) -> np.ndarray:
 def stamp(points: np.ndarray, z: float, config: LocalPlannerConfig) -> tuple[np.ndarray, np.ndarray]:
     """The reference at `dt`: cruise speed, slower where the path turns tightly."""
     segment = np.hypot(*np.diff(points, axis=0).T)
-    s = np.r_[0.0, np.cumsum(segment)]
     kappa = curvature(points)
     speed = np.clip(np.sqrt(config.lateral_accel_mps2 / np.maximum(kappa, 1e-6)), config.min_speed_mps, config.speed_mps)
     t = np.r_[0.0, np.cumsum(segment / np.maximum(0.5 * (speed[:-1] + speed[1:]), 1e-6))]
