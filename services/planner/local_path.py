@@ -191,16 +191,26 @@ class LocalPlanner:
              goal: tuple[float, float], z: float = 0.0) -> LocalPlan:
         c = self.config
         space = FreeSpace(grid, origin, cell_m, c.robot_radius_m)
+        # the search sees obstacles a cell fatter than the check: its motions are checked every
+        # few centimetres and can graze a corner of the clearance between two checks
+        search = FreeSpace(grid, origin, cell_m, c.robot_radius_m + cell_m)
         if not space.free(*start):
             return LocalPlan(None, None, None, reason="the robot stands in an obstacle's clearance")
         if not space.free(*goal):
             return LocalPlan(None, None, None, reason="the look-ahead point is in an obstacle's clearance")
         t = time.perf_counter()
-        path, name = plan_path(space, start, goal, c.time_budget_s, c.goal_tolerance_m)
+        path, name = plan_path(search if search.free(*start) and search.free(*goal) else space, start, goal,
+                               c.time_budget_s, c.goal_tolerance_m)
         solve_ms = (time.perf_counter() - t) * 1e3
         if path is None:
             return LocalPlan(None, None, None, solve_ms=solve_ms, reason="no free path to the look-ahead point")
         path = np.vstack([path, goal]) if np.hypot(*(path[-1] - np.asarray(goal))) > 1e-6 else path
         curve, smoothed = smooth(path, space, c)
         states, times = stamp(curve, z, c)
+        if smoothed and not space.free_points(states[:, :2]).all():
+            # the 10 Hz chords of the spline cut a corner into the clearance: the straight path
+            curve, smoothed = densify(path, c.sample_step_m), False
+            states, times = stamp(curve, z, c)
+        if not space.free_points(states[:, :2]).all():
+            return LocalPlan(None, None, path, name, round(solve_ms, 2), reason="the trajectory leaves free space")
         return LocalPlan(states, times, path, name, round(solve_ms, 2), smoothed)

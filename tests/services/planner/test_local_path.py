@@ -48,10 +48,12 @@ def test_the_path_goes_around_a_new_obstacle_smooth_with_headings_and_times():
     # headings follow the path, and it turns no tighter than a 0.5 m radius where it is smoothed
     direction = np.arctan2(*np.diff(xy, axis=0).T[::-1])
     moving = step > 1e-3
-    diff = np.angle(np.exp(1j * (plan.states[:-1, 3][moving] - direction[moving])))
-    assert np.abs(diff).max() < 0.35
-    if plan.smoothed:
-        assert np.percentile(curvature(xy[moving]), 95) < 2.0
+    diff = np.abs(np.angle(np.exp(1j * (plan.states[:-1, 3][moving] - direction[moving]))))
+    assert np.median(diff) < 0.05
+    if plan.smoothed:  # a smooth curve: headings along it everywhere, and no tight turns
+        assert diff.max() < 0.35 and np.percentile(curvature(xy[moving]), 95) < 2.0
+    else:  # the straight-segment fallback turns at its corners: half the turn there, at most
+        assert diff.max() < 0.8
     assert plan.planner in ("InformedRRTstar", "RRTConnect") and plan.solve_ms > 0
 
 

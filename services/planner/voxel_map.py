@@ -1,0 +1,315 @@
+"""The planner's local map: a region-wise hashed voxel map that removes what moves (the RH-Map idea).
+
+Voxels (`voxel_m`) live in dense cubes of `region_m` side, the **regions**, kept in a dict keyed
+by integer region coordinates; a region exists only once something was hit in it, and regions
+whose footprint lies farther than `keep_radius_m` from the sensor are dropped after each
+sweep, so memory follows the robot instead of growing with the distance driven.
+
+Each voxel holds an occupancy level in [0, `max_level`]: a return adds `hit`, a ray passing
+through subtracts `miss` (once per sweep per voxel; a voxel hit in the sweep is not also
+missed), and a voxel at or above `occupied_threshold` is occupied. Rays run from the sensor
+origin to each return (truncated at `max_range_m`), sampled every `voxel_m * ray_step` and
+stopping `end_margin_m` short of the return so a wall seen at a grazing angle does not erode
+itself; returns sharing an end voxel share one ray, and the samples are deduplicated in a
+dense window around the sensor, so a sweep costs O(samples), with no sort of them.
+
+What moves leaves no trail:
+  * returns inside the box (grown by `mover_margin_m`) of any mover track that is not STATIC
+    are not inserted (their rays still clear the space in front of them);
+  * voxels inside the current box of a DYNAMIC track are reset to free;
+  * and with no tracks at all, ray casting alone frees the space a mover left once later
+    rays pass through it.
+
+Ground: returns below `ground_z + ground_clearance_m` are not obstacles (they still clear the
+space their rays cross). The 2D queries look at the column between `ground_z + min_z_m` and
+`ground_z + max_z_m`, with the ground height of the last sweep unless one is given.
+
+`NaiveVoxelMap` (or `HashedVoxelMap(clear=False, remove_movers=False)`) accumulates every
+non-ground return and never clears: the baseline ghost cells are counted against.
+
+Pure: points, origin, ground height and tracks in; occupancy answers out. No bus, no clock.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from shared.messages import Box3D, MotionState, MoverTracks
+
+_KEY_OFFSET = 1 << 20  # region coordinates are packed into one int64, 21 bits each
+_KEY_BITS = 21
+
+
+@dataclass
+class VoxelMapConfig:
+    voxel_m: float = 0.2
+    region_m: float = 8.0  # a multiple of voxel_m
+    keep_radius_m: float = 40.0  # regions whose footprint is farther than this are evicted
+    max_range_m: float = 30.0  # returns beyond: their ray clears up to here, no hit
+    hit: float = 1.0
+    miss: float = 0.4
+    occupied_threshold: float = 1.5
+    max_level: float = 5.0
+    min_z_m: float = 0.2  # obstacle column, above ground
+    max_z_m: float = 2.0
+    ground_clearance_m: float = 0.15  # returns below ground_z + this are ground
+    mover_margin_m: float = 0.3
+    ray_step: float = 1.0  # ray sample spacing, in voxels
+    end_margin_m: float = 0.2  # rays stop this short of their return
+
+
+def in_boxes(points: np.ndarray, boxes: list[Box3D], margin_m: float = 0.0) -> np.ndarray:
+    """(N,) bool: which of the (N, 3) points lie in any of the boxes grown by `margin_m`
+    (footprint as `services.graph.corridor.inside`, plus the box's height)."""
+    mask = np.zeros(len(points), dtype=bool)
+    for box in boxes:
+        c, s = math.cos(box.yaw), math.sin(box.yaw)
+        dx = points[:, 0] - box.center.x
+        dy = points[:, 1] - box.center.y
+        along, across = c * dx + s * dy, -s * dx + c * dy
+        mask |= ((np.abs(along) <= box.size.x / 2 + margin_m)
+                 & (np.abs(across) <= box.size.y / 2 + margin_m)
+                 & (np.abs(points[:, 2] - box.center.z) <= box.size.z / 2 + margin_m))
+    return mask
+
+
+class HashedVoxelMap:
+    def __init__(self, config: VoxelMapConfig | None = None, clear: bool = True,
+                 remove_movers: bool = True) -> None:
+        self.config = c = config or VoxelMapConfig()
+        self.clear = clear
+        self.remove_movers = remove_movers
+        self.side = int(round(c.region_m / c.voxel_m))  # voxels per region side
+        if not math.isclose(self.side * c.voxel_m, c.region_m):
+            raise ValueError("region_m must be a multiple of voxel_m")
+        self._regions: dict[tuple[int, int, int], np.ndarray] = {}
+        self.ground_z = 0.0
+
+    # ---------------------------------------------------------------------------------------
+    # Update
+
+    def insert(self, points_map: np.ndarray, origin_map, ground_z: float,
+               movers: MoverTracks | None = None) -> None:
+        """One sweep: (N, 3) returns and the (3,) sensor origin, both in the map frame."""
+        c = self.config
+        self.ground_z = float(ground_z)
+        origin = np.asarray(origin_map, dtype=np.float64).reshape(3)
+        pts = np.asarray(points_map, dtype=np.float64).reshape(-1, 3)
+        pts = pts[np.isfinite(pts).all(axis=1)]
+
+        offset = pts - origin
+        rng = np.linalg.norm(offset, axis=1)
+        hit_mask = (rng <= c.max_range_m) & (pts[:, 2] >= ground_z + c.ground_clearance_m)
+        tracks = movers.tracks if movers is not None else []
+        if self.remove_movers and tracks:
+            moving = [t.box for t in tracks if t.motion_state != MotionState.STATIC]
+            if moving:
+                hit_mask &= ~in_boxes(pts, moving, c.mover_margin_m)
+
+        hits = self._voxel_index(pts[hit_mask])
+        if len(hits):
+            lo = hits.min(axis=0)
+            shape = hits.max(axis=0) - lo + 1
+            flat = np.unique(np.ravel_multi_index((hits - lo).T, shape))
+            hits = np.stack(np.unravel_index(flat, shape), axis=1) + lo
+        if self.clear and len(pts):
+            free = self._free_voxels(origin, offset, rng, hits)
+            if len(free):
+                self._apply(free, -c.miss, create=False)
+        if len(hits):
+            self._apply(hits, c.hit, create=True)
+        if self.remove_movers:
+            for t in tracks:
+                if t.motion_state == MotionState.DYNAMIC:
+                    self._clear_box(t.box, c.mover_margin_m)
+        self._evict(origin)
+
+    def _voxel_index(self, pts: np.ndarray) -> np.ndarray:
+        return np.floor(pts / self.config.voxel_m).astype(np.int64)
+
+    def _free_voxels(self, origin: np.ndarray, offset: np.ndarray, rng: np.ndarray,
+                     hits: np.ndarray) -> np.ndarray:
+        """Unique (M, 3) voxel indices the rays pass through this sweep, less the hit ones."""
+        c = self.config
+        v = c.voxel_m
+        step = v * c.ray_step
+        length = np.minimum(rng, c.max_range_m)
+        ok = rng > 0
+        direction = offset[ok] / rng[ok, None]
+        length = length[ok]
+        # one ray per end voxel: returns that share a voxel clear (almost) the same voxels
+        ends = np.floor((origin + direction * length[:, None]) / v).astype(np.int64)
+        lo = np.minimum(ends.min(axis=0, initial=0), np.floor(origin / v).astype(np.int64)) - 1
+        hi = np.maximum(ends.max(axis=0, initial=0), np.floor(origin / v).astype(np.int64)) + 1
+        if len(ends) == 0:
+            return np.empty((0, 3), dtype=np.int64)
+        shape = hi - lo + 1
+        _, first = np.unique(np.ravel_multi_index((ends - lo).T, shape), return_index=True)
+        direction, length = direction[first], length[first]
+        counts = np.maximum(np.floor((length - c.end_margin_m) / step).astype(np.int64) + 1, 0)
+        total = int(counts.sum())
+        if total == 0:
+            return np.empty((0, 3), dtype=np.int64)
+        ray = np.repeat(np.arange(len(counts)), counts)
+        k = (np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)).astype(np.float32)
+        # sample positions in voxel units relative to the window corner (all positive, so the
+        # int cast floors), one axis at a time to keep the temporaries small
+        start = (origin / v - lo).astype(np.float32)
+        dv = (direction * (step / v)).astype(np.float32)
+        flat = np.zeros(total, dtype=np.int64)
+        for a in range(3):
+            coord = (start[a] + dv[ray, a] * k).astype(np.int64)
+            np.clip(coord, 0, shape[a] - 1, out=coord)  # float32 rounding at the far end
+            flat = flat * shape[a] + coord
+        del ray, k
+        # dedupe in a dense window around the sensor (cheaper than sorting millions of samples)
+        window = np.zeros(int(np.prod(shape)), dtype=bool)
+        window[flat] = True
+        if len(hits):
+            inside = np.all((hits >= lo) & (hits <= hi), axis=1)
+            window[np.ravel_multi_index((hits[inside] - lo).T, shape)] = False
+        return np.stack(np.unravel_index(np.flatnonzero(window), shape), axis=1) + lo
+
+    def _apply(self, idx: np.ndarray, delta: float, create: bool) -> None:
+        """Add `delta` to the (M, 3) unique voxel indices, clipped to [0, max_level]."""
+        s = self.side
+        region = idx // s
+        local = idx - region * s
+        key = (((region[:, 0] + _KEY_OFFSET) << (2 * _KEY_BITS))
+               | ((region[:, 1] + _KEY_OFFSET) << _KEY_BITS) | (region[:, 2] + _KEY_OFFSET))
+        order = np.argsort(key, kind="stable")
+        key, region, local = key[order], region[order], local[order]
+        bounds = np.flatnonzero(np.diff(key)) + 1
+        for a, b in zip(np.r_[0, bounds], np.r_[bounds, len(key)], strict=True):
+            rk = (int(region[a, 0]), int(region[a, 1]), int(region[a, 2]))
+            arr = self._regions.get(rk)
+            if arr is None:
+                if not create:
+                    continue
+                arr = self._regions[rk] = np.zeros((s, s, s), dtype=np.float32)
+            li = local[a:b]
+            cell = (li[:, 0], li[:, 1], li[:, 2])
+            arr[cell] = np.clip(arr[cell] + delta, 0.0, self.config.max_level)
+
+    def _clear_box(self, box: Box3D, margin_m: float) -> None:
+        """Reset to free the voxels whose centres lie in the box grown by `margin_m`."""
+        v = self.config.voxel_m
+        c, s = abs(math.cos(box.yaw)), abs(math.sin(box.yaw))
+        hl, hw, hh = box.size.x / 2 + margin_m, box.size.y / 2 + margin_m, box.size.z / 2 + margin_m
+        ex, ey = c * hl + s * hw, s * hl + c * hw
+        lo = np.floor(np.array([box.center.x - ex, box.center.y - ey, box.center.z - hh]) / v)
+        hi = np.floor(np.array([box.center.x + ex, box.center.y + ey, box.center.z + hh]) / v)
+        axes = [np.arange(int(a), int(b) + 1) for a, b in zip(lo, hi, strict=True)]
+        idx = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        centres = (idx + 0.5) * v
+        idx = idx[in_boxes(centres, [box], margin_m)]
+        if len(idx):
+            self._apply(idx, -2 * self.config.max_level, create=False)
+
+    def _evict(self, origin: np.ndarray) -> None:
+        r = self.config.region_m
+        keep = self.config.keep_radius_m
+        for rk in list(self._regions):
+            x0, y0 = rk[0] * r, rk[1] * r
+            dx = max(x0 - origin[0], 0.0, origin[0] - (x0 + r))
+            dy = max(y0 - origin[1], 0.0, origin[1] - (y0 + r))
+            if dx * dx + dy * dy > keep * keep:
+                del self._regions[rk]
+
+    # ---------------------------------------------------------------------------------------
+    # Queries
+
+    def _z_band(self, ground_z: float | None) -> tuple[int, int]:
+        g = self.ground_z if ground_z is None else ground_z
+        v = self.config.voxel_m
+        return (int(math.floor((g + self.config.min_z_m) / v)),
+                int(math.floor((g + self.config.max_z_m) / v)))
+
+    def _columns(self, rk: tuple[int, int, int], arr: np.ndarray, z0: int, z1: int) -> np.ndarray | None:
+        """(side, side) bool: this region's columns with an occupied voxel in [z0, z1]."""
+        s = self.side
+        a, b = max(z0 - rk[2] * s, 0), min(z1 - rk[2] * s, s - 1)
+        if a > b:
+            return None
+        return (arr[:, :, a:b + 1] >= self.config.occupied_threshold).any(axis=2)
+
+    def occupied_xy(self, x: float, y: float, ground_z: float | None = None) -> bool:
+        v, s = self.config.voxel_m, self.side
+        ix, iy = int(math.floor(x / v)), int(math.floor(y / v))
+        z0, z1 = self._z_band(ground_z)
+        rx, ry = ix // s, iy // s
+        for rz in range(z0 // s, z1 // s + 1):
+            arr = self._regions.get((rx, ry, rz))
+            if arr is None:
+                continue
+            a, b = max(z0 - rz * s, 0), min(z1 - rz * s, s - 1)
+            if (arr[ix - rx * s, iy - ry * s, a:b + 1] >= self.config.occupied_threshold).any():
+                return True
+        return False
+
+    def _occupied_columns(self, ground_z: float | None,
+                          bounds: tuple[float, float, float, float] | None = None) -> np.ndarray:
+        """(M, 2) global voxel (ix, iy) of occupied columns, optionally within an xy box."""
+        z0, z1 = self._z_band(ground_z)
+        s, r = self.side, self.config.region_m
+        out = []
+        for rk, arr in self._regions.items():
+            if bounds is not None:
+                x0, y0 = rk[0] * r, rk[1] * r
+                if x0 > bounds[2] or x0 + r < bounds[0] or y0 > bounds[3] or y0 + r < bounds[1]:
+                    continue
+            cols = self._columns(rk, arr, z0, z1)
+            if cols is None:
+                continue
+            ij = np.argwhere(cols)
+            if len(ij):
+                out.append(ij + np.array([rk[0] * s, rk[1] * s]))
+        if not out:
+            return np.empty((0, 2), dtype=np.int64)
+        return np.unique(np.concatenate(out), axis=0)
+
+    def obstacle_grid(self, center_xy, half_size_m: float, cell_m: float = 0.2,
+                      ground_z: float | None = None) -> tuple[np.ndarray, tuple[float, float]]:
+        """A square bool grid around `center_xy`, indexed [ix, iy] (x first), cell (i, j)
+        covering [ox + i*cell_m, ox + (i+1)*cell_m) x [oy + j*cell_m, ...); returns it and its
+        origin (ox, oy), the corner of cell (0, 0). A cell is occupied if an occupied column
+        (voxel) centre falls in it."""
+        cx, cy = float(center_xy[0]), float(center_xy[1])
+        n = max(int(math.ceil(2 * half_size_m / cell_m)), 1)
+        ox, oy = cx - half_size_m, cy - half_size_m
+        grid = np.zeros((n, n), dtype=bool)
+        cols = self._occupied_columns(ground_z, (ox, oy, ox + n * cell_m, oy + n * cell_m))
+        if len(cols):
+            centres = (cols + 0.5) * self.config.voxel_m
+            ij = np.floor((centres - np.array([ox, oy])) / cell_m).astype(np.int64)
+            ok = np.all((ij >= 0) & (ij < n), axis=1)
+            grid[ij[ok, 0], ij[ok, 1]] = True
+        return grid, (ox, oy)
+
+    def occupied_cells_2d(self, ground_z: float | None = None) -> set[tuple[int, int]]:
+        """Every occupied column, as global voxel (ix, iy): cell centre ((ix+.5)v, (iy+.5)v)."""
+        return {(int(i), int(j)) for i, j in self._occupied_columns(ground_z)}
+
+    @property
+    def regions(self) -> int:
+        return len(self._regions)
+
+    @property
+    def voxels(self) -> int:
+        """Voxels holding any evidence (level > 0)."""
+        return int(sum(np.count_nonzero(a) for a in self._regions.values()))
+
+    @property
+    def occupied_voxels(self) -> int:
+        t = self.config.occupied_threshold
+        return int(sum(np.count_nonzero(a >= t) for a in self._regions.values()))
+
+
+class NaiveVoxelMap(HashedVoxelMap):
+    """Every non-ground return accumulates; nothing is ever cleared (the ghost baseline)."""
+
+    def __init__(self, config: VoxelMapConfig | None = None) -> None:
+        super().__init__(config, clear=False, remove_movers=False)
