@@ -1,0 +1,179 @@
+"""The planner as one pure object: a goal in, a global plan, a local reference trajectory and
+the navigation status out, every cycle (10 Hz).
+
+    nav = Navigator(config, global_planner_factory, T_base_lidar)
+    nav.on_goal(goal); nav.on_ego(ego); nav.on_cloud(cloud); nav.on_movers(tracks)
+    out = nav.step(stamp)       # → Step(plan?, trajectory?, status)
+
+Each step: (1) the sweep goes into the hashed voxel map (movers out, free space cleared);
+(2) without a global plan, one is made (`global_route.GlobalPlanner`: the driven trajectory,
+else the map); (3) the look-ahead point is `lookahead_m` along the plan past the robot's
+projection on it; (4) a local path to it through the map's free space (`local_path`),
+smoothed and stamped; (5) the status: reached within the goal's tolerance, failed after
+`max_local_failures` cycles without a local path (the segment ahead is reported blocked and
+the route planned again, `max_replans` times), navigating otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.planner.global_route import GlobalPlanner, Route
+from services.planner.local_path import LocalPlanner, LocalPlannerConfig
+from services.planner.voxel_map import HashedVoxelMap, VoxelMapConfig
+from shared.geometry import pose_matrix, transform_points
+from shared.messages import (
+    EgoState,
+    GlobalPlan,
+    LocalTrajectory,
+    MoverTracks,
+    NavGoal,
+    NavState,
+    NavStatus,
+    PointCloud,
+)
+
+
+@dataclass
+class NavigatorConfig:
+    lookahead_m: float = 6.0
+    local_half_size_m: float = 10.0  # the local grid: this far around the robot
+    cell_m: float = 0.2
+    max_local_failures: int = 10  # cycles in a row without a local path: the way ahead is blocked
+    max_replans: int = 3
+    voxel: VoxelMapConfig = field(default_factory=VoxelMapConfig)
+    local: LocalPlannerConfig = field(default_factory=LocalPlannerConfig)
+
+
+@dataclass
+class Step:
+    status: NavStatus
+    plan: GlobalPlan | None = None
+    trajectory: LocalTrajectory | None = None
+
+
+def progress_along(points: np.ndarray, xy: tuple[float, float]) -> tuple[float, float]:
+    """(distance along the polyline of the point nearest to xy, distance to it)."""
+    best = (0.0, math.inf)
+    along = 0.0
+    for p, q in zip(points[:-1], points[1:], strict=True):
+        d = q - p
+        length = float(np.hypot(*d))
+        u = 0.0 if length < 1e-9 else float(np.clip(np.dot(np.asarray(xy) - p, d) / length**2, 0.0, 1.0))
+        gap = float(np.hypot(*(p + u * d - np.asarray(xy))))
+        if gap < best[1]:
+            best = (along + u * length, gap)
+        along += length
+    return best
+
+
+def point_at(points: np.ndarray, s: float) -> np.ndarray:
+    seg = np.hypot(*np.diff(points, axis=0).T)
+    cum = np.r_[0.0, np.cumsum(seg)]
+    s = float(np.clip(s, 0.0, cum[-1]))
+    k = int(np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1))
+    u = 0.0 if seg[k] < 1e-9 else (s - cum[k]) / seg[k]
+    return points[k] + u * (points[k + 1] - points[k])
+
+
+class Navigator:
+    def __init__(self, config: NavigatorConfig, make_planner: Callable[[], GlobalPlanner], T_base_lidar: np.ndarray) -> None:
+        self.config = config
+        self.make_planner = make_planner
+        self.T_base_lidar = np.asarray(T_base_lidar, float)
+        self.map = HashedVoxelMap(config.voxel)
+        self.local = LocalPlanner(config.local)
+        self.goal: NavGoal | None = None
+        self.route: Route | None = None
+        self.state = NavState.IDLE
+        self.reason = ""
+        self._ego: EgoState | None = None
+        self._cloud: PointCloud | None = None
+        self._movers: MoverTracks | None = None
+        self._planner: GlobalPlanner | None = None
+        self._failures = 0
+        self._replans = 0
+        self.counts: dict[str, int] = {"local_plans": 0, "local_failures": 0, "replans": 0}
+
+    # --- inputs ---------------------------------------------------------------------------
+    def on_goal(self, goal: NavGoal) -> None:
+        if goal.cancel:
+            if self.goal is not None and goal.goal_id == self.goal.goal_id:
+                self._finish(NavState.CANCELLED, "cancelled")
+            return
+        self.goal, self.route, self._planner = goal, None, None
+        self.state, self.reason, self._failures, self._replans = NavState.PLANNING, "", 0, 0
+
+    def on_ego(self, ego: EgoState) -> None:
+        self._ego = ego
+
+    def on_cloud(self, cloud: PointCloud) -> None:
+        self._cloud = cloud
+
+    def on_movers(self, tracks: MoverTracks) -> None:
+        self._movers = tracks
+
+    # --- the cycle ------------------------------------------------------------------------
+    def step(self, stamp: float) -> Step:
+        ego = self._ego
+        if ego is not None and self._cloud is not None:
+            T = pose_matrix(ego.pose) @ self.T_base_lidar
+            points = transform_points(np.asarray(self._cloud.points, float), T)
+            self.map.insert(points, T[:3, 3], ground_z=ego.pose.z, movers=self._movers)
+            self._cloud = None
+        if self.goal is None or self.state in (NavState.REACHED, NavState.FAILED, NavState.CANCELLED, NavState.IDLE):
+            return Step(self._status(stamp))
+        if ego is None:
+            return Step(self._status(stamp, reason="waiting for the ego state"))
+        here = (ego.pose.x, ego.pose.y)
+        target = (self.goal.target.x, self.goal.target.y)
+        if math.hypot(here[0] - target[0], here[1] - target[1]) <= self.goal.tolerance_m:
+            self._finish(NavState.REACHED, "")
+            return Step(self._status(stamp, remaining=0.0))
+        plan_message = None
+        if self.route is None:
+            if self._planner is None:
+                self._planner = self.make_planner()
+            self.route = self._planner.plan(here, target, self.goal.target_node)
+            if self.route is None:
+                self._finish(NavState.FAILED, "no route to the goal on the driven trajectory or the map")
+                return Step(self._status(stamp))
+            waypoints = np.c_[self.route.waypoints, np.full(len(self.route.waypoints), ego.pose.z)]
+            plan_message = GlobalPlan(stamp=stamp, goal_id=self.goal.goal_id, waypoints=waypoints,
+                                      source=self.route.source, length_m=self.route.length_m)
+        along, _ = progress_along(self.route.waypoints, here)
+        remaining = max(self.route.length_m - along, 0.0)
+        ahead = point_at(self.route.waypoints, along + self.config.lookahead_m)
+        grid, origin = self.map.obstacle_grid(here, self.config.local_half_size_m, self.config.cell_m, ground_z=ego.pose.z)
+        # the look-ahead point inside the local grid (the route may run past its edge)
+        half = self.config.local_half_size_m - 1.0
+        ahead = np.clip(ahead, np.asarray(here) - half, np.asarray(here) + half)
+        local = self.local.plan(grid.T, origin, self.config.cell_m, here, (float(ahead[0]), float(ahead[1])), ego.pose.z)
+        self.state = NavState.NAVIGATING
+        if not local.ok:
+            self._failures += 1
+            self.counts["local_failures"] += 1
+            if self._failures >= self.config.max_local_failures:
+                if self._replans >= self.config.max_replans:
+                    self._finish(NavState.FAILED, f"the way is blocked: {local.reason}")
+                    return Step(self._status(stamp), plan_message)
+                self._planner.block(here, (float(ahead[0]), float(ahead[1])))
+                self.route, self._failures = None, 0
+                self._replans += 1
+                self.counts["replans"] += 1
+            return Step(self._status(stamp, remaining, reason=local.reason), plan_message)
+        self._failures = 0
+        self.counts["local_plans"] += 1
+        trajectory = LocalTrajectory(stamp=stamp, goal_id=self.goal.goal_id, states=local.states, times=local.times)
+        return Step(self._status(stamp, remaining), plan_message, trajectory)
+
+    def _finish(self, state: NavState, reason: str) -> None:
+        self.state, self.reason = state, reason
+
+    def _status(self, stamp: float, remaining: float | None = None, reason: str | None = None) -> NavStatus:
+        return NavStatus(stamp=stamp, goal_id=self.goal.goal_id if self.goal else None, state=self.state,
+                         reason=self.reason if reason is None else reason, distance_remaining_m=remaining)
