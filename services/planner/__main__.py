@@ -1,18 +1,92 @@
-"""Shell of the planner service. For now it joins the bus, holds its liveliness token and reports
-health; its algorithm arrives in its own issue."""
+"""Shell of the planner service: a goal, the ego state, LiDAR, movers and the graph in; the
+global plan, the local reference trajectory and the navigation status out.
+
+    python -m services.planner [--config FILE]
+
+It waits for the map frame and the LiDAR mount (unless configured), loads the offline map's
+footpaths, follows the graph (its driven trajectory is the first router), and every
+1 / `rate_hz` s of its clock runs one cycle of the pure core (`core.Navigator`) on a worker
+thread. Inputs that arrive meanwhile wait in slots on the event loop (the newest sweep, the
+newest ego state, every goal) and reach the core between cycles, so it never sees them change
+under it.
+"""
 
 from __future__ import annotations
 
 import asyncio
+import time
+from typing import Any
 
-from shared.service import ServiceContext, run
+from services.planner.config import PlannerSettings
+from services.planner.core import Navigator
+from services.planner.global_route import GlobalPlanner, MapRouter, TrajectoryRouter
+from shared.graph_replica import GraphReplica, follow_graph
+from shared.messages import (
+    EgoState,
+    GlobalPlan,
+    LocalTrajectory,
+    MoverTracks,
+    NavGoal,
+    NavStatus,
+    PointCloud,
+)
+from shared.service import ServiceContext, frame_and_mount, run
+from shared.world import load_world
 
 NAME = "planner"
 
 
 async def main(ctx: ServiceContext) -> None:
-    await asyncio.Event().wait()  # nothing to do yet but stay alive and healthy
+    options = ctx.settings.planner
+    keys, bus = ctx.keys, ctx.bus
+    frame, T_base_lidar = await frame_and_mount(ctx, options.map_origin, options.lidar_mount)
+    world = await asyncio.to_thread(load_world, options.map, origin=frame, synthetic_density=0)
+    network = world.walk_network
+    replica = GraphReplica()
+    ctx.spawn(follow_graph(bus, keys.graph_deltas, keys.graph_snapshot, replica), "graph replica")
+
+    def make_planner() -> GlobalPlanner:
+        return GlobalPlanner([TrajectoryRouter(dict(replica.nodes), list(replica.edges.values())), MapRouter(network)])
+
+    nav = Navigator(options.navigator, make_planner, T_base_lidar)
+    ctx.log.info("map %s: %.0f km of footpaths", world.source or "default",
+                 sum(d["length_m"] for _, _, d in network.graph.edges(data=True)) / 1000)
+    slots: dict[str, Any] = {}
+    goals: list[NavGoal] = []
+
+    async def pump(key: str, kind: type, slot: str | None) -> None:
+        async for received in bus.subscribe(key, kind, queue_size=16):
+            if slot is None:
+                goals.append(received.message)
+            else:
+                slots[slot] = received.message
+
+    for key, kind, slot in ((keys.nav_goal, NavGoal, None), (keys.ego_state, EgoState, "ego"),
+                            (keys.lidar, PointCloud, "cloud"), (keys.mover_tracks, MoverTracks, "movers")):
+        ctx.spawn(pump(key, kind, slot), f"pump {key}")
+    plans = bus.publisher(keys.global_plan, GlobalPlan)
+    trajectories = bus.publisher(keys.local_trajectory, LocalTrajectory)
+    statuses = bus.publisher(keys.nav_status, NavStatus)
+    handlers = {"ego": nav.on_ego, "cloud": nav.on_cloud, "movers": nav.on_movers}
+    period = 1.0 / options.rate_hz
+    while True:
+        while goals:
+            nav.on_goal(goals.pop(0))
+        for slot, handler in handlers.items():
+            if slot in slots:
+                handler(slots.pop(slot))
+        t = time.perf_counter()
+        out = await asyncio.to_thread(nav.step, ctx.clock.now())
+        ctx.health_extra.update({"cycle_ms": round((time.perf_counter() - t) * 1e3, 1), "state": nav.state.value,
+                                 "voxel_regions": nav.map.regions, **nav.counts})
+        if out.plan is not None:
+            plans.put(out.plan)
+        if out.trajectory is not None:
+            trajectories.put(out.trajectory)
+        if nav.goal is not None:
+            statuses.put(out.status)
+        await ctx.clock.sleep(period)
 
 
 if __name__ == "__main__":
-    run(NAME, main)
+    run(NAME, main, PlannerSettings)
