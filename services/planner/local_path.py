@@ -31,7 +31,7 @@ from scipy import interpolate, ndimage
 @dataclass
 class LocalPlannerConfig:
     robot_radius_m: float = 0.4
-    time_budget_s: float = 0.05
+    time_budget_s: float = 0.03  # Informed-RRT* is anytime: it spends all of it, improving the path
     goal_tolerance_m: float = 0.2
     speed_mps: float = 1.2
     min_speed_mps: float = 0.3

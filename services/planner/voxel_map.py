@@ -103,7 +103,11 @@ class HashedVoxelMap:
         offset = pts - origin
         rng = np.linalg.norm(offset, axis=1)
         hit_mask = (rng <= c.max_range_m) & (pts[:, 2] >= ground_z + c.ground_clearance_m)
-        tracks = movers.tracks if movers is not None else []
+        # only the movers the sweep can reach matter (a robot's tracker sees only those; the
+        # simulator's truth lists the whole crowd)
+        reach = c.max_range_m + 5.0
+        tracks = [t for t in (movers.tracks if movers is not None else [])
+                  if math.hypot(t.box.center.x - origin[0], t.box.center.y - origin[1]) <= reach]
         if self.remove_movers and tracks:
             moving = [t.box for t in tracks if t.motion_state != MotionState.STATIC]
             if moving:
