@@ -91,6 +91,9 @@ def plan_path(space: FreeSpace, start: tuple[float, float], goal: tuple[float, f
     """OMPL Informed-RRT*, then RRT-Connect; the path (N, 2) and the planner that found it."""
     from ompl import base as ob
     from ompl import geometric as og
+    from ompl import util as ou
+
+    ou.setLogLevel(ou.LOG_WARN)  # OMPL tells of every solve at INFO: ten times a second
 
     x0, y0, x1, y1 = space.bounds
     state_space = ob.RealVectorStateSpace(2)
