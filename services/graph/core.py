@@ -412,8 +412,12 @@ class EmbodiedGraph:
         graph.kind_counts = Counter(n.kind.value for n in snapshot.nodes)
         graph.edges = {(e.source, e.target, e.kind): e for e in snapshot.edges}
         graph._touched.clear()
-        # buildings of the map that the stored graph does not have yet (a new map) come next cycle
-        graph._touched |= {b for b in graph.map_buildings if b not in graph.nodes}
+        # buildings of the map the stored graph lacks, or holds otherwise (a new map, a new
+        # way of naming them), go out again next cycle
+        for building_id, building in graph.map_buildings.items():
+            stored, fresh = graph.nodes.get(building_id), graph._building_message(building)
+            if stored is None or stored.label != fresh.label or stored.attributes != fresh.attributes:
+                graph._touched.add(building_id)
         graph._removed |= {n.id for n in snapshot.nodes if n.kind == NodeKind.BUILDING and n.id not in graph.map_buildings}
         by_kind: dict[NodeKind, list[GraphNode]] = {}
         for node in snapshot.nodes:

@@ -197,3 +197,15 @@ def test_node_counts_by_kind_follow_every_delta_and_a_restore():
     assert {k: n for k, n in graph.kind_counts.items() if n} == {k: n for k, n in expected.items() if n}
     again = EmbodiedGraph.restore(graph.snapshot(), graph.config, default_embedder(), FRAME, [LIBRARY])
     assert again.kind_counts == graph.kind_counts
+
+
+def test_a_restore_refreshes_buildings_the_store_holds_otherwise():
+    graph = make()
+    drive_past_benches(graph)
+    snapshot = graph.snapshot()
+    for node in snapshot.nodes:
+        if node.kind == NodeKind.BUILDING:
+            node.label = "an old name"
+    again = EmbodiedGraph.restore(snapshot, graph.config, default_embedder(), FRAME, [LIBRARY])
+    delta = again.cycle(30.0)
+    assert [n.label for n in delta.upserted_nodes if n.kind == NodeKind.BUILDING] == ["Kaisa-talo"]
