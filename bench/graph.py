@@ -57,7 +57,7 @@ from services.sim.autopilot import follow, long_route, start_state
 from services.sim.core import Simulation, SimulationConfig
 from shared.embedding import default_embedder
 from shared.geodesy import EnuFrame
-from shared.messages import Box3D, EgoState, MoverTracks, NodeKind, ObjectObservation, ObjectObservations, Pose, Vec3
+from shared.messages import Box3D, EgoState, NodeKind, ObjectObservation, ObjectObservations, Pose, Vec3
 from shared.world import load_world
 from shared.world.labels import CATEGORIES
 
@@ -224,12 +224,7 @@ def filters(args: argparse.Namespace, crowd: CrowdConfig) -> dict[str, Any]:
             produced += perception.on_detections(m["camera_detections"])
         for message in produced:
             for graph in graphs.values():
-                if isinstance(message, EgoState):
-                    graph.on_ego(message)
-                elif isinstance(message, MoverTracks):
-                    graph.on_movers(message)
-                elif isinstance(message, ObjectObservations):
-                    graph.on_objects(message)
+                graph.on_message(message)
         if n % 10 == 0:
             for graph in graphs.values():
                 graph.cycle(out.stamp)

@@ -170,6 +170,15 @@ class EmbodiedGraph:
             for node_id in self.window.frame(message.stamp, ego.pose, candidates, observed, occluders):
                 self._remove_object(node_id, "objects_unseen")
 
+    def on_message(self, message) -> None:
+        """Any of perception's outputs, by its type (others are ignored)."""
+        if isinstance(message, EgoState):
+            self.on_ego(message)
+        elif isinstance(message, MoverTracks):
+            self.on_movers(message)
+        elif isinstance(message, ObjectObservations):
+            self.on_objects(message)
+
     # --- the cycle ------------------------------------------------------------------------
     def cycle(self, stamp: float) -> GraphDelta | None:
         """Re-cluster what changed and hand out everything since the last cycle as one delta

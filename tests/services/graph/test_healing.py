@@ -18,7 +18,7 @@ from services.sim.agents import CrowdConfig
 from services.sim.core import Simulation, SimulationConfig
 from services.sim.robot import RobotState
 from shared.embedding import default_embedder
-from shared.messages import EgoState, MoverTracks, NodeKind, ObjectObservations
+from shared.messages import NodeKind
 from shared.world import load_world
 from tests.campus import CAMPUS, write_campus
 
@@ -39,12 +39,7 @@ def drive(world, graph: EmbodiedGraph, seed: int) -> None:
         if "camera_detections" in m:
             produced += perception.on_detections(m["camera_detections"])
         for message in produced:
-            if isinstance(message, EgoState):
-                graph.on_ego(message)
-            elif isinstance(message, MoverTracks):
-                graph.on_movers(message)
-            elif isinstance(message, ObjectObservations):
-                graph.on_objects(message)
+            graph.on_message(message)
         if n % 10 == 9:
             graph.cycle(message.stamp)
     perception.close()
