@@ -77,7 +77,8 @@ async def main(ctx: ServiceContext) -> None:
                 handler(slots.pop(slot))
         t = time.perf_counter()
         out = await asyncio.to_thread(nav.step, ctx.clock.now())
-        ctx.health_extra.update({"cycle_ms": round((time.perf_counter() - t) * 1e3, 1), "state": nav.state.value,
+        ctx.health_extra.update({"cycle_ms": round((time.perf_counter() - t) * 1e3, 1), "map_ms": round(nav.last_map_ms, 1),
+                                 "state": nav.state.value,
                                  "voxel_regions": nav.map.regions, **nav.counts})
         if out.plan is not None:
             plans.put(out.plan)

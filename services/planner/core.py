@@ -8,8 +8,9 @@ the navigation status out, every cycle (10 Hz).
 Each step: (1) the sweep goes into the hashed voxel map (movers out, free space cleared);
 (2) without a global plan, one is made (`global_route.GlobalPlanner`: the driven trajectory,
 else the map); (3) the look-ahead point is `lookahead_m` along the plan past the robot's
-projection on it; (4) a local path to it through the map's free space (`local_path`),
-smoothed and stamped; (5) the status: reached within the goal's tolerance, failed after
+projection on it; (4) the local path: the rest of the one being followed, stamped afresh, while
+it is free, the robot on it, enough of it left and it is young; else a new one to the look-ahead
+point through the map's free space (`local_path`), smoothed and stamped; (5) the status: reached within the goal's tolerance, failed after
 `max_local_failures` cycles without a local path (the segment ahead is reported blocked and
 the route planned again, `max_replans` times), navigating otherwise.
 """
@@ -17,13 +18,14 @@ the route planned again, `max_replans` times), navigating otherwise.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from services.planner.global_route import GlobalPlanner, Route
-from services.planner.local_path import LocalPlanner, LocalPlannerConfig
+from services.planner.local_path import LocalPlan, LocalPlanner, LocalPlannerConfig
 from services.planner.voxel_map import HashedVoxelMap, VoxelMapConfig
 from shared.geometry import pose_matrix, transform_points
 from shared.messages import (
@@ -44,6 +46,11 @@ class NavigatorConfig:
     local_half_size_m: float = 10.0  # the local grid: this far around the robot
     cell_m: float = 0.2
     max_local_failures: int = 10  # cycles in a row without a local path: the way ahead is blocked
+    # the local path is kept (the rest of it, stamped afresh) while it is free and the robot on
+    # it; it is searched again when less than `min_remaining_m` of it is left (unless it ends
+    # at the goal) or it is `max_local_age_s` old, so it follows the route and improves
+    min_remaining_m: float = 3.0
+    max_local_age_s: float = 2.0
     max_replans: int = 3
     voxel: VoxelMapConfig = field(default_factory=VoxelMapConfig)
     local: LocalPlannerConfig = field(default_factory=LocalPlannerConfig)
@@ -97,7 +104,10 @@ class Navigator:
         self._planner: GlobalPlanner | None = None
         self._failures = 0
         self._replans = 0
-        self.counts: dict[str, int] = {"local_plans": 0, "local_failures": 0, "replans": 0}
+        self._local: LocalPlan | None = None  # the local path being followed, and when it was searched
+        self._local_stamp = -math.inf
+        self.last_map_ms = 0.0  # the last sweep's map update, wall clock (for the health report and the bench)
+        self.counts: dict[str, int] = {"local_plans": 0, "local_resumed": 0, "local_failures": 0, "replans": 0}
 
     # --- inputs ---------------------------------------------------------------------------
     def on_goal(self, goal: NavGoal) -> None:
@@ -105,7 +115,7 @@ class Navigator:
             if self.goal is not None and goal.goal_id == self.goal.goal_id:
                 self._finish(NavState.CANCELLED, "cancelled")
             return
-        self.goal, self.route, self._planner = goal, None, None
+        self.goal, self.route, self._planner, self._local = goal, None, None, None
         self.state, self.reason, self._failures, self._replans = NavState.PLANNING, "", 0, 0
 
     def on_ego(self, ego: EgoState) -> None:
@@ -123,7 +133,9 @@ class Navigator:
         if ego is not None and self._cloud is not None:
             T = pose_matrix(ego.pose) @ self.T_base_lidar
             points = transform_points(np.asarray(self._cloud.points, float), T)
+            started = time.perf_counter()
             self.map.insert(points, T[:3, 3], ground_z=ego.pose.z, movers=self._movers)
+            self.last_map_ms = (time.perf_counter() - started) * 1e3
             self._cloud = None
         if self.goal is None or self.state in (NavState.REACHED, NavState.FAILED, NavState.CANCELLED, NavState.IDLE):
             return Step(self._status(stamp))
@@ -152,7 +164,14 @@ class Navigator:
         # the look-ahead point inside the local grid (the route may run past its edge)
         half = self.config.local_half_size_m - 1.0
         ahead = np.clip(ahead, np.asarray(here) - half, np.asarray(here) + half)
-        local = self.local.plan(grid.T, origin, self.config.cell_m, here, (float(ahead[0]), float(ahead[1])), ego.pose.z)
+        local = self._resume(stamp, grid.T, origin, here, ego.pose.z)
+        if local is None:
+            local = self.local.plan(grid.T, origin, self.config.cell_m, here, (float(ahead[0]), float(ahead[1])),
+                                    ego.pose.z)
+            self._local, self._local_stamp = (local, stamp) if local.ok else (None, -math.inf)
+            self.counts["local_plans"] += local.ok
+        else:
+            self.counts["local_resumed"] += 1
         self.state = NavState.NAVIGATING
         if not local.ok:
             self._failures += 1
@@ -162,14 +181,29 @@ class Navigator:
                     self._finish(NavState.FAILED, f"the way is blocked: {local.reason}")
                     return Step(self._status(stamp), plan_message)
                 self._planner.block(here, (float(ahead[0]), float(ahead[1])))
-                self.route, self._failures = None, 0
+                self.route, self._failures, self._local = None, 0, None
                 self._replans += 1
                 self.counts["replans"] += 1
             return Step(self._status(stamp, remaining, reason=local.reason), plan_message)
         self._failures = 0
-        self.counts["local_plans"] += 1
         trajectory = LocalTrajectory(stamp=stamp, goal_id=self.goal.goal_id, states=local.states, times=local.times)
         return Step(self._status(stamp, remaining), plan_message, trajectory)
+
+    def _resume(self, stamp: float, grid: np.ndarray, origin: tuple[float, float], here: tuple[float, float],
+                z: float) -> LocalPlan | None:
+        """The local path being followed, if it is still good for this cycle (see the config)."""
+        previous = self._local
+        if previous is None or stamp - self._local_stamp > self.config.max_local_age_s:
+            return None
+        rest, _ = self.local.resume(previous, grid, origin, self.config.cell_m, here, z)
+        if rest is None:
+            return None
+        end = self.route.waypoints[-1]
+        ends_at_route_end = math.hypot(rest.curve[-1, 0] - end[0], rest.curve[-1, 1] - end[1]) <= 0.5
+        if rest.length_m < self.config.min_remaining_m and not ends_at_route_end:
+            return None
+        self._local = rest
+        return rest
 
     def _finish(self, state: NavState, reason: str) -> None:
         self.state, self.reason = state, reason

@@ -39,6 +39,8 @@ class LocalPlannerConfig:
     dt: float = 0.1
     sample_step_m: float = 0.1
     smoothing: float = 0.02  # splprep's s per point: how far the spline may leave the path (m²)
+    search_margin_m: float = 0.2  # the search keeps this much (and a cell) more clearance: room to smooth
+    max_deviation_m: float = 0.5  # farther than this from its path, the robot gets a new one
 
 
 @dataclass
@@ -50,6 +52,11 @@ class LocalPlan:
     solve_ms: float = 0.0
     smoothed: bool = False
     reason: str = ""
+    curve: np.ndarray | None = None  # the (N, 2) smoothed path the states were stamped along
+
+    @property
+    def length_m(self) -> float:
+        return 0.0 if self.curve is None or len(self.curve) < 2 else float(np.hypot(*np.diff(self.curve, axis=0).T).sum())
 
     @property
     def ok(self) -> bool:
@@ -144,17 +151,23 @@ def smooth(points: np.ndarray, space: FreeSpace, config: LocalPlannerConfig) -> 
     if len(points) < 3:
         return dense, False
     guide = densify(points, 0.5)  # knots every half metre: the spline follows the path's shape
-    try:
-        k = min(3, len(guide) - 1)
-        tck, _ = interpolate.splprep(guide.T, s=config.smoothing * len(guide), k=k)
-    except (ValueError, TypeError):
-        return dense, False
     length = float(np.hypot(*np.diff(guide, axis=0).T).sum())
     u = np.linspace(0.0, 1.0, max(3, int(length / config.sample_step_m) + 1))
-    curve = np.stack(interpolate.splev(u, tck), axis=1)
-    curve[0], curve[-1] = points[0], points[-1]
-    if space.free_points(curve[1:-1]).all():
-        return curve, True
+    # the smoothing spline first; where it cuts a corner into an obstacle's clearance, the
+    # interpolating one (through every knot: closer to the path, still smooth)
+    # heavy weights pin the ends: the trajectory starts at the robot and ends at the look-ahead
+    # point without a kink where a loose spline end would be pulled back onto them
+    weights = np.ones(len(guide))
+    weights[[0, -1]] = 100.0
+    for s in (config.smoothing * len(guide), 0.0):
+        try:
+            tck, _ = interpolate.splprep(guide.T, w=weights, s=s, k=min(3, len(guide) - 1))
+        except (ValueError, TypeError):
+            continue
+        curve = np.stack(interpolate.splev(u, tck), axis=1)
+        curve[0], curve[-1] = points[0], points[-1]
+        if space.free_points(curve[1:-1]).all():
+            return curve, True
     return dense, False
 
 
@@ -194,20 +207,28 @@ class LocalPlanner:
              goal: tuple[float, float], z: float = 0.0) -> LocalPlan:
         c = self.config
         space = FreeSpace(grid, origin, cell_m, c.robot_radius_m)
-        # the search sees obstacles a cell fatter than the check: its motions are checked every
-        # few centimetres and can graze a corner of the clearance between two checks
-        search = FreeSpace(grid, origin, cell_m, c.robot_radius_m + cell_m)
+        # the search sees obstacles fatter than the check, by a cell (its motions are checked
+        # every few centimetres and can graze a corner of the clearance between two checks)
+        # and by `search_margin_m`, the room the smoothing spline needs to stay free
+        search = FreeSpace(grid, origin, cell_m, c.robot_radius_m + max(cell_m, c.search_margin_m))
         if not space.free(*start):
             return LocalPlan(None, None, None, reason="the robot stands in an obstacle's clearance")
         if not space.free(*goal):
             return LocalPlan(None, None, None, reason="the look-ahead point is in an obstacle's clearance")
         t = time.perf_counter()
-        path, name = plan_path(search if search.free(*start) and search.free(*goal) else space, start, goal,
-                               c.time_budget_s, c.goal_tolerance_m)
+        path, name = None, ""
+        # a passage too narrow for the margin is searched with the bare clearance
+        for free in ((search, space) if search.free(*start) and search.free(*goal) else (space,)):
+            path, name = plan_path(free, start, goal, c.time_budget_s, c.goal_tolerance_m)
+            if path is not None:
+                break
         solve_ms = (time.perf_counter() - t) * 1e3
         if path is None:
             return LocalPlan(None, None, None, solve_ms=solve_ms, reason="no free path to the look-ahead point")
-        path = np.vstack([path, goal]) if np.hypot(*(path[-1] - np.asarray(goal))) > 1e-6 else path
+        # the search stops within `goal_tolerance_m` of the goal: its last state becomes the goal
+        # (a short extra leg at some angle would be a kink)
+        path = path.copy()
+        path[-1] = goal
         curve, smoothed = smooth(path, space, c)
         states, times = stamp(curve, z, c)
         if smoothed and not space.free_points(states[:, :2]).all():
@@ -216,4 +237,27 @@ class LocalPlanner:
             states, times = stamp(curve, z, c)
         if not space.free_points(states[:, :2]).all():
             return LocalPlan(None, None, path, name, round(solve_ms, 2), reason="the trajectory leaves free space")
-        return LocalPlan(states, times, path, name, round(solve_ms, 2), smoothed)
+        return LocalPlan(states, times, path, name, round(solve_ms, 2), smoothed, curve=curve)
+
+    def resume(self, previous: LocalPlan, grid: np.ndarray, origin: tuple[float, float], cell_m: float,
+               here: tuple[float, float], z: float = 0.0) -> tuple[LocalPlan | None, str]:
+        """The rest of an earlier plan, from the robot's nearest point on it, stamped afresh —
+        or None and why not: the robot strayed more than `max_deviation_m` from it, or what is
+        left of it is no longer free (something new stands on it). A new search each cycle would
+        hand the controller a new, randomly different path ten times a second."""
+        c = self.config
+        curve = previous.curve
+        if curve is None or len(curve) < 2:
+            return None, "no earlier path"
+        gaps = np.hypot(curve[:, 0] - here[0], curve[:, 1] - here[1])
+        nearest = int(np.argmin(gaps))
+        if gaps[nearest] > c.max_deviation_m:
+            return None, f"the robot is {gaps[nearest]:.2f} m off its path"
+        rest = curve[nearest:]
+        if len(rest) < 2:
+            return None, "the path is used up"
+        space = FreeSpace(grid, origin, cell_m, c.robot_radius_m)
+        if not space.free_points(rest).all():
+            return None, "the path ahead is blocked"
+        states, times = stamp(rest, z, c)
+        return LocalPlan(states, times, previous.path, previous.planner, 0.0, previous.smoothed, curve=rest), ""

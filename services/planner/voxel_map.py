@@ -1,9 +1,16 @@
 """The planner's local map: a region-wise hashed voxel map that removes what moves (the RH-Map idea).
 
-Voxels (`voxel_m`) live in dense cubes of `region_m` side, the **regions**, kept in a dict keyed
-by integer region coordinates; a region exists only once something was hit in it, and regions
-whose footprint lies farther than `keep_radius_m` from the sensor are dropped after each
-sweep, so memory follows the robot instead of growing with the distance driven.
+Voxels (`voxel_m`) live in dense cubes of `region_m` side, the **regions**, found through a dict
+keyed by integer region coordinates (the hash) that gives each region a slot of one pooled
+array; a region exists only once something was hit in it, and regions whose footprint lies
+farther than `keep_radius_m` from the sensor are dropped after each sweep (their slots reused),
+so memory follows the robot instead of growing with the distance driven.
+
+The map keeps one **slice** of the world: the obstacle column the 2D queries look at
+(`min_z_m`..`max_z_m` above the ground) grown by `band_margin_m` up and down. What lies above
+(facades, canopies the robot passes under) or below can never block the robot, so returns
+there are not stored and rays are traced only along their stretch inside the slice: a ray
+climbing a facade or diving to the ground costs a few samples, not a hundred.
 
 Each voxel holds an occupancy level in [0, `max_level`]: a return adds `hit`, a ray passing
 through subtracts `miss` (once per sweep per voxel; a voxel hit in the sweep is not also
@@ -11,7 +18,8 @@ missed), and a voxel at or above `occupied_threshold` is occupied. Rays run from
 origin to each return (truncated at `max_range_m`), sampled every `voxel_m * ray_step` and
 stopping `end_margin_m` short of the return so a wall seen at a grazing angle does not erode
 itself; returns sharing an end voxel share one ray, and the samples are deduplicated in a
-dense window around the sensor, so a sweep costs O(samples), with no sort of them.
+dense block around the sensor, which is then applied region by region as block operations,
+so a sweep costs O(samples), with no sort of them.
 
 What moves leaves no trail:
   * returns inside the box (grown by `mover_margin_m`) of any mover track that is not STATIC
@@ -59,6 +67,7 @@ class VoxelMapConfig:
     mover_margin_m: float = 0.3
     ray_step: float = 1.0  # ray sample spacing, in voxels
     end_margin_m: float = 0.2  # rays stop this short of their return
+    band_margin_m: float = 0.4  # the slice kept: the obstacle column grown by this, up and down
 
 
 def in_boxes(points: np.ndarray, boxes: list[Box3D], margin_m: float = 0.0) -> np.ndarray:
@@ -85,7 +94,11 @@ class HashedVoxelMap:
         self.side = int(round(c.region_m / c.voxel_m))  # voxels per region side
         if not math.isclose(self.side * c.voxel_m, c.region_m):
             raise ValueError("region_m must be a multiple of voxel_m")
-        self._regions: dict[tuple[int, int, int], np.ndarray] = {}
+        # the hash: region coordinates -> a slot of one pooled array, so that a sweep's
+        # updates are one vectorised operation over all the regions it touches
+        self._regions: dict[tuple[int, int, int], int] = {}
+        self._pool = np.zeros((0, self.side, self.side, self.side), dtype=np.float32)
+        self._spare: list[int] = []
         self.ground_z = 0.0
 
     # ---------------------------------------------------------------------------------------
@@ -96,13 +109,15 @@ class HashedVoxelMap:
         """One sweep: (N, 3) returns and the (3,) sensor origin, both in the map frame."""
         c = self.config
         self.ground_z = float(ground_z)
+        band = self._band(ground_z)
         origin = np.asarray(origin_map, dtype=np.float64).reshape(3)
         pts = np.asarray(points_map, dtype=np.float64).reshape(-1, 3)
         pts = pts[np.isfinite(pts).all(axis=1)]
 
         offset = pts - origin
         rng = np.linalg.norm(offset, axis=1)
-        hit_mask = (rng <= c.max_range_m) & (pts[:, 2] >= ground_z + c.ground_clearance_m)
+        hit_mask = ((rng <= c.max_range_m) & (pts[:, 2] >= ground_z + c.ground_clearance_m)
+                    & (pts[:, 2] >= band[0]) & (pts[:, 2] < band[1]))
         # only the movers the sweep can reach matter (a robot's tracker sees only those; the
         # simulator's truth lists the whole crowd)
         reach = c.max_range_m + 5.0
@@ -120,9 +135,9 @@ class HashedVoxelMap:
             flat = np.unique(np.ravel_multi_index((hits - lo).T, shape))
             hits = np.stack(np.unravel_index(flat, shape), axis=1) + lo
         if self.clear and len(pts):
-            free = self._free_voxels(origin, offset, rng, hits)
-            if len(free):
-                self._apply(free, -c.miss, create=False)
+            passed = self._rays(origin, offset, rng, hits, band)
+            if passed is not None:
+                self._miss(*passed)
         if len(hits):
             self._apply(hits, c.hit, create=True)
         if self.remove_movers:
@@ -131,12 +146,18 @@ class HashedVoxelMap:
                     self._clear_box(t.box, c.mover_margin_m)
         self._evict(origin)
 
+    def _band(self, ground_z: float) -> tuple[float, float]:
+        """The z slice the map keeps: nothing above or below it can touch the 2D queries."""
+        c = self.config
+        return ground_z + c.min_z_m - c.band_margin_m, ground_z + c.max_z_m + c.band_margin_m
+
     def _voxel_index(self, pts: np.ndarray) -> np.ndarray:
         return np.floor(pts / self.config.voxel_m).astype(np.int64)
 
-    def _free_voxels(self, origin: np.ndarray, offset: np.ndarray, rng: np.ndarray,
-                     hits: np.ndarray) -> np.ndarray:
-        """Unique (M, 3) voxel indices the rays pass through this sweep, less the hit ones."""
+    def _rays(self, origin: np.ndarray, offset: np.ndarray, rng: np.ndarray, hits: np.ndarray,
+              band: tuple[float, float]) -> tuple[np.ndarray, np.ndarray] | None:
+        """The voxels the rays pass through inside the band this sweep, less the hit ones: a
+        dense bool block around the sensor and the global index of its (0, 0, 0) corner."""
         c = self.config
         v = c.voxel_m
         step = v * c.ray_step
@@ -144,59 +165,111 @@ class HashedVoxelMap:
         ok = rng > 0
         direction = offset[ok] / rng[ok, None]
         length = length[ok]
+        if len(length) == 0:
+            return None
         # one ray per end voxel: returns that share a voxel clear (almost) the same voxels
         ends = np.floor((origin + direction * length[:, None]) / v).astype(np.int64)
-        lo = np.minimum(ends.min(axis=0, initial=0), np.floor(origin / v).astype(np.int64)) - 1
-        hi = np.maximum(ends.max(axis=0, initial=0), np.floor(origin / v).astype(np.int64)) + 1
-        if len(ends) == 0:
-            return np.empty((0, 3), dtype=np.int64)
-        shape = hi - lo + 1
-        _, first = np.unique(np.ravel_multi_index((ends - lo).T, shape), return_index=True)
+        o_vox = np.floor(origin / v).astype(np.int64)
+        lo = np.minimum(ends.min(axis=0), o_vox) - 1
+        hi = np.maximum(ends.max(axis=0), o_vox) + 1
+        _, first = np.unique(np.ravel_multi_index((ends - lo).T, hi - lo + 1), return_index=True)
         direction, length = direction[first], length[first]
-        counts = np.maximum(np.floor((length - c.end_margin_m) / step).astype(np.int64) + 1, 0)
+        # each ray's stretch inside the band (a slab in z): most of a ray that climbs a facade
+        # or dives to the ground is outside it, and is never sampled
+        dz = direction[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ta, tb = (band[0] - origin[2]) / dz, (band[1] - origin[2]) / dz
+        inside = band[0] <= origin[2] < band[1]
+        flat_ray = dz == 0
+        t_in = np.where(flat_ray, 0.0 if inside else np.inf, np.maximum(np.minimum(ta, tb), 0.0))
+        t_out = np.where(flat_ray, np.inf if inside else -np.inf, np.maximum(ta, tb))
+        t_end = np.minimum(length - c.end_margin_m, t_out)
+        with np.errstate(invalid="ignore"):
+            counts = np.where(t_end >= t_in, np.floor((t_end - t_in) / step) + 1, 0).astype(np.int64)
         total = int(counts.sum())
         if total == 0:
-            return np.empty((0, 3), dtype=np.int64)
-        ray = np.repeat(np.arange(len(counts)), counts)
+            return None
+        # the dense window the samples fall in: the rays' xy extent, the band's z extent
+        lo[2] = max(lo[2], int(math.floor(band[0] / v)) - 1)
+        hi[2] = min(hi[2], int(math.floor(band[1] / v)) + 1)
+        shape = hi - lo + 1
+        # sample k of a ray lies at t_in + k * step; in voxel units relative to the window
+        # corner the coordinates are all positive, so the int cast floors. One axis at a time,
+        # in place, float32: this loop is most of a sweep's cost
         k = (np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)).astype(np.float32)
-        # sample positions in voxel units relative to the window corner (all positive, so the
-        # int cast floors), one axis at a time to keep the temporaries small
+        k += np.repeat((np.where(counts > 0, t_in, 0.0) / step).astype(np.float32), counts)
         start = (origin / v - lo).astype(np.float32)
         dv = (direction * (step / v)).astype(np.float32)
         flat = np.zeros(total, dtype=np.int64)
+        coord = np.empty(total, dtype=np.float32)
         for a in range(3):
-            coord = (start[a] + dv[ray, a] * k).astype(np.int64)
+            np.multiply(np.repeat(dv[:, a], counts), k, out=coord)
+            coord += start[a]
             np.clip(coord, 0, shape[a] - 1, out=coord)  # float32 rounding at the far end
-            flat = flat * shape[a] + coord
-        del ray, k
+            flat *= shape[a]
+            flat += coord.astype(np.int64)
+        del k, coord
         # dedupe in a dense window around the sensor (cheaper than sorting millions of samples)
         window = np.zeros(int(np.prod(shape)), dtype=bool)
         window[flat] = True
         if len(hits):
-            inside = np.all((hits >= lo) & (hits <= hi), axis=1)
-            window[np.ravel_multi_index((hits[inside] - lo).T, shape)] = False
-        return np.stack(np.unravel_index(np.flatnonzero(window), shape), axis=1) + lo
+            within = np.all((hits >= lo) & (hits <= hi), axis=1)
+            window[np.ravel_multi_index((hits[within] - lo).T, shape)] = False
+        return window.reshape(shape), lo
+
+    def _miss(self, window: np.ndarray, lo: np.ndarray) -> None:
+        """Subtract `miss` from the voxels set in the dense block whose corner is `lo`, region
+        by region (only regions that exist: free space alone creates nothing)."""
+        s, miss = self.side, self.config.miss
+        hi = lo + np.array(window.shape) - 1
+        r_lo, r_hi = lo // s, hi // s
+        for key, slot in self._regions.items():
+            if not all(r_lo[a] <= key[a] <= r_hi[a] for a in range(3)):
+                continue
+            base = [key[a] * s for a in range(3)]
+            g0 = [max(base[a], int(lo[a])) for a in range(3)]
+            g1 = [min(base[a] + s, int(hi[a]) + 1) for a in range(3)]
+            w = window[g0[0] - lo[0]:g1[0] - lo[0], g0[1] - lo[1]:g1[1] - lo[1], g0[2] - lo[2]:g1[2] - lo[2]]
+            block = self._pool[slot, g0[0] - base[0]:g1[0] - base[0], g0[1] - base[1]:g1[1] - base[1],
+                               g0[2] - base[2]:g1[2] - base[2]]
+            np.subtract(block, miss, out=block, where=w)
+            np.maximum(block, 0.0, out=block)
+
+    def _allocate(self, key: tuple[int, int, int]) -> int:
+        if not self._spare:
+            grow = max(len(self._pool), 16)
+            s = self.side
+            self._pool = np.concatenate([self._pool, np.zeros((grow, s, s, s), dtype=np.float32)])
+            self._spare = list(range(len(self._pool) - 1, len(self._pool) - grow - 1, -1))
+        slot = self._spare.pop()
+        self._pool[slot] = 0.0
+        self._regions[key] = slot
+        return slot
 
     def _apply(self, idx: np.ndarray, delta: float, create: bool) -> None:
         """Add `delta` to the (M, 3) unique voxel indices, clipped to [0, max_level]."""
         s = self.side
         region = idx // s
         local = idx - region * s
-        key = (((region[:, 0] + _KEY_OFFSET) << (2 * _KEY_BITS))
-               | ((region[:, 1] + _KEY_OFFSET) << _KEY_BITS) | (region[:, 2] + _KEY_OFFSET))
-        order = np.argsort(key, kind="stable")
-        key, region, local = key[order], region[order], local[order]
-        bounds = np.flatnonzero(np.diff(key)) + 1
-        for a, b in zip(np.r_[0, bounds], np.r_[bounds, len(key)], strict=True):
-            rk = (int(region[a, 0]), int(region[a, 1]), int(region[a, 2]))
-            arr = self._regions.get(rk)
-            if arr is None:
-                if not create:
-                    continue
-                arr = self._regions[rk] = np.zeros((s, s, s), dtype=np.float32)
-            li = local[a:b]
-            cell = (li[:, 0], li[:, 1], li[:, 2])
-            arr[cell] = np.clip(arr[cell] + delta, 0.0, self.config.max_level)
+        # the regions touched, numbered in their small bounding box: one dict lookup per
+        # region, then a table lookup per voxel (no sort of the voxels)
+        r_lo = region.min(axis=0)
+        r_shape = region.max(axis=0) - r_lo + 1
+        r_flat = np.ravel_multi_index((region - r_lo).T, r_shape)
+        table = np.full(int(np.prod(r_shape)), -1, dtype=np.int64)
+        for f in np.flatnonzero(np.bincount(r_flat, minlength=len(table))):
+            rx, ry, rz = np.unravel_index(f, r_shape)
+            key = (int(rx + r_lo[0]), int(ry + r_lo[1]), int(rz + r_lo[2]))
+            slot = self._regions.get(key)
+            if slot is None and create:
+                slot = self._allocate(key)
+            if slot is not None:
+                table[f] = slot
+        slots = table[r_flat]
+        ok = slots >= 0
+        cell = ((slots[ok] * s + local[ok, 0]) * s + local[ok, 1]) * s + local[ok, 2]
+        pool = self._pool.reshape(-1)
+        pool[cell] = np.clip(pool[cell] + delta, 0.0, self.config.max_level)
 
     def _clear_box(self, box: Box3D, margin_m: float) -> None:
         """Reset to free the voxels whose centres lie in the box grown by `margin_m`."""
@@ -221,7 +294,7 @@ class HashedVoxelMap:
             dx = max(x0 - origin[0], 0.0, origin[0] - (x0 + r))
             dy = max(y0 - origin[1], 0.0, origin[1] - (y0 + r))
             if dx * dx + dy * dy > keep * keep:
-                del self._regions[rk]
+                self._spare.append(self._regions.pop(rk))
 
     # ---------------------------------------------------------------------------------------
     # Queries
@@ -246,11 +319,11 @@ class HashedVoxelMap:
         z0, z1 = self._z_band(ground_z)
         rx, ry = ix // s, iy // s
         for rz in range(z0 // s, z1 // s + 1):
-            arr = self._regions.get((rx, ry, rz))
-            if arr is None:
+            slot = self._regions.get((rx, ry, rz))
+            if slot is None:
                 continue
             a, b = max(z0 - rz * s, 0), min(z1 - rz * s, s - 1)
-            if (arr[ix - rx * s, iy - ry * s, a:b + 1] >= self.config.occupied_threshold).any():
+            if (self._pool[slot, ix - rx * s, iy - ry * s, a:b + 1] >= self.config.occupied_threshold).any():
                 return True
         return False
 
@@ -260,12 +333,12 @@ class HashedVoxelMap:
         z0, z1 = self._z_band(ground_z)
         s, r = self.side, self.config.region_m
         out = []
-        for rk, arr in self._regions.items():
+        for rk, slot in self._regions.items():
             if bounds is not None:
                 x0, y0 = rk[0] * r, rk[1] * r
                 if x0 > bounds[2] or x0 + r < bounds[0] or y0 > bounds[3] or y0 + r < bounds[1]:
                     continue
-            cols = self._columns(rk, arr, z0, z1)
+            cols = self._columns(rk, self._pool[slot], z0, z1)
             if cols is None:
                 continue
             ij = np.argwhere(cols)
@@ -301,15 +374,17 @@ class HashedVoxelMap:
     def regions(self) -> int:
         return len(self._regions)
 
+    def _live(self) -> np.ndarray:
+        return self._pool[sorted(self._regions.values())]
+
     @property
     def voxels(self) -> int:
         """Voxels holding any evidence (level > 0)."""
-        return int(sum(np.count_nonzero(a) for a in self._regions.values()))
+        return int(np.count_nonzero(self._live()))
 
     @property
     def occupied_voxels(self) -> int:
-        t = self.config.occupied_threshold
-        return int(sum(np.count_nonzero(a >= t) for a in self._regions.values()))
+        return int(np.count_nonzero(self._live() >= self.config.occupied_threshold))
 
 
 class NaiveVoxelMap(HashedVoxelMap):

@@ -91,3 +91,55 @@ def test_a_wall_across_the_way_is_gone_around(network):
     gap = np.min(np.hypot(driven[:, None, 0] - wall[None, :, 0], driven[:, None, 1] - wall[None, :, 1]))
     assert gap > 0.3, f"the robot came within {gap:.2f} m of the wall"
     assert np.abs(driven[:, 1] + 20.0).max() > 2.0  # it left the walk's line to pass the wall
+
+
+def drive(nav: Navigator, start: tuple[float, float], cycles: int, cloud=None, dt: float = 0.1):
+    """Cycle at 10 Hz, the robot moving to where its trajectory says it is one dt later."""
+    x, y = start
+    outs = []
+    for n in range(cycles):
+        nav.on_ego(EgoState(stamp=n * dt, pose=Pose(x=x, y=y)))
+        if cloud is not None:
+            nav.on_cloud(cloud(x, y))
+        out = nav.step(n * dt)
+        outs.append(out)
+        if out.trajectory is not None and len(out.trajectory.states) > 1:
+            x, y = out.trajectory.states[1, :2]
+    return outs, (x, y)
+
+
+def test_the_local_path_is_kept_while_it_is_free_and_followed(network):
+    nav = navigator(network)
+    nav.on_goal(NavGoal(goal_id="g4", target=Vec3(x=38.0, y=25.0), tolerance_m=2.0))
+    outs, _ = drive(nav, (-55.0, -20.0), 40)
+    trajectories = [o.trajectory for o in outs if o.trajectory is not None]
+    assert len(trajectories) == 40
+    # searched afresh only when little of it is left or it is 2 s old: at most every 2 s here
+    assert nav.counts["local_plans"] <= 40 // 20 + 2 and nav.counts["local_resumed"] >= 40 - (40 // 20 + 2)
+    for before, after in zip(trajectories[:-1], trajectories[1:], strict=True):
+        assert after.times[0] == 0.0 and np.allclose(np.diff(after.times)[:-1], 0.1)
+        if after.states.shape[0] < before.states.shape[0]:  # resumed: the same path, less what was driven
+            gap = np.hypot(*(before.states[-1, :2] - after.states[-1, :2]))
+            assert gap < 1e-9
+
+
+def test_an_obstacle_on_the_followed_path_makes_a_new_one_around_it(network):
+    nav = navigator(network)
+    nav.on_goal(NavGoal(goal_id="g5", target=Vec3(x=38.0, y=25.0), tolerance_m=2.0))
+    outs, here = drive(nav, (-55.0, -20.0), 3)
+    path = outs[-1].trajectory.states[:, :2]
+    # a 1 m box appears 3 m ahead, right on the path being followed
+    s = np.r_[0.0, np.cumsum(np.hypot(*np.diff(path, axis=0).T))]
+    bx, by = path[int(np.searchsorted(s, 3.0))]
+    box = np.array([(bx + dx, by + dy, z) for dx in np.arange(-0.5, 0.51, 0.1) for dy in np.arange(-0.5, 0.51, 0.1)
+                    for z in (0.4, 0.8, 1.2)])
+
+    def cloud(x, y):
+        return PointCloud(points=(box - (x, y, 0.8)).astype(np.float32))
+
+    plans = nav.counts["local_plans"]
+    outs, _ = drive(nav, here, 3, cloud=cloud)
+    assert nav.counts["local_plans"] > plans  # the blocked path was dropped and searched anew
+    new = outs[-1].trajectory.states[:, :2]
+    gap = np.min(np.hypot(new[:, None, 0] - box[None, :, 0], new[:, None, 1] - box[None, :, 1]))
+    assert gap > nav.config.local.robot_radius_m

@@ -51,9 +51,12 @@ def test_the_path_goes_around_a_new_obstacle_smooth_with_headings_and_times():
     diff = np.abs(np.angle(np.exp(1j * (plan.states[:-1, 3][moving] - direction[moving]))))
     assert np.median(diff) < 0.05
     if plan.smoothed:  # a smooth curve: headings along it everywhere, and no tight turns
-        assert diff.max() < 0.35 and np.percentile(curvature(xy[moving]), 95) < 2.0
+        assert diff.max() < 0.35 and np.percentile(curvature(xy[np.r_[True, moving]]), 95) < 2.0
     else:  # the straight-segment fallback turns at its corners: half the turn there, at most
-        assert diff.max() < 0.8
+        legs = np.diff(plan.path, axis=0)
+        legs = legs[np.hypot(*legs.T) > 1e-6]
+        turns = np.abs(np.angle(np.exp(1j * np.diff(np.arctan2(legs[:, 1], legs[:, 0])))))
+        assert diff.max() <= turns.max() / 2 + 0.05
     assert plan.planner in ("InformedRRTstar", "RRTConnect") and plan.solve_ms > 0
 
 
@@ -72,3 +75,11 @@ def test_in_open_space_the_path_is_nearly_straight(goal):
     plan = LocalPlanner().plan(grid, origin, CELL, (0.0, 0.0), goal)
     length = float(np.hypot(*np.diff(plan.states[:, :2], axis=0).T).sum())
     assert plan.ok and length < 1.1 * math.hypot(*goal) + 0.3
+
+
+def test_a_passage_too_narrow_for_the_search_margin_is_still_taken():
+    """A 1.0 m gap: free for a 0.4 m robot (0.2 m to spare), not with the search's margin."""
+    grid, origin = grid_with([(-0.5, -10.0, 0.5, -0.5), (-0.5, 0.5, 0.5, 10.0)])
+    plan = LocalPlanner(LocalPlannerConfig(time_budget_s=0.1)).plan(grid, origin, CELL, (-5.0, 0.0), (5.0, 0.0))
+    assert plan.ok, plan.reason
+    assert FreeSpace(grid, origin, CELL, radius_m=0.4).free_points(plan.states[:, :2]).all()
