@@ -427,9 +427,24 @@ class ControlCommand(Message):
 
 
 class EmergencyStop(Message):
+    """Engaged, the robot stops until a message with `engaged=False` releases it."""
+
     engaged: bool = True
     source: str = ""
     reason: str = ""
+
+
+class ControlStatus(Message):
+    """What the controller did in one cycle, and why."""
+
+    linear: float = 0.0
+    angular: float = 0.0
+    reason: str = ""
+    stopped: bool = False  # the watchdog or the e-stop holds the robot
+    solver_ok: bool | None = None  # None: no solve this cycle
+    solve_ms: float | None = None
+    obstacles: int = 0
+    min_barrier: float | None = None  # the first step's barrier margin, h(x_1) - (1 - λ) h(x_0), m²
 
 
 class ClockTick(Message):

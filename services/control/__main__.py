@@ -1,18 +1,77 @@
-"""Shell of the control service. For now it joins the bus, holds its liveliness token and reports
-health; its algorithm arrives in its own issue."""
+"""Shell of the control service: the local reference trajectory, the ego state, mover tracks,
+the planner's status and the emergency stop in; `control/cmd` (v, ω) and `control/state` out.
+
+    python -m services.control [--config FILE]
+
+Every 1 / `rate_hz` s of its clock it hands the core (`core.Controller`) what arrived since the
+last cycle and publishes the command it returns, so the robot gets a command each cycle even
+when nothing arrives: then the watchdog's zero with its reason. In lockstep simulation the
+simulator waits for that command before it steps. The NMPC solve runs on a worker thread.
+"""
 
 from __future__ import annotations
 
 import asyncio
+from typing import Any
 
+from services.control.config import ControlSettings
+from services.control.core import Controller
+from shared.messages import (
+    ControlCommand,
+    ControlStatus,
+    EgoState,
+    EmergencyStop,
+    LocalTrajectory,
+    MoverTracks,
+    NavStatus,
+)
 from shared.service import ServiceContext, run
 
 NAME = "control"
 
 
 async def main(ctx: ServiceContext) -> None:
-    await asyncio.Event().wait()  # nothing to do yet but stay alive and healthy
+    options = ctx.settings.control
+    keys, bus = ctx.keys, ctx.bus
+    controller = Controller(options.controller)
+    handlers = {"trajectory": controller.on_trajectory, "ego": controller.on_ego, "movers": controller.on_movers,
+                "status": controller.on_status}
+    slots: dict[str, Any] = {}
+    estops: list[EmergencyStop] = []  # every e-stop message counts, none may be overwritten
+
+    async def pump(key: str, kind: type, slot: str | None) -> None:
+        async for received in bus.subscribe(key, kind, queue_size=16):
+            if slot is None:
+                estops.append(received.message)
+            else:
+                slots[slot] = received.message
+
+    for key, kind, slot in ((keys.local_trajectory, LocalTrajectory, "trajectory"), (keys.ego_state, EgoState, "ego"),
+                            (keys.mover_tracks, MoverTracks, "movers"), (keys.nav_status, NavStatus, "status"),
+                            (keys.emergency_stop, EmergencyStop, None)):
+        ctx.spawn(pump(key, kind, slot), f"pump {key}")
+    commands = bus.publisher(keys.control_cmd, ControlCommand)
+    states = bus.publisher(keys.control_state, ControlStatus)
+    period = 1.0 / options.rate_hz
+    while True:
+        while estops:
+            controller.on_estop(estops.pop(0))
+        for slot, handler in handlers.items():
+            if slot in slots:
+                handler(slots.pop(slot))
+        now = ctx.clock.now()
+        out = await asyncio.to_thread(controller.step, now)
+        commands.put(out.command)
+        solution = out.state.solution
+        states.put(ControlStatus(
+            stamp=now, linear=out.command.linear, angular=out.command.angular, reason=out.state.reason,
+            stopped=solution is None, solver_ok=None if solution is None else solution.ok,
+            solve_ms=None if solution is None else round(solution.solve_ms, 3), obstacles=len(out.state.obstacles),
+            min_barrier=None if solution is None or solution.min_barrier == float("inf") else solution.min_barrier))
+        ctx.health_extra.update({"reason": out.state.reason, **controller.counts,
+                                 "solve_ms": None if solution is None else round(solution.solve_ms, 2)})
+        await ctx.clock.sleep(period)
 
 
 if __name__ == "__main__":
-    run(NAME, main)
+    run(NAME, main, ControlSettings)

@@ -112,7 +112,7 @@ def test_every_message_type_is_covered():
     assert {
         "PointCloud", "CameraInfo", "Detections2D", "GnssFix", "Imu", "WheelOdometry", "EgoState",
         "ObjectObservations", "MoverTracks", "GraphDelta", "GraphSnapshot", "NavGoal", "NavStatus",
-        "GlobalPlan", "LocalTrajectory", "ControlCommand", "EmergencyStop", "ClockTick", "Health",
+        "GlobalPlan", "LocalTrajectory", "ControlCommand", "EmergencyStop", "ControlStatus", "ClockTick", "Health",
     } <= names
 
 

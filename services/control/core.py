@@ -1,0 +1,192 @@
+"""The controller as one pure object: the local reference trajectory, the ego state, mover tracks
+and the emergency stop in; a unicycle command (v, ω) and the reason for it out, every cycle.
+
+    ctl = Controller(config)
+    ctl.on_trajectory(t); ctl.on_ego(e); ctl.on_movers(m); ctl.on_status(s); ctl.on_estop(x)
+    out = ctl.step(now)          # → Step(command, state)
+
+Each step: (1) the **watchdog**: an engaged emergency stop, a goal that is not being navigated,
+or a reference or ego state older than its timeout gives zero velocity, with the reason; when
+fresh inputs come back it resumes by itself (an e-stop stays engaged until it is released);
+(2) the reference sampled at the controller's steps from now (held at its end, so the robot
+comes to rest there), with the speeds it implies; (3) the **obstacles**: each mover track's
+footprint covered by discs, moving at its tracked velocity (static ones standing still),
+the `max_obstacles` whose prediction comes nearest to the reference kept; (4) one warm-started
+NMPC-CBF solve (`mpc.NMPC`); if it fails, a brake command, with the solver's reason.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.control.mpc import NMPC, MPCConfig, Solution
+from shared.messages import (
+    ControlCommand,
+    EgoState,
+    EmergencyStop,
+    LocalTrajectory,
+    MotionState,
+    MoverTracks,
+    NavState,
+    NavStatus,
+)
+
+
+@dataclass
+class ControllerConfig:
+    trajectory_timeout_s: float = 0.3  # a reference older than this is stale: stop
+    ego_timeout_s: float = 0.3
+    robot_radius_m: float = 0.35
+    safety_margin_m: float = 0.15  # d_safe = the robot's radius + the obstacle disc's + this
+    obstacle_range_m: float = 8.0  # movers farther than this from the robot are not considered
+    mpc: MPCConfig = field(default_factory=MPCConfig)
+
+
+@dataclass
+class ControlState:
+    """What the controller did and why (for the monitor and the tests)."""
+
+    reason: str
+    solution: Solution | None = None
+    obstacles: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
+
+
+@dataclass
+class Step:
+    command: ControlCommand
+    state: ControlState
+
+
+def footprint_discs(center: tuple[float, float], size: tuple[float, float], yaw: float) -> list[tuple[float, float, float]]:
+    """Discs (x, y, radius) covering a box's footprint: along its long side, each disc as wide
+    as the box (a car is three discs, not one disc as wide as it is long)."""
+    length, width = max(size[0], size[1]), min(size[0], size[1])
+    along = yaw if size[0] >= size[1] else yaw + math.pi / 2
+    n = max(1, math.ceil(length / max(width, 1e-3) - 1e-9))
+    piece = length / n
+    radius = math.hypot(piece / 2, width / 2)
+    c, s = math.cos(along), math.sin(along)
+    return [(center[0] + c * (-length / 2 + piece * (i + 0.5)), center[1] + s * (-length / 2 + piece * (i + 0.5)), radius)
+            for i in range(n)]
+
+
+def sample_reference(trajectory: LocalTrajectory, now: float, steps: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """(steps + 1, 3) x, y, θ at now + k·dt (held at the end) and the (steps, 2) v, ω between."""
+    t = trajectory.stamp + np.asarray(trajectory.times, float)
+    states = np.asarray(trajectory.states, float)
+    query = now + dt * np.arange(steps + 1)
+    heading = np.unwrap(states[:, 3])
+    ref = np.stack([np.interp(query, t, states[:, 0]), np.interp(query, t, states[:, 1]),
+                    np.interp(query, t, heading)], axis=1)
+    step = np.diff(ref, axis=0)
+    along = step[:, 0] * np.cos(ref[:-1, 2]) + step[:, 1] * np.sin(ref[:-1, 2])
+    inputs = np.stack([along / dt, step[:, 2] / dt], axis=1)
+    return ref, inputs
+
+
+class Controller:
+    def __init__(self, config: ControllerConfig | None = None, mpc: NMPC | None = None) -> None:
+        self.config = config or ControllerConfig()
+        self.mpc = mpc or NMPC(self.config.mpc)
+        self._trajectory: LocalTrajectory | None = None
+        self._ego: EgoState | None = None
+        self._movers: MoverTracks | None = None
+        self._status: NavStatus | None = None
+        self._estop: EmergencyStop | None = None
+        self._last = (0.0, 0.0)  # the last command sent (its accelerations are bounded from here)
+        self.counts: dict[str, int] = {"solves": 0, "brakes": 0, "stops": 0}
+
+    # --- inputs ---------------------------------------------------------------------------
+    def on_trajectory(self, trajectory: LocalTrajectory) -> None:
+        if self._trajectory is not None and trajectory.goal_id != self._trajectory.goal_id:
+            self.mpc.reset()
+        self._trajectory = trajectory
+
+    def on_ego(self, ego: EgoState) -> None:
+        self._ego = ego
+
+    def on_movers(self, movers: MoverTracks) -> None:
+        self._movers = movers
+
+    def on_status(self, status: NavStatus) -> None:
+        self._status = status
+
+    def on_estop(self, estop: EmergencyStop) -> None:
+        self._estop = estop
+
+    # --- the cycle ------------------------------------------------------------------------
+    def step(self, now: float) -> Step:
+        reason = self._why_stop(now)
+        if reason is not None:
+            return self._stop(now, reason)
+        c = self.config
+        m = c.mpc
+        ego = self._ego
+        state = np.array([ego.pose.x, ego.pose.y, ego.pose.yaw])
+        reference, inputs = sample_reference(self._trajectory, now, m.horizon, m.dt)
+        obstacles = self.obstacles(state, reference)
+        solution = self.mpc.solve(state, self._last, reference, inputs, obstacles)
+        self.counts["solves"] += 1
+        if not solution.ok:
+            self.counts["brakes"] += 1
+        v, omega = solution.command
+        self._last = (v, omega)
+        reason = "tracking" if solution.ok else solution.status
+        if solution.ok and solution.max_slack > 1e-3:
+            reason = "tracking; a later barrier relaxed"
+        return Step(ControlCommand(stamp=now, linear=v, angular=omega, reason=reason),
+                    ControlState(reason, solution, obstacles))
+
+    def _why_stop(self, now: float) -> str | None:
+        c = self.config
+        if self._estop is not None and self._estop.engaged:
+            by = f" by {self._estop.source}" if self._estop.source else ""
+            return f"emergency stop{by}" + (f": {self._estop.reason}" if self._estop.reason else "")
+        if self._status is not None and self._status.state != NavState.NAVIGATING:
+            if self._trajectory is None or self._status.stamp >= self._trajectory.stamp:
+                return f"no goal being navigated (planner {self._status.state.value})"
+        if self._trajectory is None:
+            return "no reference trajectory yet"
+        if self._ego is None:
+            return "no ego state yet"
+        if now - self._trajectory.stamp > c.trajectory_timeout_s:
+            return f"stale reference trajectory ({now - self._trajectory.stamp:.2f} s old)"
+        if now - self._ego.stamp > c.ego_timeout_s:
+            return f"stale ego state ({now - self._ego.stamp:.2f} s old)"
+        return None
+
+    def _stop(self, now: float, reason: str) -> Step:
+        self.counts["stops"] += 1
+        self._last = (0.0, 0.0)
+        self.mpc.reset()
+        return Step(ControlCommand(stamp=now, linear=0.0, angular=0.0, reason=reason), ControlState(reason))
+
+    def obstacles(self, state: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        """(≤ max_obstacles, 5) x, y, vx, vy, d_safe: the discs of the mover tracks in range,
+        those whose prediction comes nearest to the reference first."""
+        c = self.config
+        m = c.mpc
+        rows = []
+        for track in (self._movers.tracks if self._movers is not None else []):
+            b = track.box
+            if math.hypot(b.center.x - state[0], b.center.y - state[1]) > c.obstacle_range_m + max(b.size.x, b.size.y):
+                continue
+            if track.motion_state == MotionState.DYNAMIC or track.motion_state == MotionState.UNKNOWN:
+                vx, vy = track.velocity.x, track.velocity.y
+            else:
+                vx = vy = 0.0
+            for x, y, r in footprint_discs((b.center.x, b.center.y), (b.size.x, b.size.y), b.yaw):
+                rows.append((x, y, vx, vy, c.robot_radius_m + r + c.safety_margin_m))
+        if not rows:
+            return np.zeros((0, 5))
+        rows = np.array(rows)
+        if len(rows) > m.max_obstacles:
+            t = m.dt * np.arange(m.horizon + 1)
+            px = rows[:, None, 0] + rows[:, None, 2] * t[None]
+            py = rows[:, None, 1] + rows[:, None, 3] * t[None]
+            gap = np.hypot(px - reference[None, :, 0], py - reference[None, :, 1]).min(axis=1) - rows[:, 4]
+            rows = rows[np.argsort(gap)[:m.max_obstacles]]
+        return rows
