@@ -83,3 +83,18 @@ def fit_box(points: np.ndarray, min_extent_m: float = 0.05) -> FittedBox:
         yaw += math.pi
     size = (max(length, min_extent_m), max(width, min_extent_m), max(z1 - z0, min_extent_m))
     return FittedBox((float(centre[0]), float(centre[1]), (z0 + z1) / 2), size, yaw)
+
+
+def in_boxes(points: np.ndarray, boxes: list[Box3D], margin_m: float = 0.0) -> np.ndarray:
+    """(N,) bool: which of the (N, 3) points lie in any of the boxes grown by `margin_m`
+    (the footprint, rotated by the box's yaw, and its height)."""
+    mask = np.zeros(len(points), dtype=bool)
+    for box in boxes:
+        c, s = math.cos(box.yaw), math.sin(box.yaw)
+        dx = points[:, 0] - box.center.x
+        dy = points[:, 1] - box.center.y
+        along, across = c * dx + s * dy, -s * dx + c * dy
+        mask |= ((np.abs(along) <= box.size.x / 2 + margin_m)
+                 & (np.abs(across) <= box.size.y / 2 + margin_m)
+                 & (np.abs(points[:, 2] - box.center.z) <= box.size.z / 2 + margin_m))
+    return mask

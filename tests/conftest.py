@@ -39,6 +39,15 @@ def spawn(argv: list[str], env: dict[str, str] | None = None, **kwargs) -> subpr
     )
 
 
+async def malformed_counted(health, what: str, reports: int = 20) -> None:
+    """Wait until a service's health reports a malformed message (at most `reports` reports)."""
+    for _ in range(reports):
+        report = (await health.recv(timeout=5)).message
+        if sum(report.malformed.values()) >= 1:
+            return
+    raise AssertionError(f"the malformed {what} was not counted")
+
+
 def stop(process: subprocess.Popen, timeout: float = 10.0) -> int:
     if process.poll() is None:
         process.send_signal(signal.SIGTERM)

@@ -7,6 +7,11 @@ Every 1 / `rate_hz` s of its clock it hands the core (`core.Controller`) what ar
 last cycle and publishes the command it returns, so the robot gets a command each cycle even
 when nothing arrives: then the watchdog's zero with its reason. In lockstep simulation the
 simulator waits for that command before it steps. The NMPC solve runs on a worker thread.
+
+The newest LiDAR sweep, cut to the returns near the robot and put in the map frame with the
+newest ego state, gives the core its static barriers once the LiDAR mount is known (from
+`control.lidar_mount`, else `sensors/lidar/info`); until then the controller runs on mover
+tracks alone.
 """
 
 from __future__ import annotations
@@ -14,18 +19,23 @@ from __future__ import annotations
 import asyncio
 from typing import Any
 
+import numpy as np
+
 from services.control.config import ControlSettings
 from services.control.core import Controller
+from shared.geometry import planar_transform, pose_matrix, transform_points
 from shared.messages import (
     ControlCommand,
     ControlStatus,
     EgoState,
     EmergencyStop,
+    LidarInfo,
     LocalTrajectory,
     MoverTracks,
     NavStatus,
+    PointCloud,
 )
-from shared.service import ServiceContext, run
+from shared.service import ServiceContext, first_message, run
 
 NAME = "control"
 
@@ -48,17 +58,37 @@ async def main(ctx: ServiceContext) -> None:
 
     for key, kind, slot in ((keys.local_trajectory, LocalTrajectory, "trajectory"), (keys.ego_state, EgoState, "ego"),
                             (keys.mover_tracks, MoverTracks, "movers"), (keys.nav_status, NavStatus, "status"),
-                            (keys.emergency_stop, EmergencyStop, None)):
+                            (keys.emergency_stop, EmergencyStop, None), (keys.lidar, PointCloud, "cloud")):
         ctx.spawn(pump(key, kind, slot), f"pump {key}")
+    mount: dict[str, np.ndarray] = {}
+    if options.lidar_mount is not None:
+        x, y, z, yaw = options.lidar_mount
+        mount["T"] = planar_transform(x, y, yaw, z)
+    else:
+        lidar_info = bus.subscribe(keys.lidar_info, LidarInfo, queue_size=1)
+
+        async def learn_mount() -> None:
+            mount["T"] = np.asarray((await first_message(ctx, lidar_info, "the LiDAR mount")).T_base_lidar)
+
+        ctx.spawn(learn_mount(), "LiDAR mount")
+    reach = options.controller.static_range_m + 1.0
+    last_ego: EgoState | None = None
     commands = bus.publisher(keys.control_cmd, ControlCommand)
     states = bus.publisher(keys.control_state, ControlStatus)
     period = 1.0 / options.rate_hz
     while True:
         while estops:
             controller.on_estop(estops.pop(0))
+        if "ego" in slots:
+            last_ego = slots["ego"]
         for slot, handler in handlers.items():
             if slot in slots:
                 handler(slots.pop(slot))
+        cloud = slots.pop("cloud", None)
+        if cloud is not None and last_ego is not None and "T" in mount:
+            points = np.asarray(cloud.points, float)
+            points = points[np.linalg.norm(points[:, :2], axis=1) <= reach]  # only what is near matters
+            controller.on_points(cloud.stamp, transform_points(points, pose_matrix(last_ego.pose) @ mount["T"]))
         now = ctx.clock.now()
         out = await asyncio.to_thread(controller.step, now)
         commands.put(out.command)

@@ -14,6 +14,8 @@ class ControlOptions(BaseModel):
 
     rate_hz: float = Field(10.0, gt=0, le=50, description="control cycles per second (of the service's clock); "
                                                            "the solver's step is `controller.mpc.dt`")
+    lidar_mount: tuple[float, float, float, float] | None = Field(
+        None, description="x, y, z, yaw of the LiDAR on the base; default: sensors/lidar/info")
     controller: ControllerConfig = Field(default_factory=ControllerConfig)
 
 

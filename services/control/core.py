@@ -10,8 +10,9 @@ or a reference or ego state older than its timeout gives zero velocity, with the
 fresh inputs come back it resumes by itself (an e-stop stays engaged until it is released);
 (2) the reference sampled at the controller's steps from now (held at its end, so the robot
 comes to rest there), with the speeds it implies; (3) the **obstacles**: each mover track's
-footprint covered by discs, moving at its tracked velocity (static ones standing still),
-the `max_obstacles` whose prediction comes nearest to the reference kept; (4) one warm-started
+footprint covered by discs, moving at its tracked velocity (static ones standing still), and
+the LiDAR returns nearest the robot's next seconds as static barriers (one per cell, a
+few), the `max_obstacles` whose prediction comes nearest to the reference kept; (4) one warm-started
 NMPC-CBF solve (`mpc.NMPC`); if it fails, a brake command, with the solver's reason.
 """
 
@@ -23,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.control.mpc import NMPC, MPCConfig, Solution
+from shared.geometry import in_boxes
 from shared.messages import (
     ControlCommand,
     EgoState,
@@ -42,6 +44,17 @@ class ControllerConfig:
     robot_radius_m: float = 0.35
     safety_margin_m: float = 0.15  # d_safe = the robot's radius + the obstacle disc's + this
     obstacle_range_m: float = 8.0  # movers farther than this from the robot are not considered
+    # static barriers from the LiDAR: the returns nearest the robot's next `static_horizon_s`,
+    # one per `static_cell_m` cell, up to `static_points` of them, within `static_range_m`; the
+    # robot keeps its radius plus `static_margin_m` from them (no more than the planner's own
+    # clearance, so the barrier catches a bad reference without fighting a good one)
+    static_points: int = 6
+    static_range_m: float = 2.5
+    static_cell_m: float = 0.3
+    static_horizon_s: float = 1.5
+    static_margin_m: float = 0.05
+    points_timeout_s: float = 0.3
+    obstacle_z_m: tuple[float, float] = (0.2, 2.0)  # the returns that can touch the robot, above its base
     mpc: MPCConfig = field(default_factory=MPCConfig)
 
 
@@ -91,11 +104,13 @@ class Controller:
     def __init__(self, config: ControllerConfig | None = None, mpc: NMPC | None = None) -> None:
         self.config = config or ControllerConfig()
         self.mpc = mpc or NMPC(self.config.mpc)
+        self.mpc.reset()  # a solver handed over starts afresh: no warm start from another run
         self._trajectory: LocalTrajectory | None = None
         self._ego: EgoState | None = None
         self._movers: MoverTracks | None = None
         self._status: NavStatus | None = None
         self._estop: EmergencyStop | None = None
+        self._points: tuple[float, np.ndarray] | None = None  # (stamp, (N, 3) LiDAR returns in the map frame)
         self._last = (0.0, 0.0)  # the last command sent (its accelerations are bounded from here)
         self.counts: dict[str, int] = {"solves": 0, "brakes": 0, "stops": 0}
 
@@ -110,6 +125,10 @@ class Controller:
 
     def on_movers(self, movers: MoverTracks) -> None:
         self._movers = movers
+
+    def on_points(self, stamp: float, points_map: np.ndarray) -> None:
+        """A sweep's returns in the map frame (the shell transforms them with the ego pose)."""
+        self._points = (stamp, np.asarray(points_map, float).reshape(-1, 3))
 
     def on_status(self, status: NavStatus) -> None:
         self._status = status
@@ -127,7 +146,7 @@ class Controller:
         ego = self._ego
         state = np.array([ego.pose.x, ego.pose.y, ego.pose.yaw])
         reference, inputs = sample_reference(self._trajectory, now, m.horizon, m.dt)
-        obstacles = self.obstacles(state, reference)
+        obstacles = self.obstacles(state, reference, now, ego.pose.z)
         solution = self.mpc.solve(state, self._last, reference, inputs, obstacles)
         self.counts["solves"] += 1
         if not solution.ok:
@@ -164,29 +183,69 @@ class Controller:
         self.mpc.reset()
         return Step(ControlCommand(stamp=now, linear=0.0, angular=0.0, reason=reason), ControlState(reason))
 
-    def obstacles(self, state: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    def obstacles(self, state: np.ndarray, reference: np.ndarray, now: float | None = None,
+                  ground_z: float = 0.0) -> np.ndarray:
         """(≤ max_obstacles, 5) x, y, vx, vy, d_safe: the discs of the mover tracks in range,
-        those whose prediction comes nearest to the reference first."""
+        those whose prediction comes nearest to the reference first, then the static points of
+        the last sweep in the slots left (at most `static_points`)."""
         c = self.config
         m = c.mpc
-        rows = []
+        rows, boxes = [], []
         for track in (self._movers.tracks if self._movers is not None else []):
             b = track.box
             if math.hypot(b.center.x - state[0], b.center.y - state[1]) > c.obstacle_range_m + max(b.size.x, b.size.y):
                 continue
+            boxes.append(b)
             if track.motion_state == MotionState.DYNAMIC or track.motion_state == MotionState.UNKNOWN:
                 vx, vy = track.velocity.x, track.velocity.y
             else:
                 vx = vy = 0.0
             for x, y, r in footprint_discs((b.center.x, b.center.y), (b.size.x, b.size.y), b.yaw):
                 rows.append((x, y, vx, vy, c.robot_radius_m + r + c.safety_margin_m))
-        if not rows:
+        movers = np.array(rows).reshape(-1, 5)
+        static = self._static_points(state, reference, now, ground_z, boxes)
+        n_static = min(len(static), c.static_points, m.max_obstacles)
+        movers = nearest_to(movers, reference, m.dt, m.max_obstacles - n_static)
+        static = nearest_to(static, reference, m.dt, m.max_obstacles - len(movers))
+        return np.vstack([movers, static])
+
+    def _static_points(self, state: np.ndarray, reference: np.ndarray, now: float | None, ground_z: float,
+                       boxes: list) -> np.ndarray:
+        c = self.config
+        if self._points is None or now is None or now - self._points[0] > c.points_timeout_s:
             return np.zeros((0, 5))
-        rows = np.array(rows)
-        if len(rows) > m.max_obstacles:
-            t = m.dt * np.arange(m.horizon + 1)
-            px = rows[:, None, 0] + rows[:, None, 2] * t[None]
-            py = rows[:, None, 1] + rows[:, None, 3] * t[None]
-            gap = np.hypot(px - reference[None, :, 0], py - reference[None, :, 1]).min(axis=1) - rows[:, 4]
-            rows = rows[np.argsort(gap)[:m.max_obstacles]]
+        pts = self._points[1]
+        near = np.hypot(pts[:, 0] - state[0], pts[:, 1] - state[1]) <= c.static_range_m
+        band = (pts[:, 2] >= ground_z + c.obstacle_z_m[0]) & (pts[:, 2] <= ground_z + c.obstacle_z_m[1])
+        pts = pts[near & band]
+        if boxes and len(pts):
+            pts = pts[~in_boxes(pts, boxes, 0.3)]  # a mover's own returns: it is a barrier already
+        if not len(pts):
+            return np.zeros((0, 5))
+        # one return per cell: the one nearest where the robot will be in the next seconds (its
+        # last plan, else the reference: returns near the reference but off the robot's way
+        # would let it round them into the rest of a wall)
+        steps = max(2, int(round(c.static_horizon_s / c.mpc.dt)) + 1)
+        plan = self.mpc.plan
+        ahead = np.vstack([state[:2], (plan if plan is not None else reference)[:steps, :2]])
+        gap = np.min(np.hypot(pts[:, None, 0] - ahead[None, :, 0], pts[:, None, 1] - ahead[None, :, 1]), axis=1)
+        cells = np.floor(pts[:, :2] / c.static_cell_m).astype(np.int64)
+        order = np.argsort(gap)
+        _, first = np.unique(cells[order], axis=0, return_index=True)
+        chosen = order[np.sort(first)][: c.static_points]
+        d = c.robot_radius_m + c.static_margin_m
+        return np.array([(p[0], p[1], 0.0, 0.0, d) for p in pts[chosen]]).reshape(-1, 5)
+
+
+def nearest_to(rows: np.ndarray, reference: np.ndarray, dt: float, keep: int) -> np.ndarray:
+    """The `keep` obstacle rows whose constant-velocity prediction comes nearest to the reference
+    (by the gap to their safety disc), all of them if there are no more."""
+    if len(rows) <= keep:
         return rows
+    if keep <= 0:
+        return rows[:0]
+    t = dt * np.arange(len(reference))
+    px = rows[:, None, 0] + rows[:, None, 2] * t[None]
+    py = rows[:, None, 1] + rows[:, None, 3] * t[None]
+    gap = np.hypot(px - reference[None, :, 0], py - reference[None, :, 1]).min(axis=1) - rows[:, 4]
+    return rows[np.argsort(gap)[:keep]]

@@ -22,7 +22,10 @@ penalty, so a prediction that cannot be honoured two seconds out does not make t
 problem infeasible now. When the solver fails, or its first step would break a barrier after
 all, the command is the previous plan's next step if it still passes the check, else the
 safest one-step command within the acceleration limits (`_fallback`), braking when braking
-keeps every barrier or nothing does: never a command that has not been checked.
+keeps every barrier. When no command does (someone walks into the robot faster than it can
+get away in one step), the problem is solved once more with the executed step's barrier
+slackened too, and its first step is taken if it breaks the barriers less than braking: the
+robot gets out of the way rather than wait to be walked into.
 
 Built once (`nlpsol` with `expand=True`: an SX graph, no virtual machine overhead) in a
 stage-wise form (see `_build`) for fatrop, the default, whose Riccati recursion makes an
@@ -32,9 +35,12 @@ slots are switched off by their `active` flag, so the problem's structure never 
 
 **Someone walking straight at the robot** is a saddle for a local solver: from a plan on the
 line, left and right look alike and it brakes behind the barrier instead of going round. So
-guessed states in line with an obstacle's predicted path are moved to its right, and a solve
+the reference, where it runs into an oncoming obstacle's predicted path, passes it on the
+right; guessed states inside an obstacle's disc are moved to its right too; and a solve
 that fails or relaxes a later barrier is tried once more, by ipopt, from the reference with
-that push reaching farther; the cheaper of the two plans wins.
+that push reaching farther (at most every `retry_every` solves, and only within the solve's
+time budget); the cheaper of the two plans wins, and an unfinished retry's iterate is where
+the next solve starts.
 
 Pure: numbers in, numbers out. CasADi is imported here only.
 """
@@ -70,8 +76,11 @@ class MPCConfig:
     max_obstacles: int = 12
     slack_weight: float = 1e4
     tolerance: float = 1e-4
-    max_iter: int = 40  # a bound on the worst case: then the previous plan's next step, or a brake
+    max_iter: int = 30  # a bound on the worst case: then the previous plan's next step, or a brake
     max_cpu_s: float = 0.05  # ipopt gives up here: a late answer is worth less than a brake
+    retry_every: int = 10  # solves between two retries from a fresh guess (each costs an ipopt solve)
+    retry_cpu_s: float = 0.01  # the retry's own time limit; it runs only if the solve left this much
+    solve_budget_s: float = 0.02  # of this (unfinished, the retry still leaves the next solve its iterate)
     solver: str = "fatrop"  # structure-exploiting (a Riccati recursion per iteration); or "ipopt"
     solver_options: dict = field(default_factory=dict)  # passed on to the solver
 
@@ -111,6 +120,8 @@ class NMPC:
         self.config = config or MPCConfig()
         self._build()
         self._warm: dict[str, np.ndarray] | None = None
+        self._since_retry = self.config.retry_every
+        self._hint: tuple[np.ndarray, np.ndarray] | None = None  # an unfinished retry's plan, to start from
         self.last_status = ""
         # the previous solve's trajectory, for the shifted warm start
         self._prev_x: np.ndarray | None = None
@@ -130,6 +141,7 @@ class NMPC:
         N, M, dt = c.horizon, c.max_obstacles, c.dt
         x0 = ca.SX.sym("x0", 3)
         u_last = ca.SX.sym("u_last", 2)
+        rescue = ca.SX.sym("rescue")  # 1: the executed step's barrier is slackened too
         ref = ca.SX.sym("ref", 3, N + 1)
         u_ref = ca.SX.sym("u_ref", 2, N)
         obs = ca.SX.sym("obs", OBSTACLE_FIELDS, M)
@@ -185,9 +197,11 @@ class NMPC:
                 constrain(S[0] - ca.vertcat(x0, u_last), 0.0, 0.0, True)
             constrain(S[k + 1] - ca.vertcat(nxt, command), 0.0, 0.0, True)
             # the barrier of each obstacle on this step; relaxed by the stage's slack after k = 0
-            relax = C[k][2] if k > 0 else 0
-            decay = ca.vertcat(*[obs[5, j] * (h(nxt, k + 1, j) - (1 - c.cbf_lambda) * h(S[k], k, j)) + relax
-                                 for j in range(M)])
+            relax = C[k][2] if k > 0 else rescue * C[k][2]
+            # an empty slot reads 1 >= 0: never active (a constant 0 >= 0 would sit on its bound with
+            # a zero gradient, a degenerate constraint interior-point solvers stumble over)
+            decay = ca.vertcat(*[obs[5, j] * (h(nxt, k + 1, j) - (1 - c.cbf_lambda) * h(S[k], k, j))
+                                 + (1 - obs[5, j]) + relax for j in range(M)])
             constrain(decay, 0.0, math.inf, False)
             cost += tracking(k)
             cost += c.r_v * (command[0] - u_ref[0, k]) ** 2 + c.r_omega * (command[1] - u_ref[1, k]) ** 2
@@ -195,7 +209,7 @@ class NMPC:
             cost += c.slack_weight * C[k][2]
         cost += c.q_terminal * tracking(N)
 
-        nlp = {"x": ca.vertcat(*w), "p": ca.vertcat(x0, u_last, ca.vec(ref), ca.vec(u_ref), ca.vec(obs)),
+        nlp = {"x": ca.vertcat(*w), "p": ca.vertcat(x0, u_last, rescue, ca.vec(ref), ca.vec(u_ref), ca.vec(obs)),
                "f": cost, "g": ca.vertcat(*g)}
         fatrop = {"expand": True, "print_time": False, "structure_detection": "auto", "equality": equality,
                   "fatrop": {"print_level": 0, "tol": c.tolerance, "max_iter": c.max_iter, "mu_init": 1e-2,
@@ -208,7 +222,8 @@ class NMPC:
             raise ValueError(f"solver must be fatrop or ipopt, not {c.solver!r}")
         self._solver = ca.nlpsol("nmpc_cbf", c.solver, nlp, fatrop if c.solver == "fatrop" else ipopt)
         # the retry from a fresh guess (see solve) goes to ipopt: slower, but surer from afar
-        self._retry_solver = self._solver if c.solver == "ipopt" else ca.nlpsol("nmpc_cbf_retry", "ipopt", nlp, ipopt)
+        retry = {**ipopt, "ipopt": {**ipopt["ipopt"], "max_cpu_time": c.retry_cpu_s}}
+        self._retry_solver = ca.nlpsol("nmpc_cbf_retry", "ipopt", nlp, retry)
         self._lbw, self._ubw = np.array(lbw), np.array(ubw)
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)
 
@@ -228,20 +243,27 @@ class NMPC:
         obstacles = np.asarray(obstacles, float).reshape(-1, 5)
         if len(obstacles) > M:
             raise ValueError(f"{len(obstacles)} obstacles for {M} slots: choose the nearest first")
+        oncoming = [o for o in obstacles if self._oncoming(o, reference)]
+        self._pass_on_the_right(reference, reference, np.array(oncoming).reshape(-1, 5), 1.5)
         slots = np.zeros((M, OBSTACLE_FIELDS))
         slots[:, 0] = state[0] + 1e3  # empty slots: far away and switched off
         slots[:, 4] = 1.0
         slots[:len(obstacles), :5] = obstacles
         slots[:len(obstacles), 5] = 1.0
         # casadi's vec() stacks columns: a (steps, 3) array's rows, in order
-        p = np.concatenate([state, last, reference.ravel(), np.asarray(reference_inputs, float).ravel(), slots.ravel()])
+        p = np.concatenate([state, last, [0.0], reference.ravel(), np.asarray(reference_inputs, float).ravel(),
+                            slots.ravel()])
         x_guess = self._guess(state, last, reference, reference_inputs, obstacles)
         args = {"x0": x_guess, "p": p, "lbx": self._lbw, "ubx": self._ubw, "lbg": self._lbg, "ubg": self._ubg}
         if self._warm is not None:
             args["lam_x0"], args["lam_g0"] = self._warm["lam_x"], self._warm["lam_g"]
         started = time.perf_counter()
         out, stats = self._run(args, self._solver)
-        if len(obstacles) and (not stats["converged"] or self._unpack(out["x"])[2].max() > 1e-3):
+        self._since_retry += 1
+        stuck = not stats["converged"] or self._unpack(out["x"])[2].max() > 1e-3
+        left = c.solve_budget_s - (time.perf_counter() - started)
+        if len(obstacles) and stuck and self._since_retry >= c.retry_every and left >= c.retry_cpu_s:
+            self._since_retry = 0
             # the warm plan is stuck behind someone (it relaxes a later barrier, or fails): once
             # more from the reference, every guessed state near an obstacle's path off to its right
             args["x0"] = self._guess(state, last, reference, reference_inputs, obstacles, wide=True)
@@ -250,6 +272,9 @@ class NMPC:
             retry, retry_stats = self._run(args, self._retry_solver)
             if retry_stats["converged"] and (not stats["converged"] or retry["f"] < out["f"]):
                 out, stats = retry, retry_stats
+            elif not retry_stats["converged"]:
+                # out of time, but on the other side by now: the next solve starts from there
+                self._hint = self._unpack(retry["x"])[:2]
         solve_ms = (time.perf_counter() - started) * 1e3
         status, converged, iterations = stats["status"], stats["converged"], stats["iterations"]
         X, U, slack = self._unpack(out["x"])
@@ -266,10 +291,10 @@ class NMPC:
             why = f"its first step would break a barrier by {-margin:.3g}"
         else:
             why = f"the solver stopped ({status})"
-        return self._fallback(state, last, obstacles, why, solve_ms, iterations)
+        return self._fallback(state, last, obstacles, why, solve_ms, iterations, args)
 
     def _fallback(self, state: np.ndarray, last: np.ndarray, obstacles: np.ndarray, why: str, solve_ms: float,
-                  iterations: int) -> Solution:
+                  iterations: int, args: dict | None = None) -> Solution:
         """No trusted solution: the safest command one step can reach. The candidates are the
         previous plan's next step, the brake, and a 5 x 5 grid of the commands the
         acceleration limits allow from the last one; the one whose first step keeps the most
@@ -295,8 +320,25 @@ class NMPC:
         candidates = np.vstack([brake, np.clip(last + grid * reach, lo, hi)])
         margins = np.array([self.first_step_margin(state, u, obstacles) for u in candidates])
         best = int(np.argmax(margins))
-        if margins[best] < -1e-3 or margins[0] >= -1e-3:
-            # braking keeps the barriers, or nothing does: a robot at rest is the one to be
+        if margins[0] >= -1e-3:
+            return Solution((float(brake[0]), float(brake[1])), False, f"braking: {why}", solve_ms, iterations,
+                            min_barrier=float(margins[0]))
+        if margins[best] < -1e-3 and args is not None:
+            # no one-step command keeps every barrier (someone is walking into the robot): the plan
+            # that breaks them least, over the whole horizon, first step included, if it beats braking
+            rescue_args = {**args, "p": args["p"].copy()}
+            rescue_args["p"][5] = 1.0
+            out, stats = self._run(rescue_args, self._solver)
+            solve_ms += stats["ms"]
+            if stats["converged"]:
+                _, U, _ = self._unpack(out["x"])
+                step = np.clip(U[0], np.maximum(lo, last - reach), np.minimum(hi, last + reach))
+                margin = self.first_step_margin(state, step, obstacles)
+                if margin > margins[0]:
+                    return Solution((float(step[0]), float(step[1])), False,
+                                    f"escaping (no command keeps every barrier): {why}", solve_ms,
+                                    iterations + stats["iterations"], min_barrier=margin)
+        if margins[best] < -1e-3:
             return Solution((float(brake[0]), float(brake[1])), False, f"braking: {why}", solve_ms, iterations,
                             min_barrier=float(margins[0]))
         command = candidates[best]
@@ -305,12 +347,14 @@ class NMPC:
 
     @staticmethod
     def _run(args: dict, solver) -> tuple[dict, dict]:
+        started = time.perf_counter()
         out = solver(**args)
+        ms = (time.perf_counter() - started) * 1e3
         stats = solver.stats()
         result = {"x": np.asarray(out["x"]).ravel(), "f": float(out["f"]), "lam_x": out["lam_x"], "lam_g": out["lam_g"]}
         return result, {"status": str(stats.get("unified_return_status", stats.get("return_status", ""))),
                         "converged": bool(stats.get("success")) or "Acceptable" in str(stats.get("return_status", "")),
-                        "iterations": int(stats.get("iter_count", 0))}
+                        "iterations": int(stats.get("iter_count", 0)), "ms": ms}
 
     def first_step_margin(self, state: np.ndarray, command, obstacles: np.ndarray) -> float:
         """min over obstacles of h(x_1) − (1 − λ)·h(x_0) for the step `command` makes."""
@@ -327,12 +371,17 @@ class NMPC:
         dv, dw = c.a_max * c.dt, c.alpha_max * c.dt
         return (math.copysign(max(abs(v) - dv, 0.0), v), math.copysign(max(abs(omega) - dw, 0.0), omega))
 
+    @property
+    def plan(self) -> np.ndarray | None:
+        """(N + 1, 3) the poses the last trusted solve predicted, or None."""
+        return self._prev_x
+
     def reset(self) -> None:
         """Forget the warm start (a new reference, a jump in the state)."""
         self._forget()
 
     def _forget(self) -> None:
-        self._warm, self._prev_x, self._prev_u = None, None, None
+        self._warm, self._prev_x, self._prev_u, self._hint = None, None, None, None
 
     def _unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The solver's vector as (N + 1, 3) poses, (N, 2) commands and (N,) slacks."""
@@ -353,9 +402,11 @@ class NMPC:
     def _guess(self, state: np.ndarray, last: np.ndarray, reference: np.ndarray, reference_inputs: np.ndarray,
                obstacles: np.ndarray, wide: bool = False) -> np.ndarray:
         c = self.config
-        if self._prev_x is not None and not wide:
-            X = np.vstack([self._prev_x[1:], self._prev_x[-1:]])
-            U = np.vstack([self._prev_u[1:], self._prev_u[-1:]])
+        hint, self._hint = self._hint, None
+        start = hint if hint is not None else (self._prev_x, self._prev_u)
+        if start[0] is not None and not wide:
+            X = np.vstack([start[0][1:], start[0][-1:]])
+            U = np.vstack([start[1][1:], start[1][-1:]])
             # the heading is not periodic in the dynamics: the guess continues from the state's
             # own turn (the ego state wraps at ±π, the plan does not)
             X[1:, 2] += 2 * math.pi * round((state[2] - X[1, 2]) / (2 * math.pi))
@@ -363,9 +414,18 @@ class NMPC:
             X = reference.copy()
             U = np.asarray(reference_inputs, float).reshape(c.horizon, 2)
         X[0] = state
-        self._pass_on_the_right(X, reference, obstacles, 3.0 if wide else 1.5)
+        self._pass_on_the_right(X, reference, obstacles, 3.0 if wide else 1.0)
         lo, hi = [c.v_min, -c.omega_max], [c.v_max, c.omega_max]
         return np.clip(self._pack(X, np.clip(U, lo, hi), last), self._lbw, self._ubw)
+
+    @staticmethod
+    def _oncoming(obstacle: np.ndarray, reference: np.ndarray) -> bool:
+        """Walking at the robot: against the reference's direction, within 30 degrees."""
+        speed = math.hypot(obstacle[2], obstacle[3])
+        if speed < 0.2:
+            return False
+        heading = reference[0, 2]
+        return (obstacle[2] * math.cos(heading) + obstacle[3] * math.sin(heading)) / speed < -math.cos(math.radians(30))
 
     def _pass_on_the_right(self, X: np.ndarray, reference: np.ndarray, obstacles: np.ndarray, reach: float) -> None:
         """Guessed states near an obstacle's predicted disc and nearly in line with it are moved

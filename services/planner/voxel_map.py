@@ -45,6 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from shared.geometry import in_boxes
 from shared.messages import Box3D, MotionState, MoverTracks
 
 _KEY_OFFSET = 1 << 20  # region coordinates are packed into one int64, 21 bits each
@@ -68,21 +69,6 @@ class VoxelMapConfig:
     ray_step: float = 1.0  # ray sample spacing, in voxels
     end_margin_m: float = 0.2  # rays stop this short of their return
     band_margin_m: float = 0.4  # the slice kept: the obstacle column grown by this, up and down
-
-
-def in_boxes(points: np.ndarray, boxes: list[Box3D], margin_m: float = 0.0) -> np.ndarray:
-    """(N,) bool: which of the (N, 3) points lie in any of the boxes grown by `margin_m`
-    (footprint as `services.graph.corridor.inside`, plus the box's height)."""
-    mask = np.zeros(len(points), dtype=bool)
-    for box in boxes:
-        c, s = math.cos(box.yaw), math.sin(box.yaw)
-        dx = points[:, 0] - box.center.x
-        dy = points[:, 1] - box.center.y
-        along, across = c * dx + s * dy, -s * dx + c * dy
-        mask |= ((np.abs(along) <= box.size.x / 2 + margin_m)
-                 & (np.abs(across) <= box.size.y / 2 + margin_m)
-                 & (np.abs(points[:, 2] - box.center.z) <= box.size.z / 2 + margin_m))
-    return mask
 
 
 class HashedVoxelMap:

@@ -16,7 +16,7 @@ from shared.messages import (
     ObjectObservations,
 )
 from tests.campus import CAMPUS, campus_file  # noqa: F401  (fixture)
-from tests.conftest import free_port, spawn, stop
+from tests.conftest import free_port, malformed_counted, spawn, stop
 from tests.integration.test_sim_service import sim_env
 
 
@@ -72,12 +72,7 @@ async def test_perception_publishes_ego_movers_and_objects_from_the_simulator(ca
         assert seen, f"no object observations in 25 s of driving past objects: {report.extra}"
         assert all(o.label in o.labels and o.lat is not None for o in seen)
         garbage.put(ControlCommand(stamp=0.0))  # wrong type on the LiDAR key
-        for _ in range(20):
-            report = (await health.recv(timeout=5)).message
-            if sum(report.malformed.values()) >= 1:
-                break
-        else:
-            raise AssertionError("the malformed sweep was not counted")
+        await malformed_counted(health, "sweep")
         assert perception.poll() is None, "perception died on a malformed message"
     finally:
         cmd.put(ControlCommand(stamp=1e9))

@@ -195,3 +195,24 @@ def test_the_reference_is_sampled_from_now_and_held_at_its_end():
     ref, inputs = sample_reference(trajectory, 10.5, 20, DT)
     assert ref[0, 0] == pytest.approx(0.6) and ref[-1, 0] == pytest.approx(trajectory.states[-1, 0])
     assert inputs[0, 0] == pytest.approx(1.2) and inputs[-1, 0] == pytest.approx(0.0)
+
+
+def test_a_wall_the_reference_runs_into_stops_the_robot_short_of_it(controller):
+    """The planner's reference is wrong (through a wall the LiDAR sees): the static barriers
+    from the sweep hold the robot its radius and margin away from it."""
+    ctl = fresh(controller)
+    config = ctl.config
+    wall = np.array([(2.5, y, z) for y in np.arange(-2.0, 2.01, 0.05) for z in (0.5, 1.0, 1.5)])
+    body = Unicycle()
+    state = RobotState()
+    trajectory = line_trajectory(0.0)
+    for n in range(60):
+        now = n * DT
+        ctl.on_trajectory(resent(trajectory, now))
+        ctl.on_ego(ego(state, now))
+        ctl.on_points(now, wall)
+        out = ctl.step(now)
+        state = body.step(state, out.command.linear, out.command.angular, DT)
+        gap = np.hypot(wall[:, 0] - state.x, wall[:, 1] - state.y).min()
+        assert gap >= config.robot_radius_m + config.static_margin_m - 0.02, (n, gap, out.command.reason)
+    assert state.x > 1.5 and abs(state.v) < 0.05  # it came up to the wall and stopped there

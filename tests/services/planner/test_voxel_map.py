@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from services.planner.voxel_map import HashedVoxelMap, NaiveVoxelMap, VoxelMapConfig, in_boxes
+from services.planner.voxel_map import HashedVoxelMap, NaiveVoxelMap, VoxelMapConfig
 from shared.messages import Box3D, MotionState, MoverTrack, MoverTracks, Vec3
 
 SENSOR_Z = 1.0
@@ -148,13 +148,6 @@ def test_static_mover_points_are_kept_and_dynamic_boxes_cleared() -> None:
     m.insert(pts, ORIGIN, 0.0, moving)
     assert not m.occupied_xy(PED_X - PED_R + 0.05, 0.0)
     assert wall_cells(m) == 41
-
-
-def test_in_boxes_matches_a_rotated_footprint() -> None:
-    box = Box3D(center=Vec3(x=1.0, y=2.0, z=1.0), size=Vec3(x=4.0, y=1.0, z=2.0), yaw=math.pi / 2)
-    pts = np.array([[1.0, 3.9, 1.0], [2.0, 2.0, 1.0], [1.0, 2.0, 2.5], [1.6, 2.0, 0.5]])
-    assert in_boxes(pts, [box]).tolist() == [True, False, False, False]
-    assert in_boxes(pts, [box], margin_m=0.2).tolist() == [True, False, False, True]
 
 
 def test_regions_far_behind_are_evicted() -> None:
