@@ -1,7 +1,8 @@
 # CausalNav in containers: one Zenoh router and one container per service.
 #
 #   docker compose -f compose/docker-compose.yml up --build                  # no simulator
-#   docker compose -f compose/docker-compose.yml --profile sim up --build    # with the simulator
+#   CAUSALNAV_CLOCK__SOURCE=sim docker compose -f compose/docker-compose.yml --profile sim up --build
+#                                                                            # with the simulator
 #
 # Every service is built from the one image (compose/Dockerfile) and configured only through
 # the CAUSALNAV_* environment variables that shared/config.py reads. See compose/README.md.
@@ -26,6 +27,9 @@ x-causalnav-service: &causalnav-service
     # Port 0 on every interface of the container: peers learn each other's endpoints from
     # the router (gossip) and mesh directly inside the compose network.
     CAUSALNAV_ZENOH__LISTEN: '["tcp/0.0.0.0:0"]'
+    # The wall clock on a robot; with the simulator, its clock: CAUSALNAV_CLOCK__SOURCE=sim
+    # docker compose --profile sim up (stamps and timeouts are then in simulated seconds).
+    CAUSALNAV_CLOCK__SOURCE: ${CAUSALNAV_CLOCK__SOURCE:-wall}
 
 services:
   router:

@@ -211,13 +211,17 @@ def graph(
 
 @app.command()
 def demo(
-    seconds: Annotated[float, typer.Option(help="how long to watch the bus")] = 4.0,
+    seconds: Annotated[float, typer.Option(help="how long to watch the bus before the goal")] = 4.0,
     hub: Annotated[str, typer.Option("--hub", help="hub endpoint for the demo stack")] = "tcp/127.0.0.1:7457",
+    goal: Annotated[str | None, typer.Option(help="the goal, in words (default: the Ateneum art museum)")] = None,
+    drive_s: Annotated[float, typer.Option("--drive-s", help="simulated seconds the robot has to get there")] = 480.0,
+    picture: Annotated[str, typer.Option(help="where to write the PNG of the run ('' for none)")] = "var/demo/run.png",
 ) -> None:
-    """Start the whole stack with the simulator, show it alive and messages flowing, stop."""
-    from shared.demo import run_demo
+    """Start the whole stack with the simulator, send a goal in words, drive there, show the outcome."""
+    from shared.demo import DEMO_GOAL, run_demo
 
-    raise typer.Exit(asyncio.run(run_demo(hub, seconds)))
+    raise typer.Exit(asyncio.run(run_demo(hub, seconds, goal_text=goal or DEMO_GOAL, drive_s=drive_s,
+                                          picture=picture or None)))
 
 
 def main() -> None:  # pragma: no cover - console entry point

@@ -1,5 +1,13 @@
-"""`make demo` for now: the whole stack with the simulator, alive and talking, then a clean stop.
-It becomes the language-goal navigation demo once the services have their algorithms."""
+"""`make demo`: the whole stack with the simulator, a language goal over HTTP, the drive to it.
+
+The hub and the six services start (the simulator on central Helsinki, every service on its
+clock); once perception publishes its ego state the bus is shown for a few seconds and the
+graph's snapshot summarised; the goal is POSTed to the retrieval API, and its progress
+(state, distance left, speed, what the controller is doing) printed every few seconds until
+the planner reports it reached or failed, or the time runs out. The outcome (reached or not,
+path length, collisions, simulated time) is printed, and a picture of the run (the map's
+buildings, the graph's objects, the trajectory, the target) written as a PNG. Then everything
+stops with SIGTERM and each exit status is printed (all 0)."""
 
 from __future__ import annotations
 
@@ -14,10 +22,10 @@ from shared.config import ZenohSettings
 from shared.graph_replica import fetch_snapshot
 from shared.keys import SERVICES, KeySpace, alive_pattern, everything, parse_alive, sim_key
 from shared.launcher import Supervisor, service_specs
-from shared.messages import EgoState
+from shared.messages import ControlCommand, EgoState, Health, NavState, NavStatus
 from shared.monitor import RateMeter, describe
 
-DEMO_GOAL = "the National Library, Kansalliskirjasto"
+DEMO_GOAL = "take me to the Ateneum art museum"  # about 300 m along the footpaths from the start
 
 
 def _http_get(url: str) -> str:
@@ -31,7 +39,8 @@ def _http_post(url: str, body: dict) -> dict:
         return json.loads(reply.read().decode())
 
 
-async def run_demo(hub: str, seconds: float, http_port: int = 8088) -> int:
+async def run_demo(hub: str, seconds: float, http_port: int = 8088, goal_text: str = DEMO_GOAL,
+                   drive_s: float = 480.0, picture: str | None = "var/demo/run.png") -> int:
     env = {"CAUSALNAV_RETRIEVAL__HTTP_PORT": str(http_port)}
     supervisor = Supervisor(service_specs(list(SERVICES), hub=hub, extra_env=env), grace_s=8.0)
     print(f"== starting the hub on {hub} and {len(SERVICES)} services", flush=True)
@@ -94,17 +103,145 @@ async def run_demo(hub: str, seconds: float, http_port: int = 8088) -> int:
                     print(f"   object {node.label!r} seen {node.observations}x at {node.lat:.6f}, {node.lon:.6f}", flush=True)
             else:
                 print("== the graph service did not answer its snapshot query", flush=True)
-            goal = await asyncio.to_thread(_http_post, f"http://127.0.0.1:{http_port}/v1/goals",
-                                           {"instruction": DEMO_GOAL})
+            keys = KeySpace()
+            truth = bus.subscribe(sim_key("truth/robot"), EgoState, queue_size=4096)
+            statuses = bus.subscribe(keys.nav_status, NavStatus, queue_size=256)
+            commands = bus.subscribe(keys.control_cmd, ControlCommand, queue_size=16)
+            sim_health = bus.subscribe(keys.health("sim"), Health, queue_size=16)
+            goal = await _post_goal(http_port, goal_text)
+            if goal is None:
+                return 1
             target = goal["target"]
-            print(f"== POST /v1/goals {{'instruction': {DEMO_GOAL!r}}} → goal {goal['goal_id']}: {target['kind']} "
+            print(f"== POST /v1/goals {{'instruction': {goal_text!r}}} → goal {goal['goal_id']}: {target['kind']} "
                   f"{target['label']!r} at {target['lat']:.6f}, {target['lon']:.6f} (score {target['score']:.3f}, "
                   f"{goal['backend']}); alternatives: {', '.join(repr(a['label']) for a in goal['alternatives'][:2])}", flush=True)
+            outcome = await _drive(goal["goal_id"], truth, statuses, commands, sim_health, drive_s)
+            _print_outcome(outcome)
+            if picture:
+                snapshot = await fetch_snapshot(bus, keys.graph_snapshot, timeout=5.0)
+                path = await asyncio.to_thread(_draw, picture, outcome, target, snapshot)
+                print(f"== the picture of the run: {path}", flush=True)
             reply = await asyncio.to_thread(_http_get, f"http://127.0.0.1:{http_port}/v1/services")
             print(f"== GET /v1/services on the retrieval API: {len(json.loads(reply))} services listed", flush=True)
-            ok = True
+            ok = outcome["state"] == NavState.REACHED.value
     finally:
         print("== stopping", flush=True)
         codes = await supervisor.stop()
     print(f"== exit statuses: {codes}", flush=True)
     return 0 if ok else 1
+
+
+async def _post_goal(http_port: int, instruction: str) -> dict | None:
+    """POST the goal; the graph may still be filling the retrieval service's replica (409)."""
+    import urllib.error
+
+    for _ in range(30):
+        try:
+            return await asyncio.to_thread(_http_post, f"http://127.0.0.1:{http_port}/v1/goals", {"instruction": instruction})
+        except urllib.error.HTTPError as exc:
+            if exc.code != 409:
+                print(f"== POST /v1/goals failed: {exc.code} {exc.read().decode()[:200]}", flush=True)
+                return None
+            await asyncio.sleep(1.0)
+    print("== the retrieval service had no graph to search after 30 s", flush=True)
+    return None
+
+
+async def _drive(goal_id: str, truth, statuses, commands, sim_health, drive_s: float) -> dict:
+    """Follow the goal until the planner ends it or `drive_s` simulated seconds pass."""
+    track: list[tuple[float, float, float]] = []  # stamp, x, y of the true robot
+    state, remaining, reason = "planning", None, ""
+    contacts0 = contacts = None
+    started = None
+    last_print = -1e9
+    while True:
+        try:
+            received = await truth.recv(timeout=10.0)
+        except TimeoutError:
+            reason = "the simulator stopped ticking"
+            break
+        pose = received.message.pose
+        stamp = received.message.stamp
+        started = stamp if started is None else started
+        track.append((stamp, pose.x, pose.y))
+        while (s := statuses.latest()) is not None:
+            if s.message.goal_id == goal_id:
+                state, remaining, reason = s.message.state.value, s.message.distance_remaining_m, s.message.reason
+        if (h := sim_health.latest()) is not None:
+            contacts = int(h.message.extra.get("contacts", 0))
+            contacts0 = contacts if contacts0 is None else contacts0
+        if stamp - last_print >= 10.0:
+            last_print = stamp
+            c = commands.latest()
+            doing = f"v {c.message.linear:.2f} m/s, {c.message.reason}" if c is not None else "no command yet"
+            left = f"{remaining:.0f} m left" if remaining is not None else "distance not known yet"
+            print(f"   t+{stamp - started:5.0f} s  {state:<10} {left:<16} at ({pose.x:7.1f}, {pose.y:7.1f})  {doing}", flush=True)
+        if state in (NavState.REACHED.value, NavState.FAILED.value, NavState.CANCELLED.value):
+            break
+        if stamp - started > drive_s:
+            reason = f"not there after {drive_s:.0f} s"
+            break
+    xy = [(x, y) for _, x, y in track]
+    length = sum(((x1 - x0) ** 2 + (y1 - y0) ** 2) ** 0.5 for (x0, y0), (x1, y1) in zip(xy[:-1], xy[1:], strict=True))
+    return {"state": state, "reason": reason, "path_m": length, "time_s": (track[-1][0] - track[0][0]) if track else 0.0,
+            "collisions": (contacts - contacts0) if contacts is not None and contacts0 is not None else None,
+            "remaining_m": remaining, "track": xy}
+
+
+def _print_outcome(outcome: dict) -> None:
+    if outcome["state"] == NavState.REACHED.value:
+        verdict = "REACHED" + (f" ({outcome['reason']})" if outcome["reason"] else "")
+    else:
+        verdict = f"NOT reached ({outcome['state']}: {outcome['reason']})"
+    collisions = "unknown" if outcome["collisions"] is None else outcome["collisions"]
+    print(f"== outcome: {verdict}; path {outcome['path_m']:.1f} m in {outcome['time_s']:.1f} s of simulated time; "
+          f"collisions {collisions}", flush=True)
+
+
+def _draw(path: str, outcome: dict, target: dict, snapshot) -> str:
+    """The map's buildings around the run, the graph's objects, the trajectory and the target."""
+    from pathlib import Path
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from shared.world import load_world
+
+    world = load_world(None, synthetic_density=0)
+    goal_xy = world.frame.xy_from_lonlat([target["lon"], target["lat"]])[0]
+    track = np.array(outcome["track"]).reshape(-1, 2)
+    points = np.vstack([track, [goal_xy]]) if len(track) else np.array([goal_xy])
+    lo, hi = points.min(axis=0) - 40.0, points.max(axis=0) + 40.0
+    fig, ax = plt.subplots(figsize=(8, 8), dpi=110)
+    for b in world.buildings:
+        minx, miny, maxx, maxy = b.footprint.bounds
+        if maxx < lo[0] or minx > hi[0] or maxy < lo[1] or miny > hi[1]:
+            continue
+        polys = getattr(b.footprint, "geoms", [b.footprint])
+        for poly in polys:
+            x, y = poly.exterior.xy
+            ax.fill(x, y, color="#d9d4cc", edgecolor="#a59d92", linewidth=0.5)
+    if snapshot is not None:
+        objects = np.array([(n.position.x, n.position.y) for n in snapshot.nodes if n.kind.value == "object"]).reshape(-1, 2)
+        if len(objects):
+            ax.scatter(objects[:, 0], objects[:, 1], s=8, color="#2f7ebc", label=f"graph objects ({len(objects)})", zorder=3)
+    if len(track):
+        ax.plot(track[:, 0], track[:, 1], color="#d9480f", linewidth=2, label=f"trajectory ({outcome['path_m']:.0f} m)", zorder=4)
+        ax.scatter(*track[0], marker="o", s=60, color="#2b8a3e", label="start", zorder=5)
+    ax.scatter(*goal_xy, marker="*", s=220, color="#c92a2a", label=f"target: {target['label']}", zorder=5)
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    verdict = "reached" if outcome["state"] == NavState.REACHED.value else outcome["state"]
+    ax.set_title(f"CausalNav demo: {verdict}, {outcome['time_s']:.0f} s, collisions {outcome['collisions']}")
+    ax.legend(loc="best", fontsize=8)
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, bbox_inches="tight")
+    plt.close(fig)
+    return str(out)

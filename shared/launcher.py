@@ -78,6 +78,10 @@ def service_specs(
     extra_env: dict[str, str] | None = None,
 ) -> list[ProcessSpec]:
     env = {"PYTHONUNBUFFERED": "1", "CAUSALNAV_ZENOH__CONNECT": json.dumps([hub])}
+    if "sim" in services:
+        # with the simulator in the stack, time is the simulator's: stamps, staleness and rates
+        # are all in simulated seconds (a robot runs on the wall clock)
+        env["CAUSALNAV_CLOCK__SOURCE"] = "sim"
     if config_file:
         env[CONFIG_ENV] = str(config_file)
     env.update(extra_env or {})

@@ -40,7 +40,7 @@ from shared.messages import (
 @dataclass
 class ControllerConfig:
     trajectory_timeout_s: float = 0.3  # a reference older than this is stale: stop
-    ego_timeout_s: float = 0.3
+    ego_timeout_s: float = 0.5  # the ego estimate comes at 10 Hz; a loaded machine delays a frame or two
     robot_radius_m: float = 0.35
     safety_margin_m: float = 0.15  # d_safe = the robot's radius + the obstacle disc's + this
     obstacle_range_m: float = 8.0  # movers farther than this from the robot are not considered
@@ -52,7 +52,7 @@ class ControllerConfig:
     static_range_m: float = 2.5
     static_cell_m: float = 0.3
     static_horizon_s: float = 1.5
-    static_margin_m: float = 0.05
+    static_margin_m: float = 0.0
     points_timeout_s: float = 0.3
     obstacle_z_m: tuple[float, float] = (0.2, 2.0)  # the returns that can touch the robot, above its base
     mpc: MPCConfig = field(default_factory=MPCConfig)

@@ -19,7 +19,7 @@ from typing import Any
 
 from services.planner.config import PlannerSettings
 from services.planner.core import Navigator
-from services.planner.global_route import GlobalPlanner, MapRouter, TrajectoryRouter
+from services.planner.global_route import Approach, GlobalPlanner, MapRouter, TrajectoryRouter
 from shared.graph_replica import GraphReplica, follow_graph
 from shared.messages import (
     EgoState,
@@ -48,7 +48,8 @@ async def main(ctx: ServiceContext) -> None:
     def make_planner() -> GlobalPlanner:
         return GlobalPlanner([TrajectoryRouter(dict(replica.nodes), list(replica.edges.values())), MapRouter(network)])
 
-    nav = Navigator(options.navigator, make_planner, T_base_lidar)
+    approach = Approach([b.footprint for b in world.buildings])
+    nav = Navigator(options.navigator, make_planner, T_base_lidar, approach)
     ctx.log.info("map %s: %.0f km of footpaths", world.source or "default",
                  sum(d["length_m"] for _, _, d in network.graph.edges(data=True)) / 1000)
     slots: dict[str, Any] = {}

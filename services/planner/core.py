@@ -7,7 +7,8 @@ the navigation status out, every cycle (10 Hz).
 
 Each step: (1) the sweep goes into the hashed voxel map (movers out, free space cleared);
 (2) without a global plan, one is made (`global_route.GlobalPlanner`: the driven trajectory,
-else the map); (3) the look-ahead point is `lookahead_m` along the plan past the robot's
+else the map) to where the robot should stop (`global_route.Approach`: the target, or the
+nearest point outside the building it lies in); (3) the look-ahead point is `lookahead_m` along the plan past the robot's
 projection on it; (4) the local path: the rest of the one being followed, stamped afresh, while
 it is free, the robot on it, enough of it left and it is young; else a new one to the look-ahead
 point through the map's free space (`local_path`), smoothed and stamped; (5) the status: reached within the goal's tolerance, failed after
@@ -88,9 +89,12 @@ def point_at(points: np.ndarray, s: float) -> np.ndarray:
 
 
 class Navigator:
-    def __init__(self, config: NavigatorConfig, make_planner: Callable[[], GlobalPlanner], T_base_lidar: np.ndarray) -> None:
+    def __init__(self, config: NavigatorConfig, make_planner: Callable[[], GlobalPlanner], T_base_lidar: np.ndarray,
+                 approach: Callable[[tuple[float, float]], tuple[tuple[float, float], bool]] | None = None) -> None:
         self.config = config
         self.make_planner = make_planner
+        # where to stop for a target (`global_route.Approach`: outside the building it is in)
+        self.approach = approach or (lambda xy: (xy, False))
         self.T_base_lidar = np.asarray(T_base_lidar, float)
         self.map = HashedVoxelMap(config.voxel)
         self.local = LocalPlanner(config.local)
@@ -105,6 +109,7 @@ class Navigator:
         self._failures = 0
         self._replans = 0
         self._local: LocalPlan | None = None  # the local path being followed, and when it was searched
+        self._target: tuple[tuple[float, float], bool] | None = None  # where to stop for the goal, once worked out
         self._local_stamp = -math.inf
         self.last_map_ms = 0.0  # the last sweep's map update, wall clock (for the health report and the bench)
         self.counts: dict[str, int] = {"local_plans": 0, "local_resumed": 0, "local_failures": 0, "replans": 0}
@@ -115,7 +120,7 @@ class Navigator:
             if self.goal is not None and goal.goal_id == self.goal.goal_id:
                 self._finish(NavState.CANCELLED, "cancelled")
             return
-        self.goal, self.route, self._planner, self._local = goal, None, None, None
+        self.goal, self.route, self._planner, self._local, self._target = goal, None, None, None, None
         self.state, self.reason, self._failures, self._replans = NavState.PLANNING, "", 0, 0
 
     def on_ego(self, ego: EgoState) -> None:
@@ -142,9 +147,14 @@ class Navigator:
         if ego is None:
             return Step(self._status(stamp, reason="waiting for the ego state"))
         here = (ego.pose.x, ego.pose.y)
-        target = (self.goal.target.x, self.goal.target.y)
+        goal_xy = (self.goal.target.x, self.goal.target.y)
+        if self._target is None:  # once per goal: the footprint search is not free
+            self._target = self.approach(goal_xy)
+        target, moved = self._target
         if math.hypot(here[0] - target[0], here[1] - target[1]) <= self.goal.tolerance_m:
-            self._finish(NavState.REACHED, "")
+            away = math.hypot(here[0] - goal_xy[0], here[1] - goal_xy[1])
+            self._finish(NavState.REACHED, f"at the nearest point outside the building, {away:.0f} m from the target"
+                         if moved else "")
             return Step(self._status(stamp, remaining=0.0))
         plan_message = None
         if self.route is None:

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import networkx as nx
 import numpy as np
+import shapely
 
 from shared.messages import GraphEdge, GraphNode, NodeKind
 from shared.world.model import WalkNetwork
@@ -186,6 +187,38 @@ class GlobalPlanner:
     def block(self, a: XY, b: XY) -> None:
         for router in self.routers:
             router.block(a, b)
+
+
+class Approach:
+    """Where to stop for a target: the target itself, unless it lies inside a building's
+    footprint (a building goal is its centre, and an object may be mapped inside a wall): then
+    the point of the footprint grown by `margin_m` nearest to the target, the first one outside
+    every footprint (adjoining buildings share walls)."""
+
+    def __init__(self, footprints: Sequence, margin_m: float = 1.0) -> None:
+        self.footprints = list(footprints)
+        self.tree = shapely.STRtree(self.footprints)
+        self.margin_m = margin_m
+
+    def __call__(self, target: XY) -> tuple[XY, bool]:
+        """The point to drive to, and whether it was moved out of a footprint."""
+        point = shapely.Point(target)
+        inside = self.tree.query(point, predicate="within")
+        if not len(inside):
+            return (float(target[0]), float(target[1])), False
+        footprint = self.footprints[int(inside[0])]
+        ring = shapely.union_all([footprint.buffer(self.margin_m)] + [self.footprints[int(i)].buffer(self.margin_m)
+                                  for i in self.tree.query(footprint.buffer(self.margin_m), predicate="intersects")])
+        # the grown outline, nearest first; the first candidate not inside any footprint wins
+        outline = ring.exterior if hasattr(ring, "exterior") else max(ring.geoms, key=lambda g: g.area).exterior
+        candidates = [shapely.Point(shapely.shortest_line(outline, point).coords[0])]
+        coords = np.asarray(outline.segmentize(1.0).coords)
+        order = np.argsort(np.hypot(coords[:, 0] - target[0], coords[:, 1] - target[1]))
+        candidates += [shapely.Point(coords[i]) for i in order]
+        for c in candidates:
+            if not len(self.tree.query(c, predicate="within")):
+                return (float(c.x), float(c.y)), True
+        return (float(target[0]), float(target[1])), False
 
 
 def _segment_distance(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:

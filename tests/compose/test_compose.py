@@ -40,11 +40,12 @@ def services(compose: dict[str, Any]) -> dict[str, dict[str, Any]]:
 
 
 def environment(service: dict[str, Any]) -> dict[str, str]:
-    """A service's environment as a mapping (compose allows a list of KEY=VALUE too)."""
+    """A service's environment as a mapping (compose allows a list of KEY=VALUE too), with
+    `${VAR:-default}` read as compose reads it when VAR is unset."""
     env = service.get("environment") or {}
     if isinstance(env, list):
         env = dict(item.split("=", 1) for item in env)
-    return {str(k): str(v) for k, v in env.items()}
+    return {str(k): re.sub(r"\$\{\w+:-([^}]*)\}", r"\1", str(v)) for k, v in env.items()}
 
 
 def command(service: dict[str, Any]) -> list[str]:
@@ -361,3 +362,11 @@ def test_the_retrieval_api_needs_a_token_from_the_host(services: dict[str, Any])
     token = services["retrieval"]["environment"]["CAUSALNAV_RETRIEVAL__API_TOKEN"]
     # compose interpolation with ":?": `docker compose up` stops with this message when it is unset
     assert token.startswith("${CAUSALNAV_API_TOKEN:?") and token.endswith("}")
+
+
+def test_services_run_on_the_wall_clock_unless_told_the_simulator_is_in(services):
+    for name, service in services.items():
+        if name == "router":
+            continue
+        raw = (service.get("environment") or {}).get("CAUSALNAV_CLOCK__SOURCE")
+        assert raw == "${CAUSALNAV_CLOCK__SOURCE:-wall}", name  # sim with CAUSALNAV_CLOCK__SOURCE=sim

@@ -24,6 +24,12 @@ def test_service_specs_point_every_child_at_the_hub():
     assert all(s.env["CAUSALNAV_CONFIG"] == "/x.yaml" for s in specs)
     with pytest.raises(ValueError, match="unknown service"):
         service_specs(["navigator"])
+    assert all("CAUSALNAV_CLOCK__SOURCE" not in s.env for s in specs)  # a robot: the wall clock
+
+
+def test_with_the_simulator_every_service_runs_on_its_clock():
+    specs = service_specs(["sim", "perception", "control"])
+    assert all(s.env["CAUSALNAV_CLOCK__SOURCE"] == "sim" for s in specs)
 
 
 async def test_a_crashing_child_is_restarted_with_backoff_and_logs_are_prefixed():

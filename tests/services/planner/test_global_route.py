@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from services.planner.global_route import (
+    Approach,
     GlobalPlanner,
     MapRouter,
     TrajectoryRouter,
@@ -75,3 +76,18 @@ def test_a_blocked_way_is_avoided(network):
     # and the map route goes around by the diagonal path (A-E-C), longer than straight along
     assert not any(abs(x) < 1.0 and abs(y + 20.0) < 1.0 for x, y in second.waypoints)
     assert second.length_m > first.length_m
+
+
+def test_a_target_inside_a_building_is_approached_from_outside():
+    import shapely
+
+    hall = shapely.box(0.0, 0.0, 40.0, 30.0)
+    annex = shapely.box(40.0, 0.0, 60.0, 30.0)  # shares the hall's east wall
+    approach = Approach([hall, annex], margin_m=1.0)
+    assert approach((-5.0, 5.0)) == ((-5.0, 5.0), False)  # outside: the target itself
+    (x, y), moved = approach((20.0, 3.0))  # inside, nearest the south wall
+    assert moved and abs(x - 20.0) < 1e-6 and abs(y + 1.0) < 1e-6
+    (x, y), moved = approach((58.0, 15.0))  # inside the annex, nearest its east wall
+    assert moved and abs(x - 61.0) < 1e-6 and not hall.contains(shapely.Point(x, y))
+    (x, y), moved = approach((39.5, 15.0))  # next to the shared wall: not into the annex
+    assert moved and not annex.buffer(0.5).contains(shapely.Point(x, y)) and not hall.contains(shapely.Point(x, y))
