@@ -95,6 +95,22 @@ def service_specs(
     return specs
 
 
+async def _exited(process: asyncio.subprocess.Process) -> int:
+    """The child's exit status once it has exited, and nothing it started left running.
+
+    Not `process.wait()` alone: on Python 3.11 that also waits for the output pipe to close, and
+    a worker process the child started (kiss-icp's) would hold it open, run on, and the child
+    would never be restarted. So: poll the status, then kill the child's process group (its
+    own session, see `_start`), then let the transport finish."""
+    while process.returncode is None:
+        await asyncio.sleep(0.1)
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(process.pid, signal.SIGKILL)
+    with contextlib.suppress(TimeoutError):
+        await asyncio.wait_for(process.wait(), 2.0)
+    return process.returncode
+
+
 class Supervisor:
     def __init__(
         self,
@@ -148,8 +164,9 @@ class Supervisor:
         while not self._stopping.is_set():
             assert child.process is not None and child.process.stdout is not None
             pump = asyncio.create_task(self._pump(child.spec.name, child.process.stdout))
-            code = await child.process.wait()
-            await pump
+            code = await _exited(child.process)
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(pump, 2.0)
             child.exit_codes.append(code)
             if self._stopping.is_set():
                 return
@@ -191,7 +208,7 @@ class Supervisor:
         for child in running:
             with contextlib.suppress(ProcessLookupError):
                 child.process.send_signal(signal.SIGTERM)  # type: ignore[union-attr]
-        waits = [asyncio.create_task(c.process.wait()) for c in running]  # type: ignore[union-attr]
+        waits = [asyncio.create_task(_exited(c.process)) for c in running]  # type: ignore[arg-type]
         if not waits:
             return
         _, pending = await asyncio.wait(waits, timeout=self.grace_s)

@@ -11,6 +11,7 @@ the robot's latest position (`perception/ego`) and the planner's word on each go
 
 from __future__ import annotations
 
+import asyncio
 import ipaddress
 import time
 
@@ -20,7 +21,7 @@ from services.retrieval.core import GraphView, Retriever
 from services.retrieval.goals import GoalBook
 from shared.config import ConfigError
 from shared.graph_replica import GraphReplica, follow_graph
-from shared.keys import alive_pattern
+from shared.keys import alive_key, alive_pattern
 from shared.llm import EmbeddedModel, LanguageModel
 from shared.llm_chat import LLMSettings, make_model
 from shared.messages import EgoState, GraphSnapshot, LLMSetting, NavGoal, NavStatus
@@ -56,6 +57,8 @@ class Backend:
         self._model: LanguageModel = make_model(self.llm_settings, self.embedded)
         self._view: tuple[int | None, GraphView] = (None, GraphView({}, []))
         self._ego: EgoState | None = None
+        # until its token is seen the graph service counts as starting, not down
+        self._graph_down: str | None = None
         self._goal_pub = ctx.bus.publisher(ctx.keys.nav_goal, NavGoal)
         self._llm_pub = ctx.bus.publisher(ctx.keys.llm_setting, LLMSetting)
 
@@ -102,6 +105,47 @@ class Backend:
         async for received in self.ctx.bus.subscribe(self.ctx.keys.ego_state, EgoState, queue_size=4):
             self._ego = received.message
 
+    def graph_down(self) -> str | None:
+        return self._graph_down
+
+    async def follow_graph_liveliness(self) -> None:
+        """The graph service's liveliness token: gone, queries get a 503 with the reason."""
+        key = alive_key(self.ctx.keys.robot, "graph")
+        async for _, alive in self.ctx.bus.watch_liveliness(key):
+            self._graph_down = None if alive else (
+                f"the graph service is not running (gone since {self.ctx.clock.now():.1f}); it restarts by itself "
+                "under the launcher: try again shortly")
+            if alive:
+                self.ctx.log.info("the graph service is up")
+            else:
+                self.ctx.log.warning("%s", self._graph_down)
+
+    async def resend_to_restarted_planner(self) -> None:
+        """The planner holds the goal it is driving to only in memory: when its liveliness token
+        comes back after going, every goal still active is sent to it again."""
+        key = alive_key(self.ctx.keys.robot, "planner")
+        gone = False
+        async for _, alive in self.ctx.bus.watch_liveliness(key):
+            if not alive:
+                gone = True
+                continue
+            if gone:
+                self.ctx.spawn(self._resend(self.now()), "goals to the restarted planner")
+            gone = False
+
+    async def _resend(self, back_at: float, every_s: float = 2.0, give_up_s: float = 60.0) -> None:
+        # a planner's token comes up before it listens for goals (it loads its map first): send
+        # again until it reports on each goal, or give up
+        waited = 0.0
+        while waited <= give_up_s:
+            pending = [r for r in self.goals.active() if r.sent is not None and r.updated < back_at]
+            if not pending:
+                return
+            for record in pending:
+                self.send_goal(record.sent.model_copy(update={"stamp": self.now()}))
+            await asyncio.sleep(every_s)
+            waited += every_s
+
     async def follow_status(self) -> None:
         async for received in self.ctx.bus.subscribe(self.ctx.keys.nav_status, NavStatus, queue_size=64):
             self.goals.on_status(received.message)
@@ -123,6 +167,8 @@ async def main(ctx: ServiceContext) -> None:
     ctx.spawn(follow_graph(ctx.bus, keys.graph_deltas, keys.graph_snapshot, backend.replica, on_change), "graph replica")
     ctx.spawn(backend.follow_ego(), "ego")
     ctx.spawn(backend.follow_status(), "planner status")
+    ctx.spawn(backend.follow_graph_liveliness(), "graph liveliness")
+    ctx.spawn(backend.resend_to_restarted_planner(), "planner liveliness")
     ctx.health_extra["llm"] = backend.llm_settings.name
     await serve_http(ctx, create_app(backend), options.http_host, options.http_port)
 

@@ -49,6 +49,7 @@ class RetrievalBackend(Protocol):
     max_text_chars: int
 
     def graph(self) -> tuple[GraphView, int, bool]: ...  # the view, its seq, whether in sync
+    def graph_down(self) -> str | None: ...  # why the graph service is not there, or None
     def snapshot(self) -> GraphSnapshot: ...
     def model(self, override: LLMSettings | None = None) -> LanguageModel: ...
     async def set_llm(self, settings: LLMSettings) -> None: ...
@@ -121,7 +122,14 @@ def create_app(backend: RetrievalBackend) -> FastAPI:
             raise HTTPException(422, f"the text has {len(text)} characters; at most {backend.max_text_chars}")
         return text
 
+    def graph_up() -> None:
+        """A 503 with the reason while the graph service is down: its last graph may be stale
+        and nothing sent now would be remembered."""
+        if (why := backend.graph_down()) is not None:
+            raise HTTPException(503, why)
+
     async def search(text: str, k: int, mode: str, use_location: bool, llm: LLMSettings | None) -> Answer:
+        graph_up()
         view, _, _ = backend.graph()
         model = backend.model(llm)
         location = backend.location() if use_location else None
@@ -135,10 +143,12 @@ def create_app(backend: RetrievalBackend) -> FastAPI:
     @app.get("/readyz")
     async def readyz() -> JSONResponse:
         view, seq, in_sync = backend.graph()
-        body = {"ready": in_sync, "graph_seq": seq, "nodes": len(view.nodes), "llm": backend.llm_settings.name}
-        if not in_sync:
-            body["reason"] = "waiting for the graph service's snapshot"
-        return JSONResponse(body, status_code=200 if in_sync else 503)
+        down = backend.graph_down()
+        ready = in_sync and down is None
+        body = {"ready": ready, "graph_seq": seq, "nodes": len(view.nodes), "llm": backend.llm_settings.name}
+        if not ready:
+            body["reason"] = down or "waiting for the graph service's snapshot"
+        return JSONResponse(body, status_code=200 if ready else 503)
 
     @app.get("/v1/services", response_model=list[ServiceEntry])
     async def services() -> list[ServiceEntry]:
@@ -157,6 +167,7 @@ def create_app(backend: RetrievalBackend) -> FastAPI:
     @app.post("/v1/goals", status_code=201, dependencies=[Depends(require_token)])
     async def create_goal(request: GoalRequest) -> dict[str, Any]:
         text = checked_text(request.instruction)
+        graph_up()
         view, _, _ = backend.graph()
         if not view.roots:
             raise HTTPException(409, "the graph is empty: nothing to go to yet (is the graph service running?)")
@@ -168,9 +179,10 @@ def create_app(backend: RetrievalBackend) -> FastAPI:
                   "z": best.z, "lat": best.lat, "lon": best.lon, "score": best.score}
         body = answer_json(answer)
         record = backend.goals.create(text, target, body, backend.now())
-        backend.send_goal(NavGoal(stamp=backend.now(), goal_id=record.goal_id, instruction=text,
-                                  target_node=best.node_id, target=Vec3(x=best.x, y=best.y, z=best.z), lat=best.lat,
-                                  lon=best.lon, tolerance_m=request.tolerance_m or backend.tolerance_m))
+        record.sent = NavGoal(stamp=backend.now(), goal_id=record.goal_id, instruction=text, target_node=best.node_id,
+                              target=Vec3(x=best.x, y=best.y, z=best.z), lat=best.lat, lon=best.lon,
+                              tolerance_m=request.tolerance_m or backend.tolerance_m)
+        backend.send_goal(record.sent)
         return {**goal_json(record), "alternatives": body["hits"][1:], "explanation": body["explanation"],
                 "backend": answer.backend, "degraded": answer.degraded, "reasons": answer.reasons}
 

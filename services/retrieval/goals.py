@@ -11,7 +11,7 @@ import uuid
 from collections import OrderedDict
 from dataclasses import dataclass, field
 
-from shared.messages import NavState, NavStatus
+from shared.messages import NavGoal, NavState, NavStatus
 
 FINAL = (NavState.REACHED, NavState.FAILED, NavState.CANCELLED)
 
@@ -27,6 +27,7 @@ class GoalRecord:
     distance_remaining_m: float | None = None
     updated: float = 0.0
     answer: dict = field(default_factory=dict)
+    sent: NavGoal | None = None  # what went to the planner (sent again when the planner restarts)
 
 
 class GoalBook:
@@ -56,6 +57,10 @@ class GoalBook:
         record.distance_remaining_m = status.distance_remaining_m
         record.updated = status.stamp
         return True
+
+    def active(self) -> list[GoalRecord]:
+        """The goals not yet reached, failed or cancelled, oldest first."""
+        return [r for r in self.goals.values() if r.state not in FINAL]
 
     def cancel(self, goal_id: str, now: float) -> GoalRecord | None:
         record = self.goals.get(goal_id)

@@ -18,7 +18,8 @@ class SimOptions(BaseModel):
     dt: float = Field(0.1, gt=0, description="simulation step, seconds (the LiDAR's 10 Hz)")
     real_time_factor: float = Field(1.0, gt=0, description="simulated seconds per wall second (real-time mode)")
     cmd_timeout_s: float = Field(0.5, gt=0, description="lockstep: wall seconds to wait for a command")
-    cmd_stale_s: float = Field(0.5, gt=0, description="a command older than this (sim time) brakes the robot")
+    cmd_stale_s: float = Field(0.3, gt=0, description="a command older than this (sim time) brakes the robot (the "
+                                                       "base's own watchdog: the controller is gone)")
     camera_every: int = Field(1, ge=1, description="camera frames every n ticks")
     synthetic_density: float = Field(0.5, ge=0, description="synthetic objects per 100 m of path")
     pedestrians: int = Field(40, ge=0)

@@ -1,6 +1,8 @@
 """The retrieval service as a process: it follows the graph service's graph over the bus,
 answers a goal over real HTTP, sends it to the planner's key, reports the planner's status,
-publishes a new LLM setting; and refuses to listen beyond loopback without a token."""
+publishes a new LLM setting; answers 503 with the reason while the graph service is killed,
+and its old answers once it is back from its store; and refuses to listen beyond loopback
+without a token."""
 
 from __future__ import annotations
 
@@ -104,6 +106,25 @@ async def test_a_goal_in_words_goes_from_http_to_the_planner_key(campus_file, tm
                 raise AssertionError(f"the graph service did not take the new LLM setting: {report.extra}")
             geo = (await client.get("/v1/graph", params={"format": "geojson"})).json()
             assert any(f["properties"].get("label") == "Library" for f in geo["features"])
+
+            graph.kill()  # SIGKILL: no goodbye; its liveliness token goes with its connection
+            graph.wait(10)
+            for _ in range(60):
+                down = await client.post("/v1/query", json={"text": "the mailbox"}, timeout=5.0)
+                if down.status_code == 503:
+                    break
+                await asyncio.sleep(0.25)
+            assert down.status_code == 503 and "graph service is not running" in down.json()["detail"], down.text
+            refused = await client.post("/v1/goals", json={"instruction": "the mailbox"}, headers=auth)
+            assert refused.status_code == 503
+            graph = spawn([sys.executable, "-m", "services.graph"], env=graph_env)  # restarted, from its store
+            back = None
+            for _ in range(240):
+                back = await client.post("/v1/query", json={"text": "the mailbox"}, timeout=5.0)
+                if back.status_code == 200 and back.json()["hits"]:
+                    break
+                await asyncio.sleep(0.25)
+            assert back.status_code == 200 and back.json()["hits"][0]["label"] == "post box", back.text
     finally:
         codes = stop(retrieval), stop(graph)
     assert codes == (0, 0), retrieval.stdout.read()

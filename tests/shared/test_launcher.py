@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import signal
 import sys
 
 import pytest
@@ -65,3 +66,42 @@ async def test_a_child_that_ignores_sigterm_is_killed_after_the_grace_period():
     codes = await sup.stop()
     assert codes["stubborn"] == -9
     assert any("ignored SIGTERM" in line for line in lines)
+
+
+def running(pid: int) -> bool:
+    """Alive and not a zombie (an orphan's zombie waits for whoever adopts it to reap it)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+async def test_a_killed_child_is_restarted_and_what_it_started_goes_with_it(tmp_path):
+    """A service with a worker process (perception's odometry) SIGKILLed: the worker holds the
+    output pipe open; the child is restarted all the same and the worker does not run on."""
+    pids = tmp_path / "workers"
+    script = ("import os, subprocess, sys, time\n"
+              "w = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)'])\n"
+              f"open({str(pids)!r}, 'a').write(f'{{w.pid}}\\n')\n"
+              "print('up', flush=True)\n"
+              "time.sleep(60)\n")
+    spec = ProcessSpec("worker", [sys.executable, "-c", script])
+    sup = Supervisor([spec], backoff=Backoff(initial_s=0.05, max_s=0.2), grace_s=2, out=lambda line: None, colour=False)
+    await sup.start()
+    try:
+        for _ in range(100):
+            if pids.exists() and pids.read_text().strip():
+                break
+            await asyncio.sleep(0.05)
+        first = int(pids.read_text().split()[0])
+        sup.children["worker"].process.send_signal(signal.SIGKILL)
+        for _ in range(100):
+            if sup.children["worker"].restarts >= 1:
+                break
+            await asyncio.sleep(0.05)
+        assert sup.children["worker"].restarts == 1
+        await asyncio.sleep(0.2)
+        assert not running(first)  # the first worker is gone
+    finally:
+        await sup.stop()

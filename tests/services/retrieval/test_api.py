@@ -34,9 +34,13 @@ class FakeBackend:
         self.in_sync = True
         self.robot: tuple[float, float] | None = None
         self.clock = 100.0
+        self.down: str | None = None
 
     def graph(self):
         return self.view, 7, self.in_sync
+
+    def graph_down(self):
+        return self.down
 
     def snapshot(self) -> GraphSnapshot:
         return GraphSnapshot(seq=7, nodes=list(self.view.nodes.values()), edges=[])
@@ -166,3 +170,15 @@ async def test_without_a_token_configured_goals_are_open(view):
     async with httpx.AsyncClient(transport=httpx.ASGITransport(app=create_app(open_backend)), base_url="http://api") as c:
         assert (await c.post("/v1/goals", json={"instruction": "the library"})).status_code == 201
     assert open_backend.sent[0].instruction == "the library"
+
+
+async def test_with_the_graph_service_down_queries_and_goals_get_a_503_with_the_reason(client, backend):
+    backend.down = "the graph service is not running (gone since 99.0)"
+    for method, path, body in (("post", "/v1/query", {"text": "a bench"}), ("post", "/v1/goals", {"instruction": "a bench"})):
+        reply = await getattr(client, method)(path, json=body, headers=AUTH)
+        assert reply.status_code == 503 and "graph service is not running" in reply.json()["detail"], path
+    assert backend.sent == []  # nothing was sent while it was down
+    ready = await client.get("/readyz")
+    assert ready.status_code == 503 and "not running" in ready.json()["reason"]
+    backend.down = None
+    assert (await client.post("/v1/query", json={"text": "a bench"})).status_code == 200
