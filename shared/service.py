@@ -250,6 +250,39 @@ async def first_message(ctx: ServiceContext, subscription: Any, what: str) -> An
         subscription.close()
 
 
+class Inbox:
+    """What arrived since a service's last cycle: the newest message of each `latest` slot, and
+    every message of each `queued` one (goals, e-stops: none may be overwritten). Subscriptions
+    fill it on the event loop; the cycle empties it between two steps of its core, so the core
+    never sees an input change under it."""
+
+    def __init__(self, ctx: ServiceContext) -> None:
+        self.ctx = ctx
+        self.latest: dict[str, Any] = {}
+        self.queued: dict[str, list[Any]] = {}
+
+    def follow(self, key: str, kind: type, slot: str, queued: bool = False) -> None:
+        if queued:
+            self.queued.setdefault(slot, [])
+        self.ctx.spawn(self._pump(key, kind, slot, queued), f"inbox {key}")
+
+    async def _pump(self, key: str, kind: type, slot: str, queued: bool) -> None:
+        async for received in self.ctx.bus.subscribe(key, kind, queue_size=16):
+            if queued:
+                self.queued[slot].append(received.message)
+            else:
+                self.latest[slot] = received.message
+
+    def take(self, slot: str) -> Any | None:
+        """The newest message of a slot since the last take, or None."""
+        return self.latest.pop(slot, None)
+
+    def take_all(self, slot: str) -> list[Any]:
+        """Every message of a queued slot since the last take, oldest first."""
+        messages, self.queued[slot] = self.queued[slot], []
+        return messages
+
+
 async def frame_and_mount(ctx: ServiceContext, map_origin: tuple[float, float] | None,
                           lidar_mount: tuple[float, float, float, float] | None) -> tuple[Any, Any]:
     """The map frame (`EnuFrame`) and the LiDAR's mount (4x4 `T_base_lidar`): from the

@@ -17,7 +17,6 @@ tracks alone.
 from __future__ import annotations
 
 import asyncio
-from typing import Any
 
 import numpy as np
 
@@ -35,7 +34,7 @@ from shared.messages import (
     NavStatus,
     PointCloud,
 )
-from shared.service import ServiceContext, first_message, run
+from shared.service import Inbox, ServiceContext, first_message, run
 
 NAME = "control"
 
@@ -46,20 +45,12 @@ async def main(ctx: ServiceContext) -> None:
     controller = Controller(options.controller)
     handlers = {"trajectory": controller.on_trajectory, "ego": controller.on_ego, "movers": controller.on_movers,
                 "status": controller.on_status}
-    slots: dict[str, Any] = {}
-    estops: list[EmergencyStop] = []  # every e-stop message counts, none may be overwritten
-
-    async def pump(key: str, kind: type, slot: str | None) -> None:
-        async for received in bus.subscribe(key, kind, queue_size=16):
-            if slot is None:
-                estops.append(received.message)
-            else:
-                slots[slot] = received.message
-
+    inbox = Inbox(ctx)
     for key, kind, slot in ((keys.local_trajectory, LocalTrajectory, "trajectory"), (keys.ego_state, EgoState, "ego"),
                             (keys.mover_tracks, MoverTracks, "movers"), (keys.nav_status, NavStatus, "status"),
-                            (keys.emergency_stop, EmergencyStop, None), (keys.lidar, PointCloud, "cloud")):
-        ctx.spawn(pump(key, kind, slot), f"pump {key}")
+                            (keys.lidar, PointCloud, "cloud")):
+        inbox.follow(key, kind, slot)
+    inbox.follow(keys.emergency_stop, EmergencyStop, "estop", queued=True)  # every e-stop message counts
     mount: dict[str, np.ndarray] = {}
     if options.lidar_mount is not None:
         x, y, z, yaw = options.lidar_mount
@@ -77,14 +68,14 @@ async def main(ctx: ServiceContext) -> None:
     states = bus.publisher(keys.control_state, ControlStatus)
     period = 1.0 / options.rate_hz
     while True:
-        while estops:
-            controller.on_estop(estops.pop(0))
-        if "ego" in slots:
-            last_ego = slots["ego"]
+        for estop in inbox.take_all("estop"):
+            controller.on_estop(estop)
         for slot, handler in handlers.items():
-            if slot in slots:
-                handler(slots.pop(slot))
-        cloud = slots.pop("cloud", None)
+            if (message := inbox.take(slot)) is not None:
+                if slot == "ego":
+                    last_ego = message
+                handler(message)
+        cloud = inbox.take("cloud")
         if cloud is not None and last_ego is not None and "T" in mount:
             points = np.asarray(cloud.points, float)
             points = points[np.linalg.norm(points[:, :2], axis=1) <= reach]  # only what is near matters

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import asyncio
 import time
-from typing import Any
 
 from services.planner.config import PlannerSettings
 from services.planner.core import Navigator
@@ -30,7 +29,7 @@ from shared.messages import (
     NavStatus,
     PointCloud,
 )
-from shared.service import ServiceContext, frame_and_mount, run
+from shared.service import Inbox, ServiceContext, frame_and_mount, run
 from shared.world import load_world
 
 NAME = "planner"
@@ -52,30 +51,22 @@ async def main(ctx: ServiceContext) -> None:
     nav = Navigator(options.navigator, make_planner, T_base_lidar, approach)
     ctx.log.info("map %s: %.0f km of footpaths", world.source or "default",
                  sum(d["length_m"] for _, _, d in network.graph.edges(data=True)) / 1000)
-    slots: dict[str, Any] = {}
-    goals: list[NavGoal] = []
-
-    async def pump(key: str, kind: type, slot: str | None) -> None:
-        async for received in bus.subscribe(key, kind, queue_size=16):
-            if slot is None:
-                goals.append(received.message)
-            else:
-                slots[slot] = received.message
-
-    for key, kind, slot in ((keys.nav_goal, NavGoal, None), (keys.ego_state, EgoState, "ego"),
-                            (keys.lidar, PointCloud, "cloud"), (keys.mover_tracks, MoverTracks, "movers")):
-        ctx.spawn(pump(key, kind, slot), f"pump {key}")
+    inbox = Inbox(ctx)
+    inbox.follow(keys.nav_goal, NavGoal, "goal", queued=True)  # every goal, in order
+    for key, kind, slot in ((keys.ego_state, EgoState, "ego"), (keys.lidar, PointCloud, "cloud"),
+                            (keys.mover_tracks, MoverTracks, "movers")):
+        inbox.follow(key, kind, slot)
     plans = bus.publisher(keys.global_plan, GlobalPlan)
     trajectories = bus.publisher(keys.local_trajectory, LocalTrajectory)
     statuses = bus.publisher(keys.nav_status, NavStatus)
     handlers = {"ego": nav.on_ego, "cloud": nav.on_cloud, "movers": nav.on_movers}
     period = 1.0 / options.rate_hz
     while True:
-        while goals:
-            nav.on_goal(goals.pop(0))
+        for goal in inbox.take_all("goal"):
+            nav.on_goal(goal)
         for slot, handler in handlers.items():
-            if slot in slots:
-                handler(slots.pop(slot))
+            if (message := inbox.take(slot)) is not None:
+                handler(message)
         t = time.perf_counter()
         out = await asyncio.to_thread(nav.step, ctx.clock.now())
         ctx.health_extra.update({"cycle_ms": round((time.perf_counter() - t) * 1e3, 1), "map_ms": round(nav.last_map_ms, 1),
