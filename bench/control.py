@@ -2,6 +2,7 @@
 1000 warm-started NMPC-CBF solves along a moving reference with 10 pedestrians about.
 
     python -m bench.control [--steps 1000] [--movers 10] [--solver fatrop|ipopt|both] [--seed 0]
+                            [--scenarios 1] [--interpreted] [--verbose]
 
 The reference is a winding path (a sine of 6 m amplitude and 60 m wavelength), 4 s of it at
 1.2 m/s from the point level with the robot, stamped anew every step as the planner would; the plant is the simulator's unicycle (its speed and
@@ -16,7 +17,8 @@ no bus) gets the reference, the true pose and the pedestrians as mover tracks, a
   p95 ≤ 10 ms, max ≤ 20 ms), a retry included;
 * `cbf_violations`: steps on which some pedestrian's barrier condition
   h(x_{k+1}) ≥ (1 − λ)·h(x_k) failed (by more than 1e-3 m²) along what really happened,
-  `collisions`: steps ending inside a pedestrian's safety distance (target 0 for both);
+  `collisions`: steps ending inside a pedestrian's safety distance d_safe (by more than
+  1e-3 m² of h), `contacts`: steps ending with the bodies touching (d_safe less the margin);
 * `infeasible_count`: steps whose solve was not trusted (the command came from the fallback);
 * `tracking_error_m_mean`: the distance, after each step, to where the reference put the robot
   for then (it grows while the robot waits for someone to pass).
@@ -125,18 +127,21 @@ class Crowd:
         return MoverTracks(stamp=now, tracks=tracks)
 
 
-def run(solver: str, args: argparse.Namespace) -> dict[str, Any]:
+def run(solver: str, args: argparse.Namespace, seed: int | None = None) -> dict[str, Any]:
     t = time.perf_counter()
-    config = ControllerConfig(mpc=MPCConfig(solver=solver))
+    config = ControllerConfig(mpc=MPCConfig(solver=solver, compile="off" if args.interpreted else "wait"))
     controller = Controller(config)
-    print(f"{solver}: built in {time.perf_counter() - t:.2f} s", flush=True)
-    crowd = Crowd(args.movers, np.random.default_rng(args.seed))
+    print(f"{solver}: built in {time.perf_counter() - t:.2f} s, "
+          f"{'compiled' if controller.mpc.compiled else 'interpreted'}", flush=True)
+    seed = args.seed if seed is None else seed
+    crowd = Crowd(args.movers, np.random.default_rng(seed))
     body = Unicycle()
     state = RobotState(x=0.0, y=0.0, yaw=float(path_point(np.array(0.0))[2]))
     lam = config.mpc.cbf_lambda
     d_safe = config.robot_radius_m + footprint_discs((0, 0), (0.6, 0.6), 0.0)[0][2] + config.safety_margin_m
     solve_ms, errors = [], []
-    violations = collisions = untrusted = 0
+    violations = collisions = contacts = untrusted = 0
+    touch = config.robot_radius_m + footprint_discs((0, 0), (0.6, 0.6), 0.0)[0][2]  # the bodies meet
     reasons: dict[str, int] = {}
     closest = math.inf
     for n in range(args.steps):
@@ -166,7 +171,8 @@ def run(solver: str, args: argparse.Namespace) -> dict[str, Any]:
                   f"{math.sqrt(max(h1[who] + d_safe**2, 0.0)):.2f} m; robot ({state.x:.2f}, {state.y:.2f}, {state.yaw:.2f}) "
                   f"v {state.v:.2f}", flush=True)
         violations += broke
-        collisions += bool(np.any(h1 < 0))
+        collisions += bool(np.any(h1 < -1e-3))
+        contacts += bool(np.any(np.sum((after - crowd.people[:, :2]) ** 2, axis=1) < touch**2))
         closest = min(closest, float(np.sqrt(np.min(h1 + d_safe**2))))
         crowd.step(state.x)
         target = trajectory.states[1, :2]
@@ -177,16 +183,35 @@ def run(solver: str, args: argparse.Namespace) -> dict[str, Any]:
     p = np.percentile(solve_ms, [50, 95]) if solve_ms else [math.nan, math.nan]
     result = {"solve_ms_p50": round(float(p[0]), 3), "solve_ms_p95": round(float(p[1]), 3),
               "solve_ms_max": round(float(max(solve_ms)), 3) if solve_ms else None,
-              "cbf_violations": violations, "collisions": collisions, "infeasible_count": untrusted,
+              "cbf_violations": violations, "collisions": collisions, "contacts": contacts, "infeasible_count": untrusted,
               "closest_m": round(closest, 3), "d_safe_m": round(d_safe, 3),
               "tracking_error_m_mean": round(float(np.mean(errors)), 3), "distance_m": round(state.x, 1),
-              "solves": len(solve_ms)}
-    print(f"{solver}: solve p50 {result['solve_ms_p50']} ms, p95 {result['solve_ms_p95']} ms (target <= "
+              "solves": len(solve_ms), "_solve_ms": solve_ms}
+    print(f"{solver}, seed {seed}: solve p50 {result['solve_ms_p50']} ms, p95 {result['solve_ms_p95']} ms (target <= "
           f"{TARGET_P95_MS:.0f}), max {result['solve_ms_max']} ms (target <= {TARGET_MAX_MS:.0f}); barrier "
-          f"violations {violations}, collisions {collisions}, closest {closest:.2f} m (d_safe {d_safe:.2f}); "
+          f"violations {violations}, collisions {collisions}, contacts {contacts}, closest {closest:.2f} m (d_safe {d_safe:.2f}); "
           f"untrusted solves {untrusted}; tracking error mean {result['tracking_error_m_mean']} m; {reasons}",
           flush=True)
     return result
+
+
+def combine(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Several scenarios' figures as one: percentiles over all their solves, counts summed."""
+    if len(runs) == 1:
+        return {k: v for k, v in runs[0].items() if not k.startswith("_")}
+    solve_ms = [ms for r in runs for ms in r["_solve_ms"]]
+    p = np.percentile(solve_ms, [50, 95])
+    pooled = {"solve_ms_p50": round(float(p[0]), 3), "solve_ms_p95": round(float(p[1]), 3),
+              "solve_ms_max": round(float(max(solve_ms)), 3), "closest_m": min(r["closest_m"] for r in runs),
+              "d_safe_m": runs[0]["d_safe_m"], "scenarios": len(runs),
+              "tracking_error_m_mean": round(float(np.mean([r["tracking_error_m_mean"] for r in runs])), 3)}
+    for key in ("cbf_violations", "collisions", "contacts", "infeasible_count", "solves"):
+        pooled[key] = sum(r[key] for r in runs)
+    pooled["distance_m"] = round(sum(r["distance_m"] for r in runs), 1)
+    print(f"pooled over {len(runs)} scenarios: solve p50 {pooled['solve_ms_p50']} ms, p95 {pooled['solve_ms_p95']} ms, "
+          f"max {pooled['solve_ms_max']} ms; violations {pooled['cbf_violations']}, collisions {pooled['collisions']}, "
+          f"contacts {pooled['contacts']}, untrusted {pooled['infeasible_count']} of {pooled['solves']}", flush=True)
+    return pooled
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -195,10 +220,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--movers", type=int, default=10)
     parser.add_argument("--solver", choices=("fatrop", "ipopt", "both"), default="both")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--scenarios", type=int, default=1,
+                        help="run seeds seed .. seed + scenarios - 1 (each --steps long) and pool them")
+    parser.add_argument("--interpreted", action="store_true",
+                        help="CasADi's interpreted functions instead of the compiled library (the service's first minute)")
     parser.add_argument("--verbose", action="store_true", help="print every step that breaks a barrier")
     args = parser.parse_args(argv)
     solvers = ("fatrop", "ipopt") if args.solver == "both" else (args.solver,)
-    results = {solver: run(solver, args) for solver in solvers}
+    seeds = range(args.seed, args.seed + args.scenarios)
+    results = {solver: combine([run(solver, args, seed) for seed in seeds]) for solver in solvers}
     main_result = results[solvers[0]]
     out = {**main_result, "solver": solvers[0],
            "solve_p95_pass": main_result["solve_ms_p95"] <= TARGET_P95_MS,

@@ -95,6 +95,10 @@ services:
   control:
     <<: *causalnav-service
     command: ["python", "-m", "services.control"]
+    volumes:
+      # the NMPC's compiled functions (about 20 s to build in the background): kept across restarts
+      - control-cache:/home/causalnav/.cache/causalnav
 
 volumes:
   graph-store:
+  control-cache:

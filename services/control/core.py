@@ -13,7 +13,8 @@ comes to rest there), with the speeds it implies; (3) the **obstacles**: each mo
 footprint covered by discs, moving at its tracked velocity (static ones standing still), and
 the LiDAR returns nearest the robot's next seconds as static barriers (one per cell, a
 few), the `max_obstacles` whose prediction comes nearest to the reference kept; (4) one warm-started
-NMPC-CBF solve (`mpc.NMPC`); if it fails, a brake command, with the solver's reason.
+NMPC-CBF solve (`mpc.NMPC`); when it cannot be trusted, the command of its fallback (the best
+rolled-out plan that keeps the barriers, braking among them), with the reason.
 """
 
 from __future__ import annotations

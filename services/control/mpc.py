@@ -16,20 +16,23 @@ along its constant-velocity prediction p_j(k) = p_j + v_j·k·dt,
 boundary no faster than (1 − λ) a step. u_g is the reference's own speed and turn rate (with
 u_g = 0 the input cost is the paper's ‖u‖²_R, which pulls the robot back from its reference).
 
-**The first step is hard, the rest soft.** The barrier on the step that is executed (k = 0)
-is a hard constraint; on later steps each obstacle has one slack s_j ≥ 0 under an exact L1
-penalty, so a prediction that cannot be honoured two seconds out does not make the whole
-problem infeasible now. When the solver fails, or its first step would break a barrier after
-all, the command is the previous plan's next step if it still passes the check, else the
-safest one-step command within the acceleration limits (`_fallback`), braking when braking
-keeps every barrier. When no command does (someone walks into the robot faster than it can
-get away in one step), the problem is solved once more with the executed step's barrier
-slackened too, and its first step is taken if it breaks the barriers less than braking: the
-robot gets out of the way rather than wait to be walked into.
+**Every barrier has a slack, the executed step is checked.** Each stage's barriers share one
+slack s_k ≥ 0 under an exact L1 penalty (the executed step's `first_slack_factor` times
+dearer): where a plan that keeps every barrier exists the solver finds it, and where none does
+(someone walks into the robot faster than it can get away) the problem still has a solution,
+the plan that breaks them least, instead of a solver lost in an infeasible one. The command
+is trusted only if its first step passes the barrier check (`first_step_margin`). When the
+solver fails, or its first step would break a barrier, `_fallback` enumerates: the brake, the
+previous plan, the solver's own plan and a grid of held commands, each rolled out over the
+whole horizon and scored as the solver scores it; the best that keeps the executed step's
+barrier is taken (or, when none does, the best of those that break it least), and it becomes
+the next solve's warm start. So the robot keeps moving out of the way instead of braking
+where it will be walked into, and a failed iterate never seeds the next solve.
 
 Built once (`nlpsol` with `expand=True`: an SX graph, no virtual machine overhead) in a
 stage-wise form (see `_build`) for fatrop, the default, whose Riccati recursion makes an
-iteration cheap; ipopt takes the same problem. Solved warm: the previous solution shifted by
+iteration cheap; ipopt takes the same problem. The functions the solver evaluates are then
+compiled to C once per machine and cached (`compile`, `_compile`): that halves a solve. Solved warm: the previous solution shifted by
 one step, its multipliers too. Obstacles fill a fixed number of slots (`max_obstacles`); empty
 slots are switched off by their `active` flag, so the problem's structure never changes.
 
@@ -47,11 +50,21 @@ Pure: numbers in, numbers out. CasADi is imported here only.
 
 from __future__ import annotations
 
+import fcntl
+import hashlib
+import logging
 import math
+import os
+import subprocess
+import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 OBSTACLE_FIELDS = 6  # x, y, vx, vy, d_safe, active
 
@@ -75,14 +88,21 @@ class MPCConfig:
     cbf_lambda: float = 0.2  # λ: the share of the margin the barrier may lose per step
     max_obstacles: int = 12
     slack_weight: float = 1e4
+    first_slack_factor: float = 10.0  # the executed step's barrier slack costs this many times more
+    escape_tolerance: float = 0.05  # m²: when no plan keeps the executed step's barrier, those within this of the least broken compete
     tolerance: float = 1e-4
     max_iter: int = 30  # a bound on the worst case: then the previous plan's next step, or a brake
     max_cpu_s: float = 0.05  # ipopt gives up here: a late answer is worth less than a brake
     retry_every: int = 10  # solves between two retries from a fresh guess (each costs an ipopt solve)
-    retry_cpu_s: float = 0.01  # the retry's own time limit; it runs only if the solve left this much
-    solve_budget_s: float = 0.02  # of this (unfinished, the retry still leaves the next solve its iterate)
+    retry_cpu_s: float = 0.006  # the retry's own time limit; it runs only if the solve left this much
+    solve_budget_s: float = 0.016  # of this (unfinished, the retry still leaves the next solve its iterate)
     solver: str = "fatrop"  # structure-exploiting (a Riccati recursion per iteration); or "ipopt"
     solver_options: dict = field(default_factory=dict)  # passed on to the solver
+    # the problem's functions compiled to C (about half the solve time; see `_compile`):
+    # "background" solves interpreted until the library is ready, "wait" compiles before the
+    # first solve, "off" never compiles. Without a C compiler it stays interpreted.
+    compile: str = "background"
+    cache_dir: str | None = None  # compiled libraries; default $CAUSALNAV_CACHE_DIR or ~/.cache/causalnav
 
 
 @dataclass
@@ -109,6 +129,17 @@ def unicycle_step(state: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
     return state + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
+def _rk4(states: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+    """unicycle_step for (C, 3) states and (C, 2) commands at once."""
+    def f(s):
+        return np.stack([u[:, 0] * np.cos(s[:, 2]), u[:, 0] * np.sin(s[:, 2]), u[:, 1]], axis=1)
+    k1 = f(states)
+    k2 = f(states + dt / 2 * k1)
+    k3 = f(states + dt / 2 * k2)
+    k4 = f(states + dt * k3)
+    return states + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
 def barrier(state: np.ndarray, obstacle: np.ndarray, t: float) -> float:
     """h of one obstacle row (x, y, vx, vy, d) at time t along its prediction."""
     px, py = obstacle[0] + obstacle[2] * t, obstacle[1] + obstacle[3] * t
@@ -126,6 +157,17 @@ class NMPC:
         # the previous solve's trajectory, for the shifted warm start
         self._prev_x: np.ndarray | None = None
         self._prev_u: np.ndarray | None = None
+        self._pending = None  # the compiled solver, swapped in before the next solve
+        self.compiled = False
+        if self.config.compile not in ("off", "wait", "background"):
+            raise ValueError(f"compile must be off, wait or background, not {self.config.compile!r}")
+        if self.config.compile != "off":
+            source = self._generate()
+            if self.config.compile == "wait":
+                self._load(source)
+                self._swap()
+            else:
+                threading.Thread(target=self._load, args=(source,), name="nmpc-compile", daemon=True).start()
 
     # --- the problem, built once ----------------------------------------------------------
     def _build(self) -> None:
@@ -141,7 +183,6 @@ class NMPC:
         N, M, dt = c.horizon, c.max_obstacles, c.dt
         x0 = ca.SX.sym("x0", 3)
         u_last = ca.SX.sym("u_last", 2)
-        rescue = ca.SX.sym("rescue")  # 1: the executed step's barrier is slackened too
         ref = ca.SX.sym("ref", 3, N + 1)
         u_ref = ca.SX.sym("u_ref", 2, N)
         obs = ca.SX.sym("obs", OBSTACLE_FIELDS, M)
@@ -196,8 +237,11 @@ class NMPC:
             if k == 0:
                 constrain(S[0] - ca.vertcat(x0, u_last), 0.0, 0.0, True)
             constrain(S[k + 1] - ca.vertcat(nxt, command), 0.0, 0.0, True)
-            # the barrier of each obstacle on this step; relaxed by the stage's slack after k = 0
-            relax = C[k][2] if k > 0 else rescue * C[k][2]
+            # the barrier of each obstacle on this step, relaxed by the stage's slack: an exact
+            # penalty, so a plan that keeps every barrier is found when there is one, and a
+            # problem with none (someone walks into the robot faster than it can leave) still
+            # has a solution, the plan that breaks them least; the executed step is checked after
+            relax = C[k][2]
             # an empty slot reads 1 >= 0: never active (a constant 0 >= 0 would sit on its bound with
             # a zero gradient, a degenerate constraint interior-point solvers stumble over)
             decay = ca.vertcat(*[obs[5, j] * (h(nxt, k + 1, j) - (1 - c.cbf_lambda) * h(S[k], k, j))
@@ -206,10 +250,10 @@ class NMPC:
             cost += tracking(k)
             cost += c.r_v * (command[0] - u_ref[0, k]) ** 2 + c.r_omega * (command[1] - u_ref[1, k]) ** 2
             cost += c.r_dv * (C[k][0] * dt) ** 2 + c.r_domega * (C[k][1] * dt) ** 2
-            cost += c.slack_weight * C[k][2]
+            cost += c.slack_weight * (c.first_slack_factor if k == 0 else 1.0) * C[k][2]
         cost += c.q_terminal * tracking(N)
 
-        nlp = {"x": ca.vertcat(*w), "p": ca.vertcat(x0, u_last, rescue, ca.vec(ref), ca.vec(u_ref), ca.vec(obs)),
+        nlp = {"x": ca.vertcat(*w), "p": ca.vertcat(x0, u_last, ca.vec(ref), ca.vec(u_ref), ca.vec(obs)),
                "f": cost, "g": ca.vertcat(*g)}
         fatrop = {"expand": True, "print_time": False, "structure_detection": "auto", "equality": equality,
                   "fatrop": {"print_level": 0, "tol": c.tolerance, "max_iter": c.max_iter, "mu_init": 1e-2,
@@ -220,12 +264,74 @@ class NMPC:
                            "mu_strategy": "adaptive", **(c.solver_options if c.solver == "ipopt" else {})}}
         if c.solver not in ("fatrop", "ipopt"):
             raise ValueError(f"solver must be fatrop or ipopt, not {c.solver!r}")
-        self._solver = ca.nlpsol("nmpc_cbf", c.solver, nlp, fatrop if c.solver == "fatrop" else ipopt)
         # the retry from a fresh guess (see solve) goes to ipopt: slower, but surer from afar
         retry = {**ipopt, "ipopt": {**ipopt["ipopt"], "max_cpu_time": c.retry_cpu_s}}
+        self._main = (c.solver, fatrop if c.solver == "fatrop" else ipopt)
+        self._solver = ca.nlpsol("nmpc_cbf", c.solver, nlp, self._main[1])
         self._retry_solver = ca.nlpsol("nmpc_cbf_retry", "ipopt", nlp, retry)
         self._lbw, self._ubw = np.array(lbw), np.array(ubw)
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)
+
+    # --- compiled functions ---------------------------------------------------------------
+    def _generate(self) -> str:
+        """The C source of the main solver's functions: the objective, the constraints and the
+        derivatives it evaluates. (The retry's ipopt asks for other ones; it runs seldom and
+        within its own time limit, so it stays interpreted.)"""
+        import casadi as ca
+
+        generator = ca.CodeGenerator("nmpc_cbf.c", {"with_header": False})
+        generator.add(self._solver.oracle())  # "nlp": a library loads as an NLP through it
+        for name in self._solver.get_function():
+            generator.add(self._solver.get_function(name))
+        with tempfile.TemporaryDirectory() as tmp:
+            return Path(generator.generate(tmp + os.sep)).read_text()
+
+    def _compile(self, source: str) -> Path | None:
+        """The source compiled once into a shared library in the cache, named by its hash (a
+        changed problem compiles anew; the same one, in any process, is reused). Interpreted,
+        an iteration spends more than half its time evaluating these functions. A lock file
+        keeps two processes from compiling the same library at once. None where it fails."""
+        cache = Path(self.config.cache_dir or os.environ.get("CAUSALNAV_CACHE_DIR")
+                     or Path.home() / ".cache" / "causalnav") / "control"
+        library = cache / f"nmpc_cbf-{hashlib.sha256(source.encode()).hexdigest()[:16]}.so"
+        try:
+            cache.mkdir(parents=True, exist_ok=True)
+            with open(library.with_suffix(".lock"), "w") as lock:
+                fcntl.flock(lock, fcntl.LOCK_EX)
+                if library.exists():
+                    return library
+                started = time.monotonic()
+                with tempfile.TemporaryDirectory() as tmp:
+                    c_file, partial = Path(tmp) / "nmpc_cbf.c", Path(tmp) / "nmpc_cbf.so"
+                    c_file.write_text(source)
+                    # -O1: most of -O2's speed for this straight-line code, in a fraction of its time
+                    subprocess.run([os.environ.get("CC", "cc"), "-O1", "-shared", "-fPIC", str(c_file), "-o", str(partial)],
+                                   check=True, capture_output=True, timeout=900)
+                    os.replace(partial, library)
+                log.info("compiled the NMPC's functions in %.0f s: %s", time.monotonic() - started, library)
+                return library
+        except (OSError, subprocess.SubprocessError) as exc:
+            detail = exc.stderr.decode(errors="replace")[-500:] if isinstance(exc, subprocess.CalledProcessError) else exc
+            log.warning("the NMPC stays interpreted: compiling its functions failed (%s)", detail)
+            return None
+
+    def _load(self, source: str) -> None:
+        """Compile (or find) the library and build the main solver on it; swapped in by `_swap`."""
+        import casadi as ca
+
+        library = self._compile(source)
+        if library is None:
+            return
+        plugin, options = self._main
+        try:
+            self._pending = ca.nlpsol("nmpc_cbf", plugin, str(library), {k: v for k, v in options.items() if k != "expand"})
+        except RuntimeError as exc:
+            log.warning("the NMPC stays interpreted: loading %s failed (%s)", library, exc)
+
+    def _swap(self) -> None:
+        if self._pending is not None:
+            self._solver, self._pending = self._pending, None
+            self.compiled = True
 
     # --- a solve --------------------------------------------------------------------------
     def solve(self, state, last_command, reference: np.ndarray, reference_inputs: np.ndarray,
@@ -234,6 +340,7 @@ class NMPC:
         reference_inputs (N, 2), obstacles (≤ max_obstacles, 5) x, y, vx, vy, d_safe."""
         c = self.config
         N, M = c.horizon, c.max_obstacles
+        self._swap()  # the same problem, compiled: the warm start carries over
         state = np.asarray(state, float).reshape(3)
         last = np.asarray(last_command, float).reshape(2)
         reference = np.asarray(reference, float).reshape(N + 1, 3).copy()
@@ -251,7 +358,7 @@ class NMPC:
         slots[:len(obstacles), :5] = obstacles
         slots[:len(obstacles), 5] = 1.0
         # casadi's vec() stacks columns: a (steps, 3) array's rows, in order
-        p = np.concatenate([state, last, [0.0], reference.ravel(), np.asarray(reference_inputs, float).ravel(),
+        p = np.concatenate([state, last, reference.ravel(), np.asarray(reference_inputs, float).ravel(),
                             slots.ravel()])
         x_guess = self._guess(state, last, reference, reference_inputs, obstacles)
         args = {"x0": x_guess, "p": p, "lbx": self._lbw, "ubx": self._ubw, "lbg": self._lbg, "ubg": self._ubg}
@@ -291,59 +398,94 @@ class NMPC:
             why = f"its first step would break a barrier by {-margin:.3g}"
         else:
             why = f"the solver stopped ({status})"
-        return self._fallback(state, last, obstacles, why, solve_ms, iterations, args)
+        return self._fallback(state, last, reference, np.asarray(reference_inputs, float).reshape(N, 2), obstacles, why,
+                              solve_ms, iterations, U if converged else None)
 
-    def _fallback(self, state: np.ndarray, last: np.ndarray, obstacles: np.ndarray, why: str, solve_ms: float,
-                  iterations: int, args: dict | None = None) -> Solution:
-        """No trusted solution: the safest command one step can reach. The candidates are the
-        previous plan's next step, the brake, and a 5 x 5 grid of the commands the
-        acceleration limits allow from the last one; the one whose first step keeps the most
-        barrier margin wins (a tie goes to the slower). The previous plan's step is kept if it
-        still passes the check."""
+    def _fallback(self, state: np.ndarray, last: np.ndarray, reference: np.ndarray, reference_inputs: np.ndarray,
+                  obstacles: np.ndarray, why: str, solve_ms: float, iterations: int,
+                  solver_plan: np.ndarray | None = None) -> Solution:
+        """No trusted solution: the best of a few whole-horizon plans, found by enumeration
+        rather than by a solver that has just failed. The candidates are the brake to
+        standstill, the previous plan's remainder, the solver's own plan (when it converged
+        but its first step broke a barrier), the reference's commands, and each of a grid of
+        target commands (speed x turn rate) approached within the acceleration limits and
+        held; each is rolled out over the horizon and scored as the solver would score it —
+        tracking, and barrier violations weighted like its slacks. The executed step comes
+        first: the plan is the best scored of those that keep its barrier, or, when none does,
+        of those that break it (nearly) least.
+        So the robot keeps moving out of someone's way, round a corner or backwards, instead
+        of braking where they will walk into it; and the plan taken is the next solve's warm
+        start, a start that keeps the barriers where the failed iterate did not."""
+        c = self.config
+        N = c.horizon
+        targets = np.stack(np.meshgrid(np.linspace(c.v_min, c.v_max, 7), np.linspace(-c.omega_max, c.omega_max, 9)),
+                           axis=-1).reshape(-1, 1, 2)
+        plans = {"brake": np.zeros((1, N, 2)), "the reference's commands": np.asarray(reference_inputs, float)[None]}
+        if self._prev_u is not None:
+            plans["the previous plan's next step"] = np.vstack([self._prev_u[1:], self._prev_u[-1:]])[None]
+        if solver_plan is not None:
+            plans["the solver's plan"] = solver_plan[None]
+        labels = [name for name in plans]
+        sequences = np.concatenate([np.broadcast_to(v, (1, N, 2)) for v in plans.values()]
+                                   + [np.broadcast_to(targets, (len(targets), N, 2))])
+        X, U = self._roll_out(state, last, sequences)
+        first, later = self._barrier_conditions(X, obstacles)
+        score = self._tracking(X, U, reference, reference_inputs)
+        score += c.slack_weight * (c.first_slack_factor * np.maximum(0.0, -first) + np.maximum(0.0, -later).sum(1))
+        # the executed step first: among the plans that keep its barrier (or, when none does,
+        # those within 0.01 m² of the least broken), the best scored
+        floor = -1e-3 if first.max() >= -1e-3 else first.max() - self.config.escape_tolerance
+        best = int(np.argmin(np.where(first >= floor, score, np.inf)))
+        command, margin = U[best, 0], float(first[best])
+        self._prev_x, self._prev_u, self._warm, self._hint = X[best], U[best], None, None
+        if margin < -1e-3:
+            kind = "escaping (no command keeps every barrier)"
+        elif best < len(labels):
+            kind = "braking" if labels[best] == "brake" else labels[best]
+        else:
+            kind = "evading" if len(obstacles) else "a sampled command"
+        return Solution((float(command[0]), float(command[1])), False, f"{kind}: {why}", solve_ms, iterations,
+                        X[best], U[best], min_barrier=margin)
+
+    def _roll_out(self, state: np.ndarray, last: np.ndarray, sequences: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(C, N, 2) wanted commands → (C, N + 1, 3) poses and the (C, N, 2) commands really
+        given, each within the speed limits and one step's acceleration of the one before."""
         c = self.config
         lo, hi = np.array([c.v_min, -c.omega_max]), np.array([c.v_max, c.omega_max])
         reach = np.array([c.a_max * c.dt, c.alpha_max * c.dt])
-        if self._prev_u is not None and len(self._prev_u) > 1:
-            step = np.clip(self._prev_u[1], np.maximum(lo, last - reach), np.minimum(hi, last + reach))
-            margin = self.first_step_margin(state, step, obstacles)
-            if margin >= -1e-3:
-                self._prev_x = np.vstack([self._prev_x[1:], self._prev_x[-1:]])
-                self._prev_u = np.vstack([self._prev_u[1:], self._prev_u[-1:]])
-                self._warm = None
-                return Solution((float(step[0]), float(step[1])), False, f"the previous plan's next step: {why}",
-                                solve_ms, iterations, min_barrier=margin)
-        self._forget()
-        brake = np.array(self.brake(last))
+        count, N = sequences.shape[:2]
+        X = np.empty((count, N + 1, 3))
+        U = np.empty((count, N, 2))
+        X[:, 0] = state
+        u = np.broadcast_to(last, (count, 2))
+        for k in range(N):
+            u = np.clip(np.clip(sequences[:, k], u - reach, u + reach), lo, hi)
+            U[:, k] = u
+            X[:, k + 1] = _rk4(X[:, k], u, c.dt)
+        return X, U
+
+    def _barrier_conditions(self, X: np.ndarray, obstacles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For (C, N + 1, 3) rolled-out poses: the worst obstacle's h(x_{k+1}) − (1 − λ)·h(x_k)
+        on the executed step (C,) and on each later one (C, N − 1)."""
+        count, steps = X.shape[:2]
         if not len(obstacles):
-            return Solution((float(brake[0]), float(brake[1])), False, f"braking: {why}", solve_ms, iterations)
-        grid = np.stack(np.meshgrid(np.linspace(-1, 1, 5), np.linspace(-1, 1, 5)), axis=-1).reshape(-1, 2)
-        candidates = np.vstack([brake, np.clip(last + grid * reach, lo, hi)])
-        margins = np.array([self.first_step_margin(state, u, obstacles) for u in candidates])
-        best = int(np.argmax(margins))
-        if margins[0] >= -1e-3:
-            return Solution((float(brake[0]), float(brake[1])), False, f"braking: {why}", solve_ms, iterations,
-                            min_barrier=float(margins[0]))
-        if margins[best] < -1e-3 and args is not None:
-            # no one-step command keeps every barrier (someone is walking into the robot): the plan
-            # that breaks them least, over the whole horizon, first step included, if it beats braking
-            rescue_args = {**args, "p": args["p"].copy()}
-            rescue_args["p"][5] = 1.0
-            out, stats = self._run(rescue_args, self._solver)
-            solve_ms += stats["ms"]
-            if stats["converged"]:
-                _, U, _ = self._unpack(out["x"])
-                step = np.clip(U[0], np.maximum(lo, last - reach), np.minimum(hi, last + reach))
-                margin = self.first_step_margin(state, step, obstacles)
-                if margin > margins[0]:
-                    return Solution((float(step[0]), float(step[1])), False,
-                                    f"escaping (no command keeps every barrier): {why}", solve_ms,
-                                    iterations + stats["iterations"], min_barrier=margin)
-        if margins[best] < -1e-3:
-            return Solution((float(brake[0]), float(brake[1])), False, f"braking: {why}", solve_ms, iterations,
-                            min_barrier=float(margins[0]))
-        command = candidates[best]
-        return Solution((float(command[0]), float(command[1])), False, f"evading: {why}", solve_ms, iterations,
-                        min_barrier=float(margins[best]))
+            return np.full(count, math.inf), np.full((count, steps - 2), math.inf)
+        t = np.arange(steps) * self.config.dt
+        centres = obstacles[:, None, :2] + obstacles[:, None, 2:4] * t[None, :, None]  # (M, N + 1, 2)
+        h = ((X[:, None, :, :2] - centres[None]) ** 2).sum(-1) - obstacles[None, :, 4, None] ** 2
+        worst = (h[:, :, 1:] - (1 - self.config.cbf_lambda) * h[:, :, :-1]).min(axis=1)  # (C, N)
+        return worst[:, 0], worst[:, 1:]
+
+    def _tracking(self, X: np.ndarray, U: np.ndarray, reference: np.ndarray, reference_inputs: np.ndarray) -> np.ndarray:
+        """The solver's tracking and input cost, for (C, ...) rolled-out plans."""
+        c = self.config
+        weights = np.ones(c.horizon + 1)
+        weights[0], weights[-1] = 0.0, c.q_terminal  # x_0 is the state: the same for all
+        position = ((X[:, :, :2] - reference[None, :, :2]) ** 2).sum(-1)
+        heading = 2 * (1 - np.cos(X[:, :, 2] - reference[None, :, 2]))
+        inputs = c.r_v * (U[:, :, 0] - reference_inputs[None, :, 0]) ** 2 \
+            + c.r_omega * (U[:, :, 1] - reference_inputs[None, :, 1]) ** 2
+        return ((c.q_xy * position + c.q_heading * heading) * weights).sum(1) + inputs.sum(1)
 
     @staticmethod
     def _run(args: dict, solver) -> tuple[dict, dict]:

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from services.control.core import Controller, ControllerConfig, footprint_discs, sample_reference
+from services.control.mpc import MPCConfig
 from services.sim.robot import RobotState, Unicycle
 from shared.messages import (
     Box3D,
@@ -31,7 +32,7 @@ DT = 0.1
 
 @pytest.fixture(scope="module")
 def controller():
-    return Controller(ControllerConfig())
+    return Controller(ControllerConfig(mpc=MPCConfig(compile="off")))
 
 
 def fresh(controller: Controller) -> Controller:
