@@ -138,6 +138,11 @@ class KeySpace:
         return self.topic("perception", "ego")
 
     @property
+    def initial_pose(self) -> str:
+        """In: relocalise here (a robot placed by hand, or by the simulator's harness)."""
+        return self.topic("perception", "initial_pose")
+
+    @property
     def object_observations(self) -> str:
         return self.topic("perception", "objects")
 

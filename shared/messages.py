@@ -488,6 +488,37 @@ class EpisodeResult(Message):
     final_distance_m: float
 
 
+class InitialPose(Message):
+    """Where the robot is now, from outside its own estimate (an operator, a harness that
+    placed it): perception forgets its estimate and its odometry's map and starts again here
+    (`causalnav/<robot>/perception/initial_pose`). The pose is in the map frame."""
+
+    pose: Pose
+
+
+class Phase(StrEnum):
+    DRIVING = "driving"
+    EXPLORING = "exploring"
+    EPISODE = "episode"
+    DONE = "done"
+
+
+class SimPhase(Message):
+    """What the simulator is doing (`causalnav/sim/truth/phase`, on every change and again
+    each `info_period_s` for late joiners): "exploring" (its autopilot drives the task area
+    for perception and the graph), "episode" (task `index` of `count` has begun: a harness
+    sends `instruction` as the goal), "done" (every task has run) or "driving" (no tasks)."""
+
+    phase: Phase
+    index: int = -1
+    count: int = 0
+    task_id: str = ""
+    range: str | None = None
+    instruction: str = ""
+    explored_m: float = 0.0  # how far the exploration has driven
+    started: float = 0.0  # sim time the phase began
+
+
 class Text(Message):
     """A plain note, for tools and tests (e.g. `causalnav monitor` smoke checks)."""
 

@@ -56,6 +56,10 @@ class ControllerConfig:
     static_margin_m: float = 0.0
     points_timeout_s: float = 0.3
     obstacle_z_m: tuple[float, float] = (0.2, 2.0)  # the returns that can touch the robot, above its base
+    # False: the baseline without barrier functions (the benchmark's "no CBF" variant): the
+    # controller only tracks, trusting the planner's path to be clear
+    barriers: bool = True
+    relocalised_m: float = 2.0  # an ego jump this large (a robot placed elsewhere) restarts the solver
     mpc: MPCConfig = field(default_factory=MPCConfig)
 
 
@@ -122,6 +126,9 @@ class Controller:
         self._trajectory = trajectory
 
     def on_ego(self, ego: EgoState) -> None:
+        if self._ego is not None and math.hypot(ego.pose.x - self._ego.pose.x,
+                                                ego.pose.y - self._ego.pose.y) > self.config.relocalised_m:
+            self.mpc.reset()  # the warm start is of another place
         self._ego = ego
 
     def on_movers(self, movers: MoverTracks) -> None:
@@ -147,7 +154,7 @@ class Controller:
         ego = self._ego
         state = np.array([ego.pose.x, ego.pose.y, ego.pose.yaw])
         reference, inputs = sample_reference(self._trajectory, now, m.horizon, m.dt)
-        obstacles = self.obstacles(state, reference, now, ego.pose.z)
+        obstacles = self.obstacles(state, reference, now, ego.pose.z) if c.barriers else np.zeros((0, 5))
         solution = self.mpc.solve(state, self._last, reference, inputs, obstacles)
         self.counts["solves"] += 1
         if not solution.ok:

@@ -27,6 +27,7 @@ from shared.messages import (
     GnssFix,
     Image,
     Imu,
+    InitialPose,
     MoverTracks,
     ObjectObservations,
     PointCloud,
@@ -71,6 +72,7 @@ async def main(ctx: ServiceContext) -> None:
         (keys.imu, Imu, core.on_imu, False),
         (keys.wheel_odometry, WheelOdometry, core.on_odometry, False),
         (keys.camera_info, CameraInfo, lambda info: core.on_camera_info(info) or [], False),
+        (keys.initial_pose, InitialPose, core.on_initial_pose, False),
     ]
     handlers = {key: handler for key, _, handler, _ in inputs}
     inbox = ArrivalQueue()

@@ -56,6 +56,7 @@ from shared.messages import (
     EgoState,
     GnssFix,
     Imu,
+    InitialPose,
     Message,
     MoverTracks,
     ObjectObservation,
@@ -94,6 +95,10 @@ def _register_in_worker(stamp: float, points: np.ndarray, timed: bool) -> tuple[
     return _register(_WORKER_ODOMETRY, stamp, points, timed)
 
 
+def _reset_in_worker() -> None:
+    _WORKER_ODOMETRY.reset()
+
+
 class OdometryRunner:
     """Where kiss-icp runs: `inline`, on a `thread`, or in a child `process`. kiss-icp holds the
     GIL while it registers, so only a process truly runs beside the mover pipeline (frame p50
@@ -122,6 +127,16 @@ class OdometryRunner:
         else:
             future = _Done(_register(self._local, stamp, points, self.timed))
         return _Counted(self, future)
+
+    def reset(self) -> None:
+        """Forget the odometry's map and its last pose (in whichever place it runs; after the
+        sweeps already submitted, which are registered first)."""
+        if self.mode == "process":
+            self._pool.submit(_reset_in_worker).result()
+        elif self.mode == "thread":
+            self._pool.submit(self._local.reset).result()
+        else:
+            self._local.reset()
 
     def close(self) -> None:
         if self._pool is not None:
@@ -196,6 +211,23 @@ class Perception:
     def on_imu(self, imu: Imu) -> list[Message]:
         self.ego.update_imu(imu)
         return self._ego_message(imu.stamp)
+
+    def on_initial_pose(self, initial: InitialPose) -> list[Message]:
+        """Relocalise: the robot is at `initial.pose` now (it was placed there). The estimate,
+        the odometry's local map, the mover tracks and the unpaired sweeps and frames all
+        describe the old place, and are forgotten; the estimate starts again at the pose."""
+        pose = initial.pose
+        self.ego.reset()
+        self.ego.initialise(initial.stamp, pose.x, pose.y, pose.yaw)
+        if self.odometry is not None:
+            self.odometry.reset()
+        self.movers = MoverTracker(self.options.movers)
+        self._sweeps.clear()
+        self._pending.clear()
+        self.counts["relocalised"] += 1
+        # published even at a stamp already published for the old place: this one replaces it
+        self._ego_published = max(self._ego_published, initial.stamp)
+        return [self.ego.state_message(initial.stamp)]
 
     def on_odometry(self, odometry: WheelOdometry) -> list[Message]:
         self.ego.update_odometry(odometry)

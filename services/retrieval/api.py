@@ -85,6 +85,9 @@ class GoalRequest(BaseModel):
     instruction: str = Field(..., min_length=1, description='the goal in words, e.g. "the mailbox by the library"')
     tolerance_m: float | None = Field(None, gt=0)
     llm: LLMSettings | None = None
+    mode: Literal["hierarchical", "flat"] = Field(
+        "hierarchical", description="how the target is found: down the hierarchy, or every node scored at once "
+                                    "(the baseline the benchmark compares)")
 
 
 def answer_json(answer: Answer) -> dict[str, Any]:
@@ -171,7 +174,7 @@ def create_app(backend: RetrievalBackend) -> FastAPI:
         view, _, _ = backend.graph()
         if not view.roots:
             raise HTTPException(409, "the graph is empty: nothing to go to yet (is the graph service running?)")
-        answer = await search(text, max(backend.default_k, 3), "hierarchical", True, request.llm)
+        answer = await search(text, max(backend.default_k, 3), request.mode, True, request.llm)
         if not answer.hits:
             raise HTTPException(409, f"nothing in the graph answers {text!r}")
         best = answer.hits[0]

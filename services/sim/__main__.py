@@ -20,10 +20,11 @@ from pathlib import Path
 from typing import Any
 
 from services.sim.agents import CrowdConfig
+from services.sim.autopilot import follow, route_length, start_state
 from services.sim.change import next_day
 from services.sim.config import SimSettings
-from services.sim.episodes import EpisodeRunner, place_tasks
-from services.sim.scoring import aggregate
+from services.sim.episodes import EpisodeRunner, exploration_route, place_tasks
+from services.sim.scoring import PathMeter, aggregate
 from services.sim.tasks import load_tasks
 from shared.messages import (
     CameraInfo,
@@ -35,10 +36,14 @@ from shared.messages import (
     GnssFix,
     Image,
     Imu,
+    InitialPose,
     LidarInfo,
     MapInfo,
     MoverTracks,
+    Phase,
     PointCloud,
+    Pose,
+    SimPhase,
     WheelOdometry,
 )
 from shared.service import ServiceContext, run
@@ -103,8 +108,40 @@ async def main(ctx: ServiceContext) -> None:
     episode_pub = bus.publisher(keys.sim_truth("episode"), EpisodeResult, block_when_congested=True)
     commands = bus.subscribe(keys.control_cmd, ControlCommand, queue_size=16)
 
-    if runner is not None and (task := runner.start_next()) is not None:
-        ctx.log.info("episode 1/%d: %s (%s)", len(runner.tasks), task.task.id, task.task.instruction)
+    phase_pub = bus.publisher(keys.sim_truth("phase"), SimPhase, block_when_congested=True)
+    initial_pose_pub = bus.publisher(keys.initial_pose, InitialPose, block_when_congested=True)
+    wait_for_tracks = options.lockstep and "perception" in options.lockstep_on
+    tracks = bus.subscribe(keys.mover_tracks, MoverTracks, queue_size=64) if wait_for_tracks else None
+
+    def placed() -> None:
+        """The robot was put somewhere: perception relocalises there (a teleport is no motion)."""
+        state = sim.state
+        initial_pose_pub.put(InitialPose(stamp=sim.stamp, pose=Pose(x=state.x, y=state.y, yaw=state.yaw)))
+
+    def next_episode() -> SimPhase:
+        task = runner.start_next()
+        if task is None:
+            ctx.log.info("all episodes done: %s", aggregate(runner.scores))
+            return SimPhase(stamp=sim.stamp, phase=Phase.DONE, index=runner.index, count=len(runner.tasks), started=sim.stamp)
+        placed()
+        ctx.log.info("episode %d/%d: %s (%s)", runner.index + 1, len(runner.tasks), task.task.id, task.task.instruction)
+        return SimPhase(stamp=sim.stamp, phase=Phase.EPISODE, index=runner.index, count=len(runner.tasks),
+                        task_id=task.task.id, range=task.task.range, instruction=task.task.instruction, started=sim.stamp)
+
+    explorer = None
+    explored = PathMeter()
+    if runner is None:
+        phase = SimPhase(stamp=sim.stamp, phase=Phase.DRIVING)
+    elif options.explore != "off":
+        route = exploration_route(sim.world.walk_network.largest_component(), runner.tasks)
+        sim.reset_robot(start_state(route))
+        placed()
+        explorer = follow(sim, route, speed=options.explore_speed_mps)
+        ctx.log.info("exploring: %.0f m past %d targets before the tasks", route_length(route), len(runner.tasks))
+        phase = SimPhase(stamp=sim.stamp, phase=Phase.EXPLORING, count=len(runner.tasks), started=sim.stamp)
+    else:
+        phase = next_episode()
+    phase_pub.put(phase)
     command = ControlCommand(stamp=-1e9, linear=0.0, angular=0.0, reason="none yet")
     timeouts = 0
     last_info = -1e9
@@ -122,33 +159,69 @@ async def main(ctx: ServiceContext) -> None:
         if stamp - last_info >= options.info_period_s:
             for publisher, make in info_pubs:
                 publisher.put(make(stamp))
+            phase_pub.put(phase.model_copy(update={"stamp": stamp, "explored_m": round(explored.length_m, 1)}))
             last_info = stamp
 
         if options.lockstep:
-            command, timed_out = await _command_for(commands, command, stamp, options.cmd_timeout_s)
-            timeouts += timed_out
+            if explorer is None and "control" in options.lockstep_on:
+                command, timed_out = await _command_for(commands, command, stamp, options.cmd_timeout_s)
+                timeouts += timed_out
+            if tracks is not None and output is not None and "lidar" in output.messages:
+                timeouts += await _tracks_for(tracks, output.messages["lidar"].stamp, options.cmd_timeout_s)
         else:
             # pace by deadline: the average rate stays exact even when a step runs long
             due = wall_start + (stamp - sim_start + options.dt) / options.real_time_factor
             await asyncio.sleep(max(0.0, due - time.monotonic()))
             if (latest := commands.latest()) is not None:
                 command = latest.message
-        fresh = stamp - command.stamp <= options.cmd_stale_s
-        output = await asyncio.to_thread(sim.step, command.linear if fresh else 0.0, command.angular if fresh else 0.0)
+        output = None
+        if explorer is not None:
+            # the autopilot drives (from the true pose); perception and the graph map what it passes
+            output = await asyncio.to_thread(next, explorer, None)
+            if output is not None:
+                explored.add(sim.state.x, sim.state.y)
+            else:
+                explorer = None
+                ctx.log.info("explored %.0f m in %.0f s of simulated time", explored.length_m, sim.stamp - phase.started)
+                if options.explore == "only":
+                    phase = SimPhase(stamp=sim.stamp, phase=Phase.DONE, count=len(runner.tasks), started=sim.stamp)
+                    runner = None
+                else:
+                    phase = next_episode()
+                phase = phase.model_copy(update={"explored_m": round(explored.length_m, 1)})
+                phase_pub.put(phase)
+        if output is None:
+            fresh = stamp - command.stamp <= options.cmd_stale_s
+            output = await asyncio.to_thread(sim.step, command.linear if fresh else 0.0, command.angular if fresh else 0.0)
 
         ctx.health_extra.update(
-            sim_time=round(sim.stamp, 3), tick=sim.tick, lockstep_timeouts=timeouts,
+            sim_time=round(sim.stamp, 3), tick=sim.tick, lockstep_timeouts=timeouts, phase=phase.phase.value,
             tick_ms=round(output.timings_ms["tick_ms"], 2), contacts=sim.contacts.count,
         )
-        if runner is not None and (score := runner.after_step()) is not None:
+        if runner is not None and explorer is None and (score := runner.after_step()) is not None:
             task = runner.current
             episode_pub.put(EpisodeResult(stamp=sim.stamp, index=runner.index, instruction=task.task.instruction, **score.model_dump(exclude={"stopped"})))
             ctx.log.info("episode %s: success=%s SPL=%.2f TL=%.1f m CC=%d in %.1f s", score.task_id, score.success, score.spl, score.path_length_m, score.collisions, score.time_s)
-            if (task := runner.start_next()) is not None:
-                ctx.log.info("episode %d/%d: %s (%s)", runner.index + 1, len(runner.tasks), task.task.id, task.task.instruction)
-            else:
-                ctx.log.info("all episodes done: %s", aggregate(runner.scores))
+            phase = next_episode()
+            phase_pub.put(phase)
+            if phase.phase == Phase.DONE:
                 runner = None
+
+
+async def _tracks_for(tracks: Any, stamp: float, timeout: float) -> bool:
+    """Lockstep: wait until perception has published its tracks of the sweep stamped `stamp`
+    (it has registered the sweep: the ego estimate is up to date). True on timeout."""
+    deadline = time.monotonic() + timeout
+    while True:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            return True
+        try:
+            got = await tracks.recv(timeout=remaining)
+        except TimeoutError:
+            return True
+        if got.message.stamp >= stamp - 1e-6:
+            return False
 
 
 async def _command_for(commands: Any, last: ControlCommand, stamp: float, timeout: float) -> tuple[ControlCommand, bool]:

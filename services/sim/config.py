@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -15,6 +16,14 @@ class SimOptions(BaseModel):
     seed: int = 0
     day: int = Field(0, ge=0, description="long-term change: day n of the world (0 = as mapped)")
     lockstep: bool = Field(False, description="advance tick t only after control/cmd for t (or a timeout)")
+    lockstep_on: list[Literal["control", "perception"]] = Field(
+        ["control", "perception"], description="lockstep: what a tick waits for: control's command for it, and "
+                                              "perception's tracks of the last sweep (so the robot acts on a fresh "
+                                              "estimate however slow perception is); while exploring, only perception")
+    explore: Literal["off", "first", "only"] = Field(
+        "off", description="with tasks: the autopilot first drives past every task's target, so that perception "
+                           "and the graph map the area, then runs the tasks ('first') or stops ('only')")
+    explore_speed_mps: float = Field(1.3, gt=0, le=3.0)
     dt: float = Field(0.1, gt=0, description="simulation step, seconds (the LiDAR's 10 Hz)")
     real_time_factor: float = Field(1.0, gt=0, description="simulated seconds per wall second (real-time mode)")
     cmd_timeout_s: float = Field(0.5, gt=0, description="lockstep: wall seconds to wait for a command")

@@ -10,12 +10,17 @@ shell calls `after_step` with each step's output and publishes what it returns.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+
+import networkx as nx
+import numpy as np
 
 from services.sim.core import Simulation
 from services.sim.robot import RobotState
 from services.sim.scoring import STOP_SPEED_MPS, SUCCESS_RADIUS_M, EpisodeScore, score_episode
 from services.sim.tasks import PlacedTask, Task, snap_start
+from shared.world.model import WalkNetwork
 
 
 @dataclass
@@ -35,6 +40,30 @@ def place_tasks(tasks: list[Task], sim: Simulation) -> list[PlacedTask]:
         return float(x), float(y)
 
     return [snap_start(task, walk.snap, to_enu) for task in tasks]
+
+
+def exploration_route(walk: WalkNetwork, tasks: Sequence[PlacedTask]) -> np.ndarray:
+    """(N, 2) a drive past every task's target, for the exploration phase: from the first
+    task's start on to the nearest target not yet passed (nearest in a straight line; each leg
+    the shortest walking path). Perception maps what it sees on the way, as the paper's robot
+    explored its campus before it was given goals. A target the network cannot reach from
+    here is skipped."""
+    if not tasks:
+        raise ValueError("no tasks to explore for")
+    here = tuple(tasks[0].start_xy)
+    left = list(dict.fromkeys(tuple(t.target_xy) for t in tasks))
+    points: list[tuple[float, float]] = [here]
+    while left:
+        target = left.pop(int(np.argmin([math.dist(here, t) for t in left])))
+        try:
+            leg, _ = walk.shortest_path(here, target)
+        except nx.NetworkXNoPath:
+            continue
+        points.extend(tuple(p) for p in leg[1:])
+        here = tuple(leg[-1]) if leg else here
+    route = np.asarray(points, dtype=np.float64)
+    keep = np.r_[True, np.hypot(*np.diff(route, axis=0).T) > 1e-6] if len(route) > 1 else np.ones(1, bool)
+    return route[keep]
 
 
 class EpisodeRunner:

@@ -4,7 +4,10 @@ sim keys, lockstep that waits for each tick's command, episodes scored from a ta
 from __future__ import annotations
 
 import json
+import math
 import sys
+
+import pytest
 
 from services.sim.tasks import dump_tasks, parse_tasks
 from shared.messages import (
@@ -12,8 +15,11 @@ from shared.messages import (
     ControlCommand,
     EgoState,
     EpisodeResult,
+    InitialPose,
     MoverTracks,
+    Phase,
     PointCloud,
+    SimPhase,
 )
 from tests.campus import CAMPUS, campus_file  # noqa: F401  (fixture)
 from tests.conftest import free_port, spawn, stop
@@ -27,6 +33,7 @@ def sim_env(hub_env: dict[str, str], robot: str, **extra: str) -> dict[str, str]
         "CAUSALNAV_SIM__VEHICLES": "0",
         "CAUSALNAV_SIM__QUASI_STATIC": "0",
         "CAUSALNAV_SIM__SYNTHETIC_DENSITY": "0",
+        "CAUSALNAV_SIM__LOCKSTEP_ON": '["control"]',  # no perception here to wait for
         **extra,
     }
 
@@ -128,3 +135,38 @@ async def test_lockstep_runs_are_reproducible_from_the_seed(campus_file, hub_env
     assert first == second
     assert [t[4] for t in first[:10]] != [t[4] for t in other]  # another seed, another crowd
     assert first[-1][1:3] != first[0][1:3]  # the robot did move
+
+
+async def test_exploration_drives_past_the_targets_then_the_episode_begins_where_it_starts(campus_file, tmp_path, hub_env, make_bus):  # noqa: F811
+    """explore=first: the phase is "exploring" while the autopilot drives past the task's
+    target, then "episode" with its instruction; each placement of the robot is announced as
+    an initial pose for perception."""
+    (slat, slon, _), (tlat, tlon, _) = CAMPUS.to_wgs84(-60.0, -20.0, 0.0), CAMPUS.to_wgs84(-40.0, -20.0, 0.0)
+    tasks = parse_tasks([{"id": "east", "instruction": "the east end of the walk", "range": "small",
+                          "start": {"lat": float(slat), "lon": float(slon), "yaw": 0.0},
+                          "target": {"lat": float(tlat), "lon": float(tlon)}}])
+    task_file = dump_tasks(tasks, tmp_path / "tasks.json")
+    robot = f"exp{free_port()}"
+    bus = await make_bus()
+    phases = bus.subscribe("causalnav/sim/truth/phase", SimPhase, queue_size=256)
+    poses = bus.subscribe(f"causalnav/{robot}/perception/initial_pose", InitialPose, queue_size=16)
+    process = spawn(
+        [sys.executable, "-m", "services.sim", "--map", str(campus_file), "--tasks", str(task_file), "--seed", "1"],
+        env=sim_env(hub_env, robot, CAUSALNAV_SIM__EXPLORE="first", CAUSALNAV_SIM__REAL_TIME_FACTOR="20"),
+    )
+    try:
+        seen: list[SimPhase] = []
+        while not seen or seen[-1].phase != Phase.EPISODE:
+            message = (await phases.recv(timeout=60)).message
+            if not seen or message.phase != seen[-1].phase:
+                seen.append(message)
+        assert [p.phase for p in seen] == [Phase.EXPLORING, Phase.EPISODE]
+        episode = seen[-1]
+        assert episode.task_id == "east" and episode.instruction == "the east end of the walk" and episode.range == "small"
+        assert episode.explored_m > 15.0  # from the start to the target, at least
+        first, second = (await poses.recv(timeout=10)).message, (await poses.recv(timeout=10)).message
+        assert second.stamp == pytest.approx(episode.started)
+        # the map frame is the sim's own: compare the two placements, both at the task's start
+        assert math.hypot(first.pose.x - second.pose.x, first.pose.y - second.pose.y) < 1.0
+    finally:
+        assert stop(process) == 0

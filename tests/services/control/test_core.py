@@ -117,6 +117,28 @@ def test_crossing_pedestrians_never_get_inside_the_barrier(controller):
     assert "tracking" in reasons
 
 
+def test_without_barriers_the_baseline_tracks_straight_through_a_crossing(controller):
+    """The benchmark's "no CBF" variant: movers are not obstacles, so the command is the
+    tracking one (a pedestrian crossing in front changes nothing)."""
+    config = ControllerConfig(**{**controller.config.__dict__, "barriers": False})
+    ctl = Controller(config, controller.mpc)
+    ctl.on_trajectory(line_trajectory(0.0))
+    ctl.on_ego(ego(RobotState(v=1.0), 0.0))
+    ctl.on_movers(MoverTracks(stamp=0.0, tracks=[pedestrian(1, 1.2, -0.5, 0.0, 1.2)]))
+    out = ctl.step(0.0)
+    assert out.command.reason == "tracking" and len(out.state.obstacles) == 0
+    assert out.command.linear > 0.05  # accelerating toward the reference speed, not braking
+
+
+def test_a_robot_placed_elsewhere_restarts_the_solver(controller):
+    ctl = fresh(controller)
+    ctl.on_trajectory(line_trajectory(0.0))
+    ctl.on_ego(ego(RobotState(), 0.0))
+    assert ctl.step(0.0).state.solution.ok and ctl.mpc.plan is not None
+    ctl.on_ego(ego(RobotState(x=50.0), 0.1))  # relocalised 50 m away
+    assert ctl.mpc.plan is None
+
+
 def test_the_watchdog_stops_a_robot_whose_planner_goes_silent_and_resumes(controller):
     ctl = fresh(controller)
     state = RobotState()

@@ -13,7 +13,7 @@ from services.perception.pipeline import Perception
 from services.sim.agents import CrowdConfig
 from services.sim.core import Simulation, SimulationConfig
 from services.sim.robot import RobotState
-from shared.messages import EgoState, MoverTracks, ObjectObservations
+from shared.messages import EgoState, InitialPose, MoverTracks, ObjectObservations, Pose
 from shared.world import load_world
 from tests.campus import CAMPUS, write_campus
 
@@ -125,3 +125,28 @@ def test_odometry_in_a_process_or_a_thread_gives_the_same_result_as_inline(drive
     inline = run("inline")
     assert run("thread") == inline
     assert run("process") == inline
+
+
+@pytest.mark.parametrize("runner", ["inline", "process"])
+def test_an_initial_pose_relocalises_after_the_robot_is_placed_elsewhere(tmp_path, runner):
+    """The simulator's harness moves the robot 40 m between two episodes. With the initial pose
+    the estimate starts again there, and the odometry matches the new place's sweeps from
+    scratch: the error stays small. Without it the estimate would still be at the old place."""
+    world = load_world(write_campus(tmp_path), seed=0, synthetic_density=10.0, origin=(CAMPUS.lat0, CAMPUS.lon0))
+    sim = Simulation(world, SimulationConfig(crowd=CrowdConfig(pedestrians=0, vehicles=0, quasi_static=0)),
+                     seed=2, start=RobotState(-45.0, -20.0, 0.0, 0.0, 0.0))
+    perception = perception_for(world, sim, odometry_runner=runner)
+    try:
+        for _ in range(30):
+            feed(perception, sim.step(1.2, 0.0))
+        sim.reset_robot(RobotState(-60.0, -20.0, math.pi, 0.0, 0.0))  # 40 m back, turned round
+        truth = sim.state
+        out = perception.on_initial_pose(InitialPose(stamp=sim.stamp, pose=Pose(x=truth.x, y=truth.y, yaw=truth.yaw)))
+        assert isinstance(out[0], EgoState) and out[0].pose.x == pytest.approx(-60.0)
+        assert perception.counts["relocalised"] == 1
+        egos = [m for _ in range(30) for m in feed(perception, sim.step(1.2, 0.0)) if isinstance(m, EgoState)]
+        last, truth = egos[-1], sim.state
+        assert math.hypot(last.pose.x - truth.x, last.pose.y - truth.y) < 0.3
+        assert abs(math.remainder(last.pose.yaw - truth.yaw, 2 * math.pi)) < 0.05
+    finally:
+        perception.close()

@@ -102,6 +102,16 @@ async def test_a_goal_is_resolved_sent_followed_and_cancelled(client, backend):
     assert (await client.get(f"/v1/goals/{goal['goal_id']}")).json()["state"] == "cancelled"
 
 
+async def test_a_goal_can_be_found_by_the_flat_baseline(client, backend):
+    reply = await client.post("/v1/goals", json={"instruction": "the mailbox", "mode": "flat"}, headers=AUTH)
+    assert reply.status_code == 201, reply.text
+    goal = reply.json()
+    assert goal["target"]["label"] == "post box" and backend.sent[-1].goal_id == goal["goal_id"]
+    assert not goal["explanation"]  # one call over every node: no levels to explain
+    assert (await client.post("/v1/goals", json={"instruction": "the mailbox", "mode": "psychic"},
+                              headers=AUTH)).status_code == 422
+
+
 async def test_mutating_endpoints_need_the_token(client, backend):
     for method, path, body in (("post", "/v1/goals", {"instruction": "the library"}),
                                ("put", "/v1/llm", {"backend": "embedded"}),
