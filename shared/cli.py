@@ -224,6 +224,14 @@ def demo(
                                           picture=picture or None)))
 
 
+@app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True}, add_help_option=False)
+def bench(ctx: typer.Context) -> None:
+    """The paper's tables through the whole stack (`python -m bench.navigation`; --help for its options)."""
+    from bench.navigation import main as navigation
+
+    raise typer.Exit(navigation(ctx.args))
+
+
 def main() -> None:  # pragma: no cover - console entry point
     app()
 

@@ -14,29 +14,18 @@ from __future__ import annotations
 import asyncio
 import json
 import time
-import urllib.request
 from collections import Counter
 
 from shared.bus import Bus
 from shared.config import ZenohSettings
 from shared.graph_replica import fetch_snapshot
+from shared.http_client import get_text, post_goal
 from shared.keys import SERVICES, KeySpace, alive_pattern, everything, parse_alive, sim_key
 from shared.launcher import Supervisor, service_specs
 from shared.messages import ControlCommand, EgoState, Health, NavState, NavStatus
 from shared.monitor import RateMeter, describe
 
 DEMO_GOAL = "take me to the Ateneum art museum"  # about 300 m along the footpaths from the start
-
-
-def _http_get(url: str) -> str:
-    with urllib.request.urlopen(url, timeout=2) as reply:  # loopback only
-        return reply.read().decode()
-
-
-def _http_post(url: str, body: dict) -> dict:
-    request = urllib.request.Request(url, data=json.dumps(body).encode(), headers={"Content-Type": "application/json"})
-    with urllib.request.urlopen(request, timeout=10) as reply:  # loopback only
-        return json.loads(reply.read().decode())
 
 
 async def run_demo(hub: str, seconds: float, http_port: int = 8088, goal_text: str = DEMO_GOAL,
@@ -121,7 +110,7 @@ async def run_demo(hub: str, seconds: float, http_port: int = 8088, goal_text: s
                 snapshot = await fetch_snapshot(bus, keys.graph_snapshot, timeout=5.0)
                 path = await asyncio.to_thread(_draw, picture, outcome, target, snapshot)
                 print(f"== the picture of the run: {path}", flush=True)
-            reply = await asyncio.to_thread(_http_get, f"http://127.0.0.1:{http_port}/v1/services")
+            reply = await asyncio.to_thread(get_text, f"http://127.0.0.1:{http_port}/v1/services")
             print(f"== GET /v1/services on the retrieval API: {len(json.loads(reply))} services listed", flush=True)
             ok = outcome["state"] == NavState.REACHED.value
     finally:
@@ -133,18 +122,10 @@ async def run_demo(hub: str, seconds: float, http_port: int = 8088, goal_text: s
 
 async def _post_goal(http_port: int, instruction: str) -> dict | None:
     """POST the goal; the graph may still be filling the retrieval service's replica (409)."""
-    import urllib.error
-
-    for _ in range(30):
-        try:
-            return await asyncio.to_thread(_http_post, f"http://127.0.0.1:{http_port}/v1/goals", {"instruction": instruction})
-        except urllib.error.HTTPError as exc:
-            if exc.code != 409:
-                print(f"== POST /v1/goals failed: {exc.code} {exc.read().decode()[:200]}", flush=True)
-                return None
-            await asyncio.sleep(1.0)
-    print("== the retrieval service had no graph to search after 30 s", flush=True)
-    return None
+    goal, why = await post_goal(http_port, {"instruction": instruction}, wait_s=30.0)
+    if goal is None:
+        print(f"== POST /v1/goals failed: {why}", flush=True)
+    return goal
 
 
 async def _drive(goal_id: str, truth, statuses, commands, sim_health, drive_s: float) -> dict:

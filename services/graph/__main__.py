@@ -103,6 +103,11 @@ async def main(ctx: ServiceContext) -> None:
         (keys.camera_info, CameraInfo, on_camera_info),
     ]
 
+    if not options.online_updates:
+        # frozen: what perception sees (and what it misses, the temporal window's evidence) is ignored
+        inputs = [entry for entry in inputs if entry[0] == keys.camera_info]
+        ctx.log.info("online updates off: the graph stays as loaded")
+
     async def pump(key: str, kind: type, handler: Any) -> None:
         async for received in bus.subscribe(key, kind, queue_size=QUEUE):
             handler(received.message)

@@ -54,6 +54,8 @@ class GraphOptions(BaseModel):
     persist: bool = Field(True, description="false: keep the graph in memory only (it is lost on restart)")
     keep_deltas: int = Field(100_000, ge=1, description="applied deltas kept in the store's log")
     cycle_s: float = Field(1.0, gt=0, description="how often (wall or simulated seconds) the graph publishes a delta")
+    online_updates: bool = Field(True, description="false: the graph stays as the store had it (nothing seen is "
+                                                   "added, moved or removed): the benchmark's frozen-map baseline")
     core: GraphCoreConfig = Field(default_factory=GraphCoreConfig)
 
 

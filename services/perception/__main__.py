@@ -89,9 +89,11 @@ async def main(ctx: ServiceContext) -> None:
     try:
         while True:
             key, message = await inbox.get()
+            started = time.perf_counter()
             for output in await asyncio.to_thread(handlers[key], message):
                 publishers[type(output)].put(output)
             if isinstance(message, PointCloud):
+                ctx.health_extra["sweep_ms"] = round((time.perf_counter() - started) * 1e3, 2)
                 ctx.health_extra.update(core.health())
                 ctx.health_extra.update({k: round(v, 2) for k, v in core.stage_ms.items()})
                 ctx.health_extra["inbox"] = inbox.qsize()

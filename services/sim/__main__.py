@@ -163,11 +163,14 @@ async def main(ctx: ServiceContext) -> None:
             last_info = stamp
 
         if options.lockstep:
+            waited = time.perf_counter()  # the sweep and this tick's clock were just published
             if explorer is None and "control" in options.lockstep_on:
                 command, timed_out = await _command_for(commands, command, stamp, options.cmd_timeout_s)
                 timeouts += timed_out
             if tracks is not None and output is not None and "lidar" in output.messages:
                 timeouts += await _tracks_for(tracks, output.messages["lidar"].stamp, options.cmd_timeout_s)
+            # the stack's loop: from the sweep published to its tracks and the tick's command back
+            ctx.health_extra["loop_ms"] = round((time.perf_counter() - waited) * 1e3, 2)
         else:
             # pace by deadline: the average rate stays exact even when a step runs long
             due = wall_start + (stamp - sim_start + options.dt) / options.real_time_factor

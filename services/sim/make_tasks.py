@@ -9,6 +9,7 @@ nodes. Tasks fall near the paper's 40 / 85 / 140 m walking distances.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -27,8 +28,16 @@ from shared.world import load_world
 from shared.world.model import World
 
 
-def candidates_from_world(world: World, max_starts: int = 400, seed: int = 0) -> TaskCandidates:
+def candidates_from_world(world: World, max_starts: int = 400, seed: int = 0,
+                          area_m: float | None = None) -> TaskCandidates:
+    """Targets and starts; with `area_m`, only those within that many metres of the map frame's
+    origin (where the simulator's robot starts): a task area, as the paper's campus, that an
+    exploration can cover."""
     walk = world.walk_network.largest_component()
+
+    def inside(x: float, y: float) -> bool:
+        return area_m is None or math.hypot(x, y) <= area_m
+
     named = [b for b in world.buildings if b.name]
     centroids = np.array([b.centroid_xy for b in named]) if named else np.zeros((0, 2))
     targets: list[TargetCandidate] = []
@@ -36,7 +45,7 @@ def candidates_from_world(world: World, max_starts: int = 400, seed: int = 0) ->
         if o.indoor:
             continue
         x, y = o.position[0], o.position[1]
-        if walk.snap(x, y)[1] > 8.0:  # out of reach from the paths
+        if not inside(x, y) or walk.snap(x, y)[1] > 8.0:  # out of the area, or of reach from the paths
             continue
         near = near_xy = None
         if len(centroids):
@@ -53,11 +62,13 @@ def candidates_from_world(world: World, max_starts: int = 400, seed: int = 0) ->
         # the goal: the network point nearest the footprint's boundary, where a robot stops
         edge = nearest_points(b.footprint.boundary, Point(px, py))[0]
         (gx, gy), _ = walk.snap(edge.x, edge.y)
+        if not inside(gx, gy):
+            continue
         lat, lon, _ = world.frame.to_wgs84(gx, gy, 0.0)
         aliases = tuple(v for k, v in b.names.items() if v != b.name)
         targets.append(TargetCandidate(id=b.id, label=b.names.get("name:en", b.name), kind="building", category=b.kind,
                                        xy=(gx, gy), lat=float(lat), lon=float(lon), aliases=aliases))
-    nodes = list(walk.graph.nodes)
+    nodes = [n for n in walk.graph.nodes if inside(*walk.node_xy(n))]
     rng = np.random.default_rng(seed)
     picked = rng.choice(len(nodes), size=min(max_starts, len(nodes)), replace=False)
     starts = []
@@ -74,10 +85,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, required=True, help="task file to write (.json or .yaml)")
     parser.add_argument("--per-range", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--area-m", type=float, help="targets and starts within this many metres of the map's "
+                                                     "origin (default: anywhere)")
     args = parser.parse_args(argv)
     world = load_world(args.map, seed=args.seed)
     walk = world.walk_network.largest_component()
-    candidates = candidates_from_world(world, seed=args.seed)
+    candidates = candidates_from_world(world, seed=args.seed, area_m=args.area_m)
 
     def shortest(a, b):
         try:

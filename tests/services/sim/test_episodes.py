@@ -1,5 +1,6 @@
 import math
 
+import numpy as np
 import pytest
 
 from services.sim.agents import CrowdConfig
@@ -57,3 +58,24 @@ def test_standing_still_far_away_times_out_and_fails(sim):
             break
     assert score.timed_out and not score.success and score.spl == 0.0
     assert score.time_s == pytest.approx(2.0, abs=0.11)
+
+
+def test_the_exploration_route_passes_every_target_from_the_first_start(sim):
+    from services.sim.episodes import exploration_route
+
+    tasks = [task(sim, (-60.0, -20.0), (-10.0, -20.0), id="a"), task(sim, (-60.0, -20.0), (40.0, 30.0), id="b"),
+             task(sim, (-10.0, -20.0), (-30.0, -20.0), id="c")]
+    placed = place_tasks(parse_tasks(tasks), sim)
+    walk = sim.world.walk_network.largest_component()
+    route = exploration_route(walk, placed)
+    assert math.dist(route[0], placed[0].start_xy) < 1e-6
+    for p in placed:  # every target is passed within a metre (the route runs on the network)
+        target = walk.snap(*p.target_xy)[0]
+        assert np.min(np.hypot(*(route - np.asarray(target)).T)) < 1.0, p.task.id
+    # nearest first: from the start at x = -60 the target at x = -30 comes before x = -10
+    first_c = np.argmin(np.hypot(*(route - np.asarray(walk.snap(*placed[2].target_xy)[0])).T))
+    first_a = np.argmin(np.hypot(*(route - np.asarray(walk.snap(*placed[0].target_xy)[0])).T))
+    assert first_c < first_a
+    assert (np.hypot(*np.diff(route, axis=0).T) > 0).all()  # no repeated vertices
+    with pytest.raises(ValueError):
+        exploration_route(walk, [])

@@ -29,3 +29,14 @@ def test_the_command_writes_tasks_in_their_ranges(campus_file, tmp_path):
     nominal = {"small": 40, "medium": 85, "large": 140}
     for t in tasks:
         assert abs(t["shortest_path_m"] - nominal[t["range"]]) <= 0.25 * nominal[t["range"]] + 1e-6
+
+
+def test_a_task_area_keeps_targets_and_starts_near_the_origin(campus_file):
+    import math
+
+    world = load_world(campus_file, seed=0, synthetic_density=0.0)
+    everywhere = candidates_from_world(world)
+    area = candidates_from_world(world, area_m=70.0)
+    assert 0 < len(area.targets) < len(everywhere.targets)
+    assert all(math.hypot(*t.xy) <= 70.0 for t in area.targets if t.kind == "building")
+    assert all(math.hypot(*s.xy) <= 70.0 for s in area.starts) and area.starts

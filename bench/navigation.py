@@ -1,0 +1,475 @@
+"""The paper's tables, through the whole stack: every service its own process on a real bus, the
+simulator in lockstep, goals in words over HTTP.
+
+    causalnav bench [--map FILE] [--tasks FILE] [--trials N] [--seed S] [--variants a,b,...]
+                    [--quick] [--out DIR]          (or python -m bench.navigation ...)
+
+1. **Tasks**: the file given (the simulator's task format, targets by lat/lon), or made for the
+   map (`services.sim.make_tasks`: 25 a range, 2 with `--quick`); copied to `OUT/tasks.json`.
+2. **Exploration** (once, then cached): the stack with the simulator's autopilot driving past
+   every target (`sim.explore=only`) while perception sees and the graph service maps; the
+   buildings come from the map, the objects only from perception. The graph's SQLite store is
+   kept in `var/bench/cache/graph-<key>.sqlite`, keyed by the map, the tasks, the seed and the
+   graph's settings, and reused by later runs.
+3. **Episodes**: per variant and trial a fresh stack on a copy of that graph, the simulator in
+   lockstep (each tick waits for control's command and perception's tracks) running the
+   tasks; at the start of each the harness POSTs its instruction to the retrieval API and the
+   simulator scores it when the robot has stopped at the target or its time is up.
+4. **Tables** under `OUT`: Markdown, CSV and a PNG each, and `summary.json`, which is also the
+   last line printed.
+
+Variants: `causalnav` (everything as shipped), `no-cbf` (the controller without barrier
+functions), `velocity-filter` (the graph keeps movers out by a velocity threshold instead of
+corridors; explored with it too), `flat` (goals found by scoring every node at once instead of
+descending the hierarchy): Table I. `changed` and `changed-frozen` (the world a day later,
+with and without online graph updates): Table III. Table IV is the per-cycle latency of the
+CausalNav runs, and the real-time factor is simulated over wall seconds in the episodes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import csv
+import hashlib
+import json
+import os
+import shutil
+import socket
+import sqlite3
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from services.sim.scoring import RANGES
+from services.sim.tasks import Task, dump_tasks, load_tasks
+from shared.bus import Bus
+from shared.config import ZenohSettings
+from shared.http_client import post_goal
+from shared.keys import SERVICES, KeySpace
+from shared.launcher import Supervisor, service_specs
+from shared.messages import ControlStatus, EpisodeResult, Health, Phase, SimPhase
+
+CACHE = Path("var/bench/cache")  # explored graphs, reused across runs (--cache)
+
+
+@dataclass(frozen=True)
+class Variant:
+    name: str
+    title: str
+    table: str  # "table1" or "table3"
+    env: dict[str, str] = field(default_factory=dict)  # for every service of its runs
+    graph_env: dict[str, str] = field(default_factory=dict)  # also for its exploration: a graph of its own
+    mode: str = "hierarchical"  # how goals are resolved
+
+
+VARIANTS = {v.name: v for v in (
+    Variant("causalnav", "CausalNav", "table1"),
+    Variant("no-cbf", "without barrier functions", "table1", env={"CAUSALNAV_CONTROL__CONTROLLER__BARRIERS": "false"}),
+    Variant("velocity-filter", "velocity threshold, no corridors", "table1",
+            graph_env={"CAUSALNAV_GRAPH__CORE__DYNAMIC_FILTER": "velocity"}),
+    Variant("flat", "flat retrieval", "table1", mode="flat"),
+    Variant("changed", "a day later, online updates", "table3", env={"CAUSALNAV_SIM__DAY": "1"}),
+    Variant("changed-frozen", "a day later, no online updates", "table3",
+            env={"CAUSALNAV_SIM__DAY": "1", "CAUSALNAV_GRAPH__ONLINE_UPDATES": "false"}),
+)}
+DEFAULT_VARIANTS = ("causalnav", "no-cbf", "velocity-filter", "flat", "changed", "changed-frozen")
+QUICK_VARIANTS = ("causalnav",)
+
+
+def log(line: str) -> None:
+    print(line, flush=True)
+
+
+# --- one stack -------------------------------------------------------------------------------
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class Session:
+    """What one run of the stack saw: the phases, the scores, the latencies."""
+
+    results: list[EpisodeResult] = field(default_factory=list)
+    goals: list[dict[str, Any]] = field(default_factory=list)  # per episode: what the instruction resolved to
+    solve_ms: list[float] = field(default_factory=list)
+    health: dict[str, list[dict[str, Any]]] = field(default_factory=dict)  # service → its extras over time
+    sim_s: float = 0.0  # simulated seconds in the phase that was run
+    wall_s: float = 0.0
+    explored_m: float = 0.0
+    finished: bool = False
+    why: str = ""
+
+
+async def run_stack(env: dict[str, str], log_file: Path, wall_limit_s: float, mode: str = "hierarchical",
+                    progress: Any = None) -> Session:
+    """Start the hub and the six services with `env`; follow the simulator's phases, POSTing each
+    episode's instruction; stop when it says done (or at `wall_limit_s`). The services' output
+    goes to `log_file`."""
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    http_port = free_port()
+    env = {**env, "CAUSALNAV_RETRIEVAL__HTTP_PORT": str(http_port)}
+    log_file.parent.mkdir(parents=True, exist_ok=True)
+    sink = log_file.open("w", buffering=1)  # line by line: the log is followed while it runs
+    supervisor = Supervisor(service_specs(list(SERVICES), hub=hub, extra_env=env), grace_s=10.0,
+                            out=lambda line: sink.write(line + "\n"), colour=False)
+    session = Session()
+    await supervisor.start()
+    started = time.monotonic()
+    try:
+        async with Bus(ZenohSettings(mode="client", connect=[hub], listen=[])) as bus:
+            keys = KeySpace()
+            phases = bus.subscribe(keys.sim_truth("phase"), SimPhase, queue_size=256)
+            episodes = bus.subscribe(keys.sim_truth("episode"), EpisodeResult, queue_size=256)
+            control = bus.subscribe(keys.control_state, ControlStatus, queue_size=4096)
+            health = bus.subscribe(keys.all_health, Health, queue_size=1024)
+            posted: set[int] = set()
+            phase: SimPhase | None = None
+            first: SimPhase | None = None
+            wall_first = started
+            while True:
+                if time.monotonic() - started > wall_limit_s:
+                    session.why = f"stopped after {wall_limit_s:.0f} s of wall time"
+                    break
+                try:
+                    got = await phases.recv(timeout=1.0)
+                    phase = got.message
+                except TimeoutError:
+                    pass
+                while (c := control.latest()) is not None:
+                    if c.message.solve_ms is not None:
+                        session.solve_ms.append(c.message.solve_ms)
+                while (h := health.latest()) is not None:
+                    session.health.setdefault(h.message.service, []).append(dict(h.message.extra))
+                while (e := episodes.latest()) is not None:
+                    session.results.append(e.message)
+                    if progress is not None:
+                        progress(e.message)
+                if phase is None:
+                    continue
+                if first is None:
+                    first, wall_first = phase, time.monotonic()
+                session.explored_m = max(session.explored_m, phase.explored_m)
+                session.sim_s = phase.stamp - first.started
+                session.wall_s = time.monotonic() - wall_first
+                if phase.phase == Phase.EPISODE and phase.index not in posted:
+                    posted.add(phase.index)
+                    goal, why = await post_goal(http_port, {"instruction": phase.instruction, "mode": mode}, wait_s=60.0)
+                    target = goal["target"] if goal else None
+                    session.goals.append({"index": phase.index, "task_id": phase.task_id, "instruction": phase.instruction,
+                                          "resolved": target["label"] if target else None,
+                                          "target": [target["lat"], target["lon"]] if target else None,
+                                          "refused": why or None})
+                if phase.phase == Phase.DONE:
+                    # the last scores and the graph's last commit (it commits every cycle)
+                    await asyncio.sleep(3.0)
+                    while (e := episodes.latest()) is not None:
+                        session.results.append(e.message)
+                    session.finished = True
+                    break
+    finally:
+        codes = await supervisor.stop()
+        sink.write(f"exit statuses: {codes}\n")
+        sink.close()
+    return session
+
+
+# --- the phases ------------------------------------------------------------------------------
+
+def make_tasks(map_file: Path | None, per_range: int, seed: int, out: Path, area_m: float | None) -> list[Task]:
+    from services.sim import make_tasks as maker
+
+    argv = ["--out", str(out), "--per-range", str(per_range), "--seed", str(seed)]
+    if area_m is not None:
+        argv += ["--area-m", str(area_m)]
+    if map_file is not None:
+        argv += ["--map", str(map_file)]
+    maker.main(argv)
+    return load_tasks(out)
+
+
+def cache_key(map_file: Path | None, tasks_file: Path, seed: int, graph_env: dict[str, str]) -> str:
+    h = hashlib.sha256()
+    if map_file is not None:
+        stat = map_file.stat()
+        h.update(f"{map_file.resolve()}:{stat.st_size}:{int(stat.st_mtime)}".encode())
+    h.update(tasks_file.read_bytes())
+    h.update(json.dumps([seed, sorted(graph_env.items())]).encode())
+    return h.hexdigest()[:16]
+
+
+def copy_store(source: Path, target: Path) -> None:
+    """A consistent copy of a SQLite store (the backup API: whatever its journal holds)."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    partial = target.with_suffix(".partial")
+    partial.unlink(missing_ok=True)
+    with sqlite3.connect(source) as src, sqlite3.connect(partial) as dst:
+        src.backup(dst)
+    os.replace(partial, target)
+
+
+def base_env(map_file: Path | None, seed: int) -> dict[str, str]:
+    env = {"CAUSALNAV_SIM__SEED": str(seed), "CAUSALNAV_SIM__LOCKSTEP": "true"}
+    if map_file is not None:
+        env["CAUSALNAV_SIM__MAP"] = str(map_file)
+        env["CAUSALNAV_GRAPH__MAP"] = str(map_file)
+    return env
+
+
+async def explore(map_file: Path | None, tasks_file: Path, seed: int, graph_env: dict[str, str], out: Path,
+                  wall_limit_s: float, cache: Path = CACHE) -> tuple[Path, dict[str, Any]]:
+    """The cached graph for these tasks, exploring first if there is none."""
+    key = cache_key(map_file, tasks_file, seed, graph_env)
+    cached = cache / f"graph-{key}.sqlite"
+    info = cache / f"graph-{key}.json"
+    if cached.exists() and info.exists():
+        log(f"== exploration: cached graph {cached}")
+        return cached, json.loads(info.read_text())
+    work = out / "runs" / f"explore-{key}"
+    shutil.rmtree(work, ignore_errors=True)
+    store = work / "graph.sqlite"
+    env = {**base_env(map_file, seed), **graph_env, "CAUSALNAV_SIM__TASKS": str(tasks_file.resolve()),
+           "CAUSALNAV_SIM__EXPLORE": "only", "CAUSALNAV_GRAPH__STORE": str(store.resolve())}
+    log(f"== exploration: the autopilot drives past every target; perception and the graph map it "
+        f"(services' output in {work / 'services.log'})")
+    session = await run_stack(env, work / "services.log", wall_limit_s)
+    if not session.finished or not store.exists():
+        raise RuntimeError(f"the exploration did not finish: {session.why or 'no graph store written'} "
+                           f"(see {work / 'services.log'})")
+    copy_store(store, cached)
+    with sqlite3.connect(cached) as db:
+        counts = dict(db.execute("SELECT kind, COUNT(*) FROM nodes GROUP BY kind").fetchall()) if _has_table(db, "nodes") else {}
+    summary = {"explored_m": round(session.explored_m, 1), "sim_s": round(session.sim_s, 1),
+               "wall_s": round(session.wall_s, 1), "nodes": counts}
+    info.write_text(json.dumps(summary))
+    log(f"== explored {summary['explored_m']:.0f} m in {summary['sim_s']:.0f} s simulated, {summary['wall_s']:.0f} s wall; "
+        f"graph: {counts}")
+    return cached, summary
+
+
+def _has_table(db: sqlite3.Connection, name: str) -> bool:
+    return db.execute("SELECT 1 FROM sqlite_master WHERE type='table' AND name=?", (name,)).fetchone() is not None
+
+
+async def episodes(variant: Variant, trial: int, graph: Path, map_file: Path | None, tasks_file: Path,
+                   tasks: list[Task], seed: int, out: Path, wall_limit_s: float) -> Session:
+    work = out / "runs" / f"{variant.name}-{trial}"
+    shutil.rmtree(work, ignore_errors=True)
+    store = work / "graph.sqlite"
+    copy_store(graph, store)
+    env = {**base_env(map_file, seed + trial), **variant.graph_env, **variant.env,
+           "CAUSALNAV_SIM__TASKS": str(tasks_file.resolve()), "CAUSALNAV_GRAPH__STORE": str(store.resolve())}
+    done = [0]
+
+    def progress(result: EpisodeResult) -> None:
+        done[0] += 1
+        verdict = "reached" if result.success else ("timed out" if result.timed_out else "missed")
+        log(f"   [{variant.name} trial {trial}] {done[0]}/{len(tasks)} {result.task_id} ({result.range}): {verdict}, "
+            f"SPL {result.spl:.2f}, {result.path_length_m:.0f} m for {result.shortest_path_m:.0f} m, "
+            f"{result.collisions} collisions, {result.time_s:.0f} s, {result.final_distance_m:.1f} m off")
+
+    log(f"== {variant.name}, trial {trial + 1}: {len(tasks)} episodes (services' output in {work / 'services.log'})")
+    session = await run_stack(env, work / "services.log", wall_limit_s, mode=variant.mode, progress=progress)
+    if not session.finished:
+        log(f"   [{variant.name} trial {trial}] unfinished: {session.why}; {len(session.results)} of {len(tasks)} scored")
+    (work / "episodes.json").write_text(json.dumps(
+        {"results": [r.model_dump(mode="json") for r in session.results], "goals": session.goals,
+         "sim_s": session.sim_s, "wall_s": session.wall_s}, indent=1))
+    return session
+
+
+# --- the tables ------------------------------------------------------------------------------
+
+def summarise(results: list[dict[str, Any]], ranges: tuple[str, ...] = RANGES) -> dict[str, dict[str, Any]]:
+    """Per range: SR and SPL in %, CC (contacts per episode) and TL (m) as means, and the
+    number of episodes; a range without episodes is left out."""
+    table = {}
+    for name in ranges:
+        rows = [r for r in results if r["range"] == name]
+        if not rows:
+            continue
+        table[name] = {"SR": round(100.0 * np.mean([r["success"] for r in rows]), 1),
+                       "SPL": round(100.0 * np.mean([r["spl"] for r in rows]), 1),
+                       "CC": round(float(np.mean([r["collisions"] for r in rows])), 2),
+                       "TL": round(float(np.mean([r["path_length_m"] for r in rows])), 1),
+                       "episodes": len(rows)}
+    return table
+
+
+def percentiles(values: list[float]) -> dict[str, float | None]:
+    if not values:
+        return {"p50": None, "p95": None, "samples": 0}
+    p50, p95 = np.percentile(values, [50, 95])
+    return {"p50": round(float(p50), 2), "p95": round(float(p95), 2), "samples": len(values)}
+
+
+def latency_table(sessions: list[Session]) -> dict[str, dict[str, float | None]]:
+    """Per-cycle wall latency, ms. The loop (the simulator's sweep published → control's
+    command and perception's tracks for it back) and control's solve per cycle; perception's
+    sweep and the planner's cycle as their health reports them, once a second."""
+    def extras(service: str, key: str) -> list[float]:
+        return [float(e[key]) for s in sessions for e in s.health.get(service, []) if isinstance(e.get(key), int | float)]
+
+    return {"loop_sensor_to_command": percentiles(extras("sim", "loop_ms")),
+            "perception_sweep": percentiles(extras("perception", "sweep_ms")),
+            "planner_cycle": percentiles(extras("planner", "cycle_ms")),
+            "control_solve": percentiles([ms for s in sessions for ms in s.solve_ms])}
+
+
+def markdown_table(rows: list[list[Any]], header: list[str]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join("—" if v is None else str(v) for v in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def write_tables(summary: dict[str, Any], out: Path) -> list[Path]:
+    """Markdown, CSV and a PNG per table; returns the files written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written: list[Path] = []
+    for table in ("table1", "table3"):
+        if not summary.get(table):
+            continue
+        header = ["variant", "range", "SR %", "SPL %", "CC", "TL m", "episodes"]
+        rows = [[VARIANTS[v].title if v in VARIANTS else v, r, m["SR"], m["SPL"], m["CC"], m["TL"], m["episodes"]]
+                for v, by_range in summary[table].items() for r, m in by_range.items()]
+        (out / f"{table}.md").write_text(markdown_table(rows, header) + "\n")
+        with (out / f"{table}.csv").open("w", newline="") as f:
+            csv.writer(f).writerows([header, *rows])
+        figure, axes = plt.subplots(1, 2, figsize=(9, 3.2))
+        for ax, metric in zip(axes, ("SR", "SPL"), strict=True):
+            variants = list(summary[table])
+            ranges = [r for r in RANGES if any(r in summary[table][v] for v in variants)]
+            width = 0.8 / max(len(variants), 1)
+            for i, v in enumerate(variants):
+                ax.bar(np.arange(len(ranges)) + i * width, [summary[table][v].get(r, {}).get(metric, 0) for r in ranges],
+                       width, label=VARIANTS[v].title if v in VARIANTS else v)
+            ax.set_xticks(np.arange(len(ranges)) + width * (len(variants) - 1) / 2, ranges)
+            ax.set_ylim(0, 100)
+            ax.set_ylabel(f"{metric} %")
+        axes[0].legend(fontsize=7)
+        figure.tight_layout()
+        figure.savefig(out / f"{table}.png", dpi=110)
+        plt.close(figure)
+        written += [out / f"{table}.md", out / f"{table}.csv", out / f"{table}.png"]
+    if summary.get("table4"):
+        rows = [[name, v["p50"], v["p95"], v["samples"]] for name, v in summary["table4"].items()]
+        (out / "table4.md").write_text(markdown_table(rows, ["cycle", "p50 ms", "p95 ms", "samples"]) + "\n")
+        with (out / "table4.csv").open("w", newline="") as f:
+            csv.writer(f).writerows([["cycle", "p50_ms", "p95_ms", "samples"], *rows])
+        figure, ax = plt.subplots(figsize=(6, 3))
+        names = [r[0] for r in rows]
+        ax.barh(names, [r[2] or 0 for r in rows], label="p95")
+        ax.barh(names, [r[1] or 0 for r in rows], label="p50")
+        ax.set_xlabel("ms")
+        ax.legend()
+        figure.tight_layout()
+        figure.savefig(out / "table4.png", dpi=110)
+        plt.close(figure)
+        written += [out / "table4.md", out / "table4.csv", out / "table4.png"]
+    return written
+
+
+# --- the whole run ---------------------------------------------------------------------------
+
+def wall_limit(tasks: list[Task], realtime_factor_floor: float = 0.3) -> float:
+    """Wall seconds a session may take: every task's simulated time limit at a slow pace."""
+    sim_s = sum(30.0 + 3.0 * (t.shortest_path_m or 150.0) for t in tasks)
+    return 300.0 + sim_s / realtime_factor_floor
+
+
+async def bench(args: argparse.Namespace) -> dict[str, Any]:
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.monotonic()
+    tasks_file = out / "tasks.json"
+    if args.tasks is not None:
+        tasks = load_tasks(args.tasks)
+        dump_tasks(tasks, tasks_file)
+    else:
+        per_range = args.per_range or (2 if args.quick else 25)
+        log(f"== tasks: {per_range} a range, made for {args.map or 'the default map'} (seed {args.seed})")
+        tasks = make_tasks(args.map, per_range, args.seed, tasks_file, args.area_m or None)
+    if args.max_tasks:
+        tasks = tasks[:args.max_tasks]
+        dump_tasks(tasks, tasks_file)
+    log(f"== {len(tasks)} tasks: " + ", ".join(f"{r} {sum(t.range == r for t in tasks)}" for r in RANGES))
+    variants = [VARIANTS[v] for v in args.variants]
+    trials = args.trials or (1 if args.quick else 2)
+
+    summary: dict[str, Any] = {"table1": {}, "table3": {}, "table4": {}, "realtime_factor": None,
+                               "tasks": len(tasks), "trials": trials, "seed": args.seed, "exploration": {},
+                               "goals_resolved": {}, "unfinished_sessions": 0}
+    sessions: dict[str, list[Session]] = {}
+    limit = wall_limit(tasks)
+    for variant in variants:
+        graph, explored = await explore(args.map, tasks_file, args.seed, variant.graph_env, out, limit, args.cache)
+        summary["exploration"][variant.name] = explored
+        for trial in range(trials):
+            session = await episodes(variant, trial, graph, args.map, tasks_file, tasks, args.seed, out, limit)
+            sessions.setdefault(variant.name, []).append(session)
+            summary["unfinished_sessions"] += not session.finished
+        results = [r.model_dump(mode="json") for s in sessions[variant.name] for r in s.results]
+        summary[variant.table][variant.name] = summarise(results)
+        goals = [g for s in sessions[variant.name] for g in s.goals]
+        summary["goals_resolved"][variant.name] = {"posted": len(goals), "refused": sum(g["refused"] is not None for g in goals)}
+        log(f"== {variant.name}: " + "; ".join(f"{r} SR {m['SR']}% SPL {m['SPL']}% CC {m['CC']} TL {m['TL']} m ({m['episodes']})"
+                                               for r, m in summary[variant.table][variant.name].items()))
+    timed = [s for name in ("causalnav",) for s in sessions.get(name, [])] or [s for ss in sessions.values() for s in ss]
+    summary["table4"] = latency_table(timed)
+    sim_s, wall_s = sum(s.sim_s for ss in sessions.values() for s in ss), sum(s.wall_s for ss in sessions.values() for s in ss)
+    summary["realtime_factor"] = round(sim_s / wall_s, 2) if wall_s > 0 else None
+    summary["wall_s"] = round(time.monotonic() - started, 1)
+    for path in write_tables(summary, out):
+        log(f"== wrote {path}")
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m bench.navigation", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--map", type=Path, help="OSM PBF or GeoJSON (default: central Helsinki)")
+    parser.add_argument("--tasks", type=Path, help="task file (default: made for the map)")
+    parser.add_argument("--trials", type=int, help="trials per variant (default 2; 1 with --quick)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--variants", type=lambda s: [v.strip() for v in s.split(",") if v.strip()],
+                        help=f"comma-separated, of {', '.join(VARIANTS)} (default: all; causalnav with --quick)")
+    parser.add_argument("--quick", action="store_true", help="2 tasks a range, 1 trial, CausalNav only")
+    parser.add_argument("--per-range", type=int, help="tasks a range when they are made (default 25; 2 with --quick)")
+    parser.add_argument("--max-tasks", type=int, help="run only the first N tasks")
+    parser.add_argument("--area-m", type=float, default=150.0,
+                        help="made tasks: targets and starts within this many metres of the map's origin, the task "
+                             "area the exploration covers (default 150; 0: anywhere)")
+    parser.add_argument("--out", type=Path, default=Path("var/bench/latest"))
+    parser.add_argument("--cache", type=Path, default=CACHE, help=f"explored graphs, reused (default {CACHE})")
+    args = parser.parse_args(argv)
+    args.variants = args.variants or list(QUICK_VARIANTS if args.quick else DEFAULT_VARIANTS)
+    unknown = [v for v in args.variants if v not in VARIANTS]
+    if unknown:
+        parser.error(f"unknown variant(s) {', '.join(unknown)}; variants are {', '.join(VARIANTS)}")
+    if args.tasks is not None and not args.tasks.exists():
+        parser.error(f"no task file {args.tasks}")
+    if args.map is not None and not args.map.exists():
+        parser.error(f"no map file {args.map}")
+    try:
+        summary = asyncio.run(bench(args))
+    except RuntimeError as exc:
+        log(f"== failed: {exc}")
+        print(json.dumps({"error": str(exc)}))
+        return 1
+    print(json.dumps(summary))
+    return 0 if summary["unfinished_sessions"] == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,96 @@
+"""The end-to-end benchmark's own parts: tables from scores, the cache key, the store copy, its
+options. (Its runs through the stack are the slow test in tests/integration/test_bench.py.)"""
+
+from __future__ import annotations
+
+import csv
+import sqlite3
+
+import pytest
+
+from bench.navigation import (
+    Session,
+    cache_key,
+    copy_store,
+    latency_table,
+    main,
+    summarise,
+    wall_limit,
+    write_tables,
+)
+from services.sim.tasks import parse_tasks
+
+
+def result(range_: str, success: bool, spl: float, collisions: int = 0, length: float = 50.0) -> dict:
+    return {"range": range_, "success": success, "spl": spl, "collisions": collisions, "path_length_m": length}
+
+
+def test_the_table_is_per_range_with_sr_and_spl_in_percent():
+    table = summarise([result("small", True, 0.9), result("small", False, 0.0, collisions=2, length=10.0),
+                       result("large", True, 0.8, length=150.0)])
+    assert list(table) == ["small", "large"]  # no medium episodes: no medium row
+    assert table["small"] == {"SR": 50.0, "SPL": 45.0, "CC": 1.0, "TL": 30.0, "episodes": 2}
+    assert table["large"]["SR"] == 100.0 and table["large"]["TL"] == 150.0
+
+
+def test_latencies_pool_every_session():
+    a, b = Session(solve_ms=[1.0, 2.0, 3.0]), Session(solve_ms=[4.0])
+    a.health = {"sim": [{"loop_ms": 30.0}, {"loop_ms": 50.0}], "planner": [{"cycle_ms": 40.0}, {"reason": "x"}]}
+    table = latency_table([a, b])
+    assert table["control_solve"]["samples"] == 4 and table["control_solve"]["p50"] == 2.5
+    assert table["loop_sensor_to_command"]["samples"] == 2
+    assert table["planner_cycle"] == {"p50": 40.0, "p95": 40.0, "samples": 1}
+    assert table["perception_sweep"] == {"p50": None, "p95": None, "samples": 0}
+
+
+def test_tables_are_written_as_markdown_csv_and_png(tmp_path):
+    summary = {"table1": {"causalnav": summarise([result("small", True, 0.9)]),
+                          "flat": summarise([result("small", False, 0.0)])},
+               "table3": {}, "table4": latency_table([Session(solve_ms=[1.0, 2.0])])}
+    written = write_tables(summary, tmp_path)
+    names = sorted(p.name for p in written)
+    assert names == ["table1.csv", "table1.md", "table1.png", "table4.csv", "table4.md", "table4.png"]
+    rows = list(csv.reader((tmp_path / "table1.csv").open()))
+    assert rows[0][:4] == ["variant", "range", "SR %", "SPL %"]
+    assert rows[1][:3] == ["CausalNav", "small", "100.0"] and rows[2][:3] == ["flat retrieval", "small", "0.0"]
+    assert "| CausalNav | small | 100.0 |" in (tmp_path / "table1.md").read_text()
+    assert (tmp_path / "table1.png").stat().st_size > 1000
+
+
+def test_the_cache_key_follows_the_tasks_the_seed_and_the_graph_settings(tmp_path):
+    tasks = tmp_path / "tasks.json"
+    tasks.write_text("[]")
+    key = cache_key(None, tasks, 0, {})
+    assert key == cache_key(None, tasks, 0, {})
+    assert key != cache_key(None, tasks, 1, {})
+    assert key != cache_key(None, tasks, 0, {"CAUSALNAV_GRAPH__CORE__DYNAMIC_FILTER": "velocity"})
+    tasks.write_text('[{"id": "x"}]')
+    assert key != cache_key(None, tasks, 0, {})
+
+
+def test_the_store_is_copied_whole_with_its_journal(tmp_path):
+    source = tmp_path / "graph.sqlite"
+    db = sqlite3.connect(source)
+    db.execute("PRAGMA journal_mode=WAL")
+    db.execute("CREATE TABLE nodes (id TEXT, kind TEXT)")
+    db.execute("INSERT INTO nodes VALUES ('b1', 'building')")
+    db.commit()  # in the WAL, not yet in the main file: an open writer, as the graph service is
+    copy_store(source, tmp_path / "cache" / "copy.sqlite")
+    db.close()
+    with sqlite3.connect(tmp_path / "cache" / "copy.sqlite") as copy:
+        assert copy.execute("SELECT id, kind FROM nodes").fetchall() == [("b1", "building")]
+
+
+def test_the_wall_limit_grows_with_the_tasks():
+    short = parse_tasks([{"id": "a", "instruction": "go", "target": {"lat": 60.17, "lon": 24.94},
+                          "start": {"lat": 60.17, "lon": 24.941}, "range": "small", "shortest_path_m": 40.0}])
+    assert wall_limit(short) < wall_limit(short * 3)
+
+
+def test_bad_options_are_refused(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["--variants", "causalnav,teleport", "--out", str(tmp_path)])
+    assert exit_.value.code == 2 and "teleport" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--tasks", str(tmp_path / "missing.json"), "--out", str(tmp_path)])
+    assert not (tmp_path / "summary.json").exists()

@@ -1,0 +1,41 @@
+"""`causalnav bench` end to end (slow: minutes in lockstep): the exploration builds and caches
+the graph, episodes run through every service with goals in words, the tables come out."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from services.sim.tasks import dump_tasks, load_tasks
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1800)
+def test_the_benchmark_explores_once_runs_episodes_and_writes_the_tables(tmp_path):
+    made = tmp_path / "made.json"
+    subprocess.run([sys.executable, "-m", "services.sim.make_tasks", "--out", str(made), "--per-range", "1",
+                    "--area-m", "150"], check=True, timeout=300)
+    small = [t for t in load_tasks(made) if t.range == "small"]
+    tasks = dump_tasks(small[:1], tmp_path / "tasks.json")
+    out, cache = tmp_path / "out", tmp_path / "cache"
+    run = subprocess.run([sys.executable, "-m", "shared.cli", "bench", "--tasks", str(tasks), "--variants",
+                          "causalnav,flat", "--trials", "1", "--out", str(out), "--cache", str(cache)],
+                         capture_output=True, text=True, timeout=1700)
+    text = run.stdout + run.stderr
+    assert run.returncode == 0, text[-4000:]
+    summary = json.loads(run.stdout.strip().splitlines()[-1])
+    assert summary == json.loads((out / "summary.json").read_text())
+    # explored once: the second variant's graph is the first one's, from the cache
+    assert text.count("== exploration: the autopilot drives") == 1 and "cached graph" in text
+    assert len(list(cache.glob("graph-*.sqlite"))) == 1
+    for variant in ("causalnav", "flat"):
+        row = summary["table1"][variant]["small"]
+        assert row["episodes"] == 1 and set(row) == {"SR", "SPL", "CC", "TL", "episodes"}
+    assert summary["table1"]["causalnav"]["small"]["SR"] == 100.0, text[-4000:]
+    assert summary["realtime_factor"] > 0.2
+    assert summary["table4"]["loop_sensor_to_command"]["samples"] > 0
+    for name in ("table1.md", "table1.csv", "table1.png", "table4.md"):
+        assert (out / name).exists(), name
