@@ -33,6 +33,7 @@ import asyncio
 import csv
 import hashlib
 import json
+import math
 import os
 import shutil
 import socket
@@ -49,6 +50,7 @@ from services.sim.scoring import RANGES
 from services.sim.tasks import Task, dump_tasks, load_tasks
 from shared.bus import Bus
 from shared.config import ZenohSettings
+from shared.geodesy import haversine_m
 from shared.http_client import post_goal
 from shared.keys import SERVICES, KeySpace
 from shared.launcher import Supervisor, service_specs
@@ -151,7 +153,7 @@ async def run_stack(env: dict[str, str], log_file: Path, wall_limit_s: float, mo
                 while (e := episodes.latest()) is not None:
                     session.results.append(e.message)
                     if progress is not None:
-                        progress(e.message)
+                        progress(e.message, next((g for g in session.goals if g["index"] == e.message.index), None))
                 if phase is None:
                     continue
                 if first is None:
@@ -267,13 +269,21 @@ async def episodes(variant: Variant, trial: int, graph: Path, map_file: Path | N
     env = {**base_env(map_file, seed + trial), **variant.graph_env, **variant.env,
            "CAUSALNAV_SIM__TASKS": str(tasks_file.resolve()), "CAUSALNAV_GRAPH__STORE": str(store.resolve())}
     done = [0]
+    by_id = {t.id: t for t in tasks}
 
-    def progress(result: EpisodeResult) -> None:
+    def progress(result: EpisodeResult, goal: dict[str, Any] | None) -> None:
         done[0] += 1
         verdict = "reached" if result.success else ("timed out" if result.timed_out else "missed")
+        task = by_id.get(result.task_id)
+        if goal is None or goal["target"] is None:
+            resolved = f"no goal ({goal['refused'] if goal else 'never posted'})"
+        else:
+            off = haversine_m(goal["target"][0], goal["target"][1], task.target.lat, task.target.lon) if task else math.nan
+            goal["resolved_off_m"] = round(float(off), 1)
+            resolved = f"goal {goal['resolved']!r} {off:.0f} m from the target"
         log(f"   [{variant.name} trial {trial}] {done[0]}/{len(tasks)} {result.task_id} ({result.range}): {verdict}, "
             f"SPL {result.spl:.2f}, {result.path_length_m:.0f} m for {result.shortest_path_m:.0f} m, "
-            f"{result.collisions} collisions, {result.time_s:.0f} s, {result.final_distance_m:.1f} m off")
+            f"{result.collisions} collisions, {result.time_s:.0f} s, {result.final_distance_m:.1f} m off; {resolved}")
 
     log(f"== {variant.name}, trial {trial + 1}: {len(tasks)} episodes (services' output in {work / 'services.log'})")
     session = await run_stack(env, work / "services.log", wall_limit_s, mode=variant.mode, progress=progress)

@@ -59,6 +59,8 @@ class ControllerConfig:
     # False: the baseline without barrier functions (the benchmark's "no CBF" variant): the
     # controller only tracks, trusting the planner's path to be clear
     barriers: bool = True
+    # a reference more than this off the robot's heading is first turned toward on the spot
+    turn_in_place_rad: float = 1.2
     relocalised_m: float = 2.0  # an ego jump this large (a robot placed elsewhere) restarts the solver
     mpc: MPCConfig = field(default_factory=MPCConfig)
 
@@ -89,6 +91,29 @@ def footprint_discs(center: tuple[float, float], size: tuple[float, float], yaw:
     c, s = math.cos(along), math.sin(along)
     return [(center[0] + c * (-length / 2 + piece * (i + 0.5)), center[1] + s * (-length / 2 + piece * (i + 0.5)), radius)
             for i in range(n)]
+
+
+def turn_first(state: np.ndarray, reference: np.ndarray, threshold_rad: float, omega: float, dt: float,
+               look_m: float = 1.0) -> tuple[np.ndarray, np.ndarray] | None:
+    """A reference that runs away behind the robot (a robot placed facing the wrong way, a route
+    that doubles back): turning in place toward it first, the reference held at the robot's
+    position and its heading turning at `omega`. Without this the solver's cheapest plan is
+    often to reverse the whole way at the reverse speed limit. None when the robot already
+    faces the reference's direction (within `threshold_rad`), or the reference stands still."""
+    ahead = np.hypot(reference[:, 0] - state[0], reference[:, 1] - state[1])
+    far = np.flatnonzero(ahead >= look_m)
+    if not len(far):
+        return None
+    target = reference[far[0], :2]
+    wanted = math.atan2(target[1] - state[1], target[0] - state[0])
+    error = math.remainder(wanted - state[2], 2 * math.pi)
+    if abs(error) <= threshold_rad:
+        return None
+    k = np.arange(len(reference))
+    turn = np.sign(error) * np.minimum(omega * dt * k, abs(error))
+    held = np.stack([np.full(len(k), state[0]), np.full(len(k), state[1]), state[2] + turn], axis=1)
+    rates = np.stack([np.zeros(len(k) - 1), np.diff(turn) / dt], axis=1)
+    return held, rates
 
 
 def sample_reference(trajectory: LocalTrajectory, now: float, steps: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -154,6 +179,9 @@ class Controller:
         ego = self._ego
         state = np.array([ego.pose.x, ego.pose.y, ego.pose.yaw])
         reference, inputs = sample_reference(self._trajectory, now, m.horizon, m.dt)
+        turning = turn_first(state, reference, c.turn_in_place_rad, 0.8 * m.omega_max, m.dt)
+        if turning is not None:
+            reference, inputs = turning
         obstacles = self.obstacles(state, reference, now, ego.pose.z) if c.barriers else np.zeros((0, 5))
         solution = self.mpc.solve(state, self._last, reference, inputs, obstacles)
         self.counts["solves"] += 1
@@ -161,7 +189,7 @@ class Controller:
             self.counts["brakes"] += 1
         v, omega = solution.command
         self._last = (v, omega)
-        reason = "tracking" if solution.ok else solution.status
+        reason = ("turning toward the path" if turning is not None else "tracking") if solution.ok else solution.status
         if solution.ok and solution.max_slack > 1e-3:
             reason = "tracking; a later barrier relaxed"
         return Step(ControlCommand(stamp=now, linear=v, angular=omega, reason=reason),

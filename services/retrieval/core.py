@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -189,23 +190,43 @@ class GraphView:
         return float(np.hypot(east, north).max())
 
 
-RELATIONS = (" next to ", " in front of ", " behind ", " beside ", " outside ", " opposite ", " near ", " by ",
-             " at ", " in ")
+RELATIONS = (" next to ", " close to ", " in front of ", " behind ", " beside ", " outside ", " opposite ",
+             " across from ", " near ", " by ", " at ", " in ")
+COMPASS = {"east": 0.0, "north-east": 45.0, "northeast": 45.0, "north": 90.0, "north-west": 135.0, "northwest": 135.0,
+           "west": 180.0, "south-west": 225.0, "southwest": 225.0, "south": 270.0, "south-east": 315.0,
+           "southeast": 315.0}
+# "the bench on the north side of the library", "the bench north-east of the library"
+_SIDE = re.compile(r"\s(?:on\s+the\s+)?(" + "|".join(sorted(COMPASS, key=len, reverse=True)) + r")(?:\s+side)?\s+of\s",
+                   re.IGNORECASE)
 
 
-def split_relation(text: str) -> tuple[str, str | None]:
-    """"the bench near the library" → ("the bench", "the library"); no relation → (text, None).
-    A sentence embedding scores a whole relational phrase by its loudest noun; split, the
-    head is what to find and the anchor where to look."""
+def parse_relation(text: str) -> tuple[str, str | None, float | None]:
+    """(head, anchor, bearing): "the bench on the north side of the library" → ("the bench",
+    "the library", π/2); "the bench near the library" → (…, …, None); no relation → (text,
+    None, None). The bearing (radians, counter-clockwise from east) is where the head lies
+    seen from the anchor."""
     padded = f" {' '.join(text.split())} "
+    side = _SIDE.search(padded)
+    if side is not None:
+        head, anchor = padded[:side.start()].strip(), padded[side.end():].strip()
+        if head and anchor:
+            return head, anchor, math.radians(COMPASS[side.group(1).casefold()])
     low = padded.casefold()
     for relation in RELATIONS:
         at = low.find(relation)
         if at > 0:
             head, anchor = padded[:at].strip(), padded[at + len(relation):].strip()
             if head and anchor:
-                return head, anchor
-    return text, None
+                return head, anchor, None
+    return text, None, None
+
+
+def split_relation(text: str) -> tuple[str, str | None]:
+    """"the bench near the library" → ("the bench", "the library"); no relation → (text, None).
+    A sentence embedding scores a whole relational phrase by its loudest noun; split, the
+    head is what to find and the anchor where to look."""
+    head, anchor, _ = parse_relation(text)
+    return head, anchor
 
 
 ARTICLES = ("the ", "a ", "an ")
@@ -252,14 +273,14 @@ class Retriever:
         answer = Answer(query=text, hits=[], backend=model.name)
         # a chat model reads the relation itself; the embedded scorer looks for the anchor at
         # the top and for the head below it
-        head, anchor = (text, None) if model.is_llm else split_relation(text)
+        head, anchor, bearing = (text, None, None) if model.is_llm else parse_relation(text)
         relevance: dict[str, float] = {}
         lam: dict[str, float] = {}  # Λ of the path down to the node
         paths: dict[str, list[str]] = {}
         level = list(view.roots)
         depth = 0
         if anchor is not None:
-            return await self._by_anchor(view, text, head, anchor, model, k, location, answer, started)
+            return await self._by_anchor(view, text, head, anchor, model, k, location, answer, started, bearing)
         while level and depth < c.max_depth:
             asked = head
             scores = await self._score(view, asked, level, model)
@@ -310,9 +331,11 @@ class Retriever:
         return answer
 
     async def _by_anchor(self, view: GraphView, text: str, head: str, anchor: str, model: LanguageModel, k: int,
-                         location: tuple[float, float] | None, answer: Answer, started: float) -> Answer:
+                         location: tuple[float, float] | None, answer: Answer, started: float,
+                         bearing: float | None = None) -> Answer:
         """"X by Y": find Y among the roots (one call), then X among the objects within
-        `relation_radius_m` of Y's outline (one more call); nearer to Y breaks ties."""
+        `relation_radius_m` of Y's outline (one more call); nearer to Y breaks ties, and with
+        a side named ("north of Y") the objects on that side are preferred."""
         c = self.config
         roots = list(view.roots)
         scores = await self._score(view, anchor, roots, model)
@@ -340,6 +363,10 @@ class Retriever:
         for node_id in ids:
             own = scores.scores.get(node_id, 0.0)
             score = own * (0.9 + 0.1 * math.exp(-distance[node_id] / c.relation_radius_m))
+            if bearing is not None:
+                ox, oy = view.position(node_id)
+                seen_at = math.atan2(oy - y, ox - x)
+                score *= 0.75 + 0.25 * max(0.0, math.cos(seen_at - bearing))
             ranked.append((self._eta(view, node_id, score, location), own, node_id))
         ranked.sort(key=lambda r: (-r[0], r[2]))
         answer.levels.append(LevelTrace(

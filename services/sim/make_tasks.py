@@ -27,6 +27,9 @@ from services.sim.tasks import (
 from shared.world import load_world
 from shared.world.model import World
 
+NEAR_M = 30.0  # "the bench by the library": within this of the library's outline
+AMBIGUOUS_M = (10.0, 40.0)  # another of the kind this far away: the description would not tell them apart
+
 
 def candidates_from_world(world: World, max_starts: int = 400, seed: int = 0,
                           area_m: float | None = None) -> TaskCandidates:
@@ -41,17 +44,26 @@ def candidates_from_world(world: World, max_starts: int = 400, seed: int = 0,
     named = [b for b in world.buildings if b.name]
     centroids = np.array([b.centroid_xy for b in named]) if named else np.zeros((0, 2))
     targets: list[TargetCandidate] = []
-    for o in world.objects:
-        if o.indoor:
-            continue
+    outdoor = [o for o in world.objects if not o.indoor]
+    where = np.array([o.position[:2] for o in outdoor]) if outdoor else np.zeros((0, 2))
+    categories = np.array([o.category for o in outdoor])
+    for o in outdoor:
         x, y = o.position[0], o.position[1]
         if not inside(x, y) or walk.snap(x, y)[1] > 8.0:  # out of the area, or of reach from the paths
             continue
+        # one that cannot be told from another of its kind nearby (farther than the success
+        # radius, so going to that one fails) makes an unfair task
+        gap = np.hypot(where[:, 0] - x, where[:, 1] - y)
+        if np.any((categories == o.category) & (gap > AMBIGUOUS_M[0]) & (gap <= AMBIGUOUS_M[1])):
+            continue
         near = near_xy = None
         if len(centroids):
-            i = int(np.argmin(np.hypot(centroids[:, 0] - x, centroids[:, 1] - y)))
-            if np.hypot(*(centroids[i] - (x, y))) < 80.0:
-                near, near_xy = named[i].names.get("name:en", named[i].name), tuple(centroids[i])
+            point = Point(x, y)
+            close = np.flatnonzero(np.hypot(centroids[:, 0] - x, centroids[:, 1] - y) < 200.0)
+            outline = [(named[j].footprint.distance(point), j) for j in close]
+            if outline and (best := min(outline))[0] <= NEAR_M:
+                b = named[best[1]]
+                near, near_xy = b.names.get("name:en", b.name), tuple(centroids[best[1]])
         lat, lon, _ = world.frame.to_wgs84(x, y, 0.0)
         targets.append(TargetCandidate(id=o.id, label=o.label, kind="object", category=o.category, xy=(x, y),
                                        lat=float(lat), lon=float(lon), near=near, near_xy=near_xy))

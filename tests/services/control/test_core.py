@@ -130,6 +130,27 @@ def test_without_barriers_the_baseline_tracks_straight_through_a_crossing(contro
     assert out.command.linear > 0.05  # accelerating toward the reference speed, not braking
 
 
+def test_a_reference_behind_the_robot_is_turned_toward_not_reversed_along(controller):
+    """Placed facing west with its path running east: it turns on the spot, then drives on;
+    it never backs along the path."""
+    ctl = fresh(controller)
+    body = Unicycle()
+    state = RobotState(yaw=math.pi)
+    trajectory = line_trajectory(0.0)
+    reasons, speeds = [], []
+    for n in range(60):
+        now = n * DT
+        ctl.on_trajectory(resent(trajectory, now))
+        ctl.on_ego(ego(state, now))
+        out = ctl.step(now)
+        reasons.append(out.command.reason)
+        speeds.append(out.command.linear)
+        state = body.step(state, out.command.linear, out.command.angular, DT)
+    assert reasons[0] == "turning toward the path" and reasons[-1] == "tracking"
+    assert min(speeds) > -0.05  # no reversing
+    assert abs(math.remainder(state.yaw, 2 * math.pi)) < 0.3 and state.x > 0.5  # facing east, under way
+
+
 def test_a_robot_placed_elsewhere_restarts_the_solver(controller):
     ctl = fresh(controller)
     ctl.on_trajectory(line_trajectory(0.0))

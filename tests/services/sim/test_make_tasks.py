@@ -40,3 +40,28 @@ def test_a_task_area_keeps_targets_and_starts_near_the_origin(campus_file):
     assert 0 < len(area.targets) < len(everywhere.targets)
     assert all(math.hypot(*t.xy) <= 70.0 for t in area.targets if t.kind == "building")
     assert all(math.hypot(*s.xy) <= 70.0 for s in area.starts) and area.starts
+
+
+def test_no_object_target_has_a_look_alike_its_description_cannot_tell_apart(campus_file):
+    import math
+
+    from services.sim.make_tasks import AMBIGUOUS_M, NEAR_M
+
+    world = load_world(campus_file, seed=0, synthetic_density=10.0)
+    objects = [o for o in world.objects if not o.indoor]
+    candidates = candidates_from_world(world)
+    kept = {t.id for t in candidates.targets if t.kind == "object"}
+    assert kept
+    dropped = 0
+    for o in objects:
+        twins = [p for p in objects if p.category == o.category
+                 and AMBIGUOUS_M[0] < math.dist(o.position[:2], p.position[:2]) <= AMBIGUOUS_M[1]]
+        if twins:
+            assert o.id not in kept, o.id
+            dropped += 1
+    assert dropped  # the synthetic objects make some look-alikes
+    for t in candidates.targets:
+        if t.kind == "object" and t.near is not None:  # "by the library" means within NEAR_M of it
+            building = next(b for b in world.buildings if b.names.get("name:en", b.name) == t.near)
+            from shapely.geometry import Point
+            assert building.footprint.distance(Point(*t.xy)) <= NEAR_M + 1e-6
