@@ -54,7 +54,15 @@ from shared.geodesy import haversine_m
 from shared.http_client import post_goal
 from shared.keys import SERVICES, KeySpace
 from shared.launcher import Supervisor, service_specs
-from shared.messages import ControlStatus, EpisodeResult, Health, Phase, SimPhase
+from shared.messages import (
+    ControlStatus,
+    EgoState,
+    EpisodeResult,
+    Health,
+    NavStatus,
+    Phase,
+    SimPhase,
+)
 
 CACHE = Path("var/bench/cache")  # explored graphs, reused across runs (--cache)
 
@@ -132,6 +140,9 @@ async def run_stack(env: dict[str, str], log_file: Path, wall_limit_s: float, mo
             episodes = bus.subscribe(keys.sim_truth("episode"), EpisodeResult, queue_size=256)
             control = bus.subscribe(keys.control_state, ControlStatus, queue_size=4096)
             health = bus.subscribe(keys.all_health, Health, queue_size=1024)
+            statuses = bus.subscribe(keys.nav_status, NavStatus, queue_size=1024)
+            egos = bus.subscribe(keys.ego_state, EgoState, queue_size=64)
+            last_status: dict[str, NavStatus] = {}
             posted: set[int] = set()
             phase: SimPhase | None = None
             first: SimPhase | None = None
@@ -145,15 +156,21 @@ async def run_stack(env: dict[str, str], log_file: Path, wall_limit_s: float, mo
                     phase = got.message
                 except TimeoutError:
                     pass
-                while (c := control.latest()) is not None:
+                for c in control.take_all():
                     if c.message.solve_ms is not None:
                         session.solve_ms.append(c.message.solve_ms)
-                while (h := health.latest()) is not None:
+                for h in health.take_all():
                     session.health.setdefault(h.message.service, []).append(dict(h.message.extra))
-                while (e := episodes.latest()) is not None:
+                for st in statuses.take_all():
+                    last_status[st.message.goal_id] = st.message
+                for e in episodes.take_all():
                     session.results.append(e.message)
+                    goal = next((g for g in session.goals if g["index"] == e.message.index), None)
+                    if goal is not None and (st := last_status.get(goal.get("goal_id") or "")) is not None:
+                        goal["planner"] = {"state": st.state.value, "reason": st.reason,
+                                           "remaining_m": st.distance_remaining_m}
                     if progress is not None:
-                        progress(e.message, next((g for g in session.goals if g["index"] == e.message.index), None))
+                        progress(e.message, goal)
                 if phase is None:
                     continue
                 if first is None:
@@ -163,17 +180,20 @@ async def run_stack(env: dict[str, str], log_file: Path, wall_limit_s: float, mo
                 session.wall_s = time.monotonic() - wall_first
                 if phase.phase == Phase.EPISODE and phase.index not in posted:
                     posted.add(phase.index)
+                    # the robot was just placed: the goal is resolved from where it now is (a
+                    # nearness prior), so wait until perception's estimate is of the new place
+                    await _ego_since(egos, phase.started, 30.0)
                     goal, why = await post_goal(http_port, {"instruction": phase.instruction, "mode": mode}, wait_s=60.0)
                     target = goal["target"] if goal else None
                     session.goals.append({"index": phase.index, "task_id": phase.task_id, "instruction": phase.instruction,
+                                          "goal_id": goal["goal_id"] if goal else None,
                                           "resolved": target["label"] if target else None,
                                           "target": [target["lat"], target["lon"]] if target else None,
                                           "refused": why or None})
                 if phase.phase == Phase.DONE:
                     # the last scores and the graph's last commit (it commits every cycle)
                     await asyncio.sleep(3.0)
-                    while (e := episodes.latest()) is not None:
-                        session.results.append(e.message)
+                    session.results += [e.message for e in episodes.take_all()]
                     session.finished = True
                     break
     finally:
@@ -181,6 +201,21 @@ async def run_stack(env: dict[str, str], log_file: Path, wall_limit_s: float, mo
         sink.write(f"exit statuses: {codes}\n")
         sink.close()
     return session
+
+
+async def _ego_since(egos: Any, stamp: float, timeout: float) -> bool:
+    """Wait for an ego estimate stamped after `stamp` (and a moment for the retrieval service
+    to have it too); False on timeout."""
+    deadline = time.monotonic() + timeout
+    while (left := deadline - time.monotonic()) > 0:
+        try:
+            got = await egos.recv(timeout=left)
+        except TimeoutError:
+            return False
+        if got.message.stamp > stamp + 1e-6:
+            await asyncio.sleep(0.2)
+            return True
+    return False
 
 
 # --- the phases ------------------------------------------------------------------------------
@@ -281,6 +316,9 @@ async def episodes(variant: Variant, trial: int, graph: Path, map_file: Path | N
             off = haversine_m(goal["target"][0], goal["target"][1], task.target.lat, task.target.lon) if task else math.nan
             goal["resolved_off_m"] = round(float(off), 1)
             resolved = f"goal {goal['resolved']!r} {off:.0f} m from the target"
+            if "planner" in goal:
+                p = goal["planner"]
+                resolved += f"; planner {p['state']}" + (f" ({p['reason']})" if p["reason"] else "")
         log(f"   [{variant.name} trial {trial}] {done[0]}/{len(tasks)} {result.task_id} ({result.range}): {verdict}, "
             f"SPL {result.spl:.2f}, {result.path_length_m:.0f} m for {result.shortest_path_m:.0f} m, "
             f"{result.collisions} collisions, {result.time_s:.0f} s, {result.final_distance_m:.1f} m off; {resolved}")

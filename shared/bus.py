@@ -244,6 +244,21 @@ class Subscription(Generic[M]):
             return Received(raw.key, message, raw.size, raw.received_at)
         return None
 
+    def take_all(self) -> list[Received[M]]:
+        """Every queued decodable sample, oldest first, without waiting (where none may be
+        missed, as `latest` would)."""
+        out: list[Received[M]] = []
+        while self._queue:
+            raw = self._queue.popleft()
+            try:
+                message = decode(raw.payload, self.message_type, self._bus.max_payload)
+            except CodecError as exc:
+                self._count_malformed(raw, exc)
+                continue
+            self.stats.delivered += 1
+            out.append(Received(raw.key, message, raw.size, raw.received_at))
+        return out
+
     def close(self) -> None:
         if self._closed:
             return

@@ -18,13 +18,13 @@ import time
 from services.retrieval.api import create_app
 from services.retrieval.config import RetrievalSettings
 from services.retrieval.core import GraphView, Retriever
-from services.retrieval.goals import GoalBook
+from services.retrieval.goals import GoalBook, better_target
 from shared.config import ConfigError
 from shared.graph_replica import GraphReplica, follow_graph
 from shared.keys import alive_key, alive_pattern
 from shared.llm import EmbeddedModel, LanguageModel
 from shared.llm_chat import LLMSettings, make_model
-from shared.messages import EgoState, GraphSnapshot, LLMSetting, NavGoal, NavStatus
+from shared.messages import EgoState, GraphSnapshot, LLMSetting, NavGoal, NavStatus, Vec3
 from shared.service import ServiceContext, run, serve_http
 
 NAME = "retrieval"
@@ -60,6 +60,7 @@ class Backend:
         # until its token is seen the graph service counts as starting, not down
         self._graph_down: str | None = None
         self._goal_pub = ctx.bus.publisher(ctx.keys.nav_goal, NavGoal)
+        self.regrounded = 0
         self._llm_pub = ctx.bus.publisher(ctx.keys.llm_setting, LLMSetting)
 
     def graph(self) -> tuple[GraphView, int, bool]:
@@ -146,6 +147,43 @@ class Backend:
             await asyncio.sleep(every_s)
             waited += every_s
 
+    async def reground(self, every_s: float, margin: float) -> None:
+        """The map grows while the robot drives: every `every_s`, if the graph has changed, each
+        active goal is asked again (nearness weighed from where it was given), follows a clearly better
+        target (`goals.better_target`): the mailbox it has just seen, not the one it was sent
+        to across town. The planner takes a goal sent again under the same id as a new plan."""
+        checked: int | None = None
+        while True:
+            await self.ctx.clock.sleep(every_s)
+            view, seq, in_sync = self.graph()
+            if seq == checked or not in_sync or self._graph_down is not None:
+                continue
+            checked = seq
+            for record in self.goals.active():
+                if record.sent is None or record.sent.cancel:
+                    continue
+                mode = record.answer.get("mode", "hierarchical")
+                run = self.retriever.flat if mode == "flat" else self.retriever.query
+                try:
+                    answer = await run(view, record.instruction, self._model, k=3, location=record.origin)
+                except Exception as exc:  # a chat model that fails keeps the goal as it is
+                    self.ctx.log.warning("asking %s again failed: %s", record.goal_id, exc)
+                    continue
+                hit = better_target(record, answer.hits, margin)
+                if hit is None:
+                    continue
+                old = record.target.get("label")
+                record.target = {"node_id": hit.node_id, "kind": hit.kind, "label": hit.label, "x": hit.x, "y": hit.y,
+                                 "z": hit.z, "lat": hit.lat, "lon": hit.lon, "score": hit.score}
+                record.sent = record.sent.model_copy(update={
+                    "stamp": self.now(), "target_node": hit.node_id, "target": Vec3(x=hit.x, y=hit.y, z=hit.z),
+                    "lat": hit.lat, "lon": hit.lon})
+                self.regrounded += 1
+                self.ctx.health_extra["regrounded"] = self.regrounded
+                self.ctx.log.info("goal %s now to %r (was %r): the graph at seq %d has a better match",
+                                  record.goal_id, hit.label, old, seq)
+                self.send_goal(record.sent)
+
     async def follow_status(self) -> None:
         async for received in self.ctx.bus.subscribe(self.ctx.keys.nav_status, NavStatus, queue_size=64):
             self.goals.on_status(received.message)
@@ -169,6 +207,8 @@ async def main(ctx: ServiceContext) -> None:
     ctx.spawn(backend.follow_status(), "planner status")
     ctx.spawn(backend.follow_graph_liveliness(), "graph liveliness")
     ctx.spawn(backend.resend_to_restarted_planner(), "planner liveliness")
+    if options.reground_s > 0:
+        ctx.spawn(backend.reground(options.reground_s, options.reground_margin), "goals asked again")
     ctx.health_extra["llm"] = backend.llm_settings.name
     await serve_http(ctx, create_app(backend), options.http_host, options.http_port)
 

@@ -182,6 +182,7 @@ def create_app(backend: RetrievalBackend) -> FastAPI:
                   "z": best.z, "lat": best.lat, "lon": best.lon, "score": best.score}
         body = answer_json(answer)
         record = backend.goals.create(text, target, body, backend.now())
+        record.origin = backend.location()
         record.sent = NavGoal(stamp=backend.now(), goal_id=record.goal_id, instruction=text, target_node=best.node_id,
                               target=Vec3(x=best.x, y=best.y, z=best.z), lat=best.lat, lon=best.lon,
                               tolerance_m=request.tolerance_m or backend.tolerance_m)

@@ -25,6 +25,10 @@ class RetrievalOptions(BaseModel):
     default_k: int = Field(3, ge=1, le=50, description="answers per query unless the request asks for more")
     goal_tolerance_m: float = Field(2.0, gt=0, description="how close the robot must come to a goal")
     max_text_chars: int = Field(500, ge=1, description="longer goals and queries are refused (422)")
+    reground_s: float = Field(5.0, ge=0, description="an active goal is asked again this often (service clock) "
+                                                     "when the graph has changed, and follows a clearly better "
+                                                     "target (0: never)")
+    reground_margin: float = Field(0.05, ge=0, description="how much better the new target must score")
 
 
 class RetrievalSettings(ServiceSettings):

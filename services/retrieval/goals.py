@@ -28,6 +28,9 @@ class GoalRecord:
     updated: float = 0.0
     answer: dict = field(default_factory=dict)
     sent: NavGoal | None = None  # what went to the planner (sent again when the planner restarts)
+    # where the robot was when the goal was given: "the mailbox" meant the nearest from there,
+    # and asking again later weighs nearness from the same place (the graph changed, not the words)
+    origin: tuple[float, float] | None = None
 
 
 class GoalBook:
@@ -67,3 +70,18 @@ class GoalBook:
         if record is not None and record.state not in FINAL:
             record.state, record.reason, record.updated = NavState.CANCELLED, "cancelled over HTTP", now
         return record
+
+
+def better_target(record: GoalRecord, hits: list, margin: float) -> object | None:
+    """The goal asked again on a newer graph: the hit to drive to instead, or None. A new best
+    hit wins only by `margin` over the current target's own score in the same answer (or the
+    score it was chosen with, when it is no longer among the hits), so two near-equal
+    candidates do not trade places every time the robot moves."""
+    if not hits:
+        return None
+    best = hits[0]
+    current = record.target.get("node_id")
+    if best.node_id == current:
+        return None
+    old = next((h.score for h in hits if h.node_id == current), record.target.get("score", 0.0))
+    return best if best.score >= old + margin else None

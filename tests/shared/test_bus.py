@@ -149,3 +149,19 @@ async def test_close_ends_iteration(make_bus):
     sub.close()
     with pytest.raises(StopAsyncIteration):
         await asyncio.wait_for(task, 2)
+
+
+async def test_take_all_returns_every_queued_message_in_order(make_bus):
+    from shared.messages import Text
+
+    bus = await make_bus()
+    sub = bus.subscribe("causalnav/test/take_all", Text, queue_size=16)
+    pub = bus.publisher("causalnav/test/take_all", Text)
+    assert await pub.wait_for_subscribers(5)
+    for i in range(5):
+        pub.put(Text(stamp=float(i), text=str(i)))
+    first = await sub.recv(timeout=5)
+    await asyncio.sleep(0.3)
+    rest = sub.take_all()
+    assert [first.message.text] + [r.message.text for r in rest] == ["0", "1", "2", "3", "4"]
+    assert sub.take_all() == []

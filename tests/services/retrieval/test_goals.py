@@ -1,0 +1,30 @@
+"""The goal book's re-grounding rule: a goal follows a clearly better target, not a tie."""
+
+from __future__ import annotations
+
+from services.retrieval.core import Hit
+from services.retrieval.goals import GoalRecord, better_target
+
+
+def hit(node_id: str, score: float) -> Hit:
+    return Hit(node_id=node_id, kind="object", label=node_id, x=0.0, y=0.0, z=0.0, lat=None, lon=None,
+               score=score, relevance=score, path=[node_id], path_score=1.0)
+
+
+def record(node_id: str = "object/1", score: float = 0.6) -> GoalRecord:
+    return GoalRecord("g", "the mailbox", 0.0, {"node_id": node_id, "score": score})
+
+
+def test_a_clearly_better_new_match_takes_over():
+    assert better_target(record(), [hit("object/9", 0.8), hit("object/1", 0.62)], 0.05).node_id == "object/9"
+
+
+def test_a_near_tie_or_the_same_target_keeps_the_goal():
+    assert better_target(record(), [hit("object/9", 0.65), hit("object/1", 0.62)], 0.05) is None
+    assert better_target(record(), [hit("object/1", 0.9)], 0.05) is None
+    assert better_target(record(), [], 0.05) is None
+
+
+def test_a_target_gone_from_the_answer_is_weighed_by_the_score_it_was_chosen_with():
+    assert better_target(record(score=0.6), [hit("object/9", 0.63)], 0.05) is None
+    assert better_target(record(score=0.6), [hit("object/9", 0.7)], 0.05).node_id == "object/9"
