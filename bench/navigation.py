@@ -220,12 +220,15 @@ async def _ego_since(egos: Any, stamp: float, timeout: float) -> bool:
 
 # --- the phases ------------------------------------------------------------------------------
 
-def make_tasks(map_file: Path | None, per_range: int, seed: int, out: Path, area_m: float | None) -> list[Task]:
+def make_tasks(map_file: Path | None, per_range: int, seed: int, out: Path, area_m: float | None,
+               new_on_day: int = 0) -> list[Task]:
     from services.sim import make_tasks as maker
 
     argv = ["--out", str(out), "--per-range", str(per_range), "--seed", str(seed)]
     if area_m is not None:
         argv += ["--area-m", str(area_m)]
+    if new_on_day:
+        argv += ["--day", str(new_on_day), "--new-only"]
     if map_file is not None:
         argv += ["--map", str(map_file)]
     maker.main(argv)
@@ -252,8 +255,10 @@ def copy_store(source: Path, target: Path) -> None:
     os.replace(partial, target)
 
 
-def base_env(map_file: Path | None, seed: int) -> dict[str, str]:
-    env = {"CAUSALNAV_SIM__SEED": str(seed), "CAUSALNAV_SIM__LOCKSTEP": "true"}
+def base_env(map_file: Path | None, seed: int, trial: int = 0) -> dict[str, str]:
+    # a trial is another crowd and other sensor noise in the same world
+    env = {"CAUSALNAV_SIM__SEED": str(seed + trial), "CAUSALNAV_SIM__WORLD_SEED": str(seed),
+           "CAUSALNAV_SIM__LOCKSTEP": "true"}
     if map_file is not None:
         env["CAUSALNAV_SIM__MAP"] = str(map_file)
         env["CAUSALNAV_GRAPH__MAP"] = str(map_file)
@@ -301,7 +306,7 @@ async def episodes(variant: Variant, trial: int, graph: Path, map_file: Path | N
     shutil.rmtree(work, ignore_errors=True)
     store = work / "graph.sqlite"
     copy_store(graph, store)
-    env = {**base_env(map_file, seed + trial), **variant.graph_env, **variant.env,
+    env = {**base_env(map_file, seed, trial), **variant.graph_env, **variant.env,
            "CAUSALNAV_SIM__TASKS": str(tasks_file.resolve()), "CAUSALNAV_GRAPH__STORE": str(store.resolve())}
     done = [0]
     by_id = {t.id: t for t in tasks}
@@ -455,21 +460,37 @@ async def bench(args: argparse.Namespace) -> dict[str, Any]:
     variants = [VARIANTS[v] for v in args.variants]
     trials = args.trials or (1 if args.quick else 2)
 
+    # the changed world: tasks for what appeared on day 1, which the day-0 exploration cannot
+    # have mapped (a wider area: such objects are few)
+    changed_file, changed = tasks_file, tasks
+    if any(v.table == "table3" for v in variants):
+        changed_file = out / "tasks-changed.json"
+        if args.changed_tasks is not None:
+            changed = load_tasks(args.changed_tasks)
+            dump_tasks(changed, changed_file)
+        else:
+            area = 2 * args.area_m if args.area_m else None
+            changed = make_tasks(args.map, args.per_range or (2 if args.quick else 25), args.seed, changed_file, area, 1)
+        log(f"== changed world: {len(changed)} tasks for objects new on day 1")
     summary: dict[str, Any] = {"table1": {}, "table3": {}, "table4": {}, "realtime_factor": None,
                                "tasks": len(tasks), "trials": trials, "seed": args.seed, "exploration": {},
                                "goals_resolved": {}, "unfinished_sessions": 0}
     sessions: dict[str, list[Session]] = {}
-    limit = wall_limit(tasks)
     for variant in variants:
-        graph, explored = await explore(args.map, tasks_file, args.seed, variant.graph_env, out, limit, args.cache)
+        v_file, v_tasks = (changed_file, changed) if variant.table == "table3" else (tasks_file, tasks)
+        if not v_tasks:
+            log(f"== {variant.name}: no tasks")
+            continue
+        limit = wall_limit(v_tasks)
+        graph, explored = await explore(args.map, v_file, args.seed, variant.graph_env, out, limit, args.cache)
         summary["exploration"][variant.name] = explored
         for trial in range(trials):
-            session = await episodes(variant, trial, graph, args.map, tasks_file, tasks, args.seed, out, limit)
+            session = await episodes(variant, trial, graph, args.map, v_file, v_tasks, args.seed, out, limit)
             sessions.setdefault(variant.name, []).append(session)
             summary["unfinished_sessions"] += not session.finished
-        results = [r.model_dump(mode="json") for s in sessions[variant.name] for r in s.results]
+        results = [r.model_dump(mode="json") for s in sessions.get(variant.name, []) for r in s.results]
         summary[variant.table][variant.name] = summarise(results)
-        goals = [g for s in sessions[variant.name] for g in s.goals]
+        goals = [g for s in sessions.get(variant.name, []) for g in s.goals]
         summary["goals_resolved"][variant.name] = {"posted": len(goals), "refused": sum(g["refused"] is not None for g in goals)}
         log(f"== {variant.name}: " + "; ".join(f"{r} SR {m['SR']}% SPL {m['SPL']}% CC {m['CC']} TL {m['TL']} m ({m['episodes']})"
                                                for r, m in summary[variant.table][variant.name].items()))
@@ -498,6 +519,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--area-m", type=float, default=150.0,
                         help="made tasks: targets and starts within this many metres of the map's origin, the task "
                              "area the exploration covers (default 150; 0: anywhere)")
+    parser.add_argument("--changed-tasks", type=Path,
+                        help="tasks for the changed-world table (default: made for objects new on day 1)")
     parser.add_argument("--out", type=Path, default=Path("var/bench/latest"))
     parser.add_argument("--cache", type=Path, default=CACHE, help=f"explored graphs, reused (default {CACHE})")
     args = parser.parse_args(argv)

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.planner.global_route import GlobalPlanner, Route
-from services.planner.local_path import LocalPlan, LocalPlanner, LocalPlannerConfig
+from services.planner.local_path import GOAL_BLOCKED, LocalPlan, LocalPlanner, LocalPlannerConfig
 from services.planner.voxel_map import HashedVoxelMap, VoxelMapConfig
 from shared.geometry import pose_matrix, transform_points
 from shared.messages import (
@@ -44,6 +44,8 @@ from shared.messages import (
 @dataclass
 class NavigatorConfig:
     lookahead_m: float = 6.0
+    # when the look-ahead point is not free, these fractions of lookahead_m are tried in turn
+    lookahead_scales: tuple[float, ...] = (1.0, 0.7, 0.45, 0.25, 1.4)
     local_half_size_m: float = 10.0  # the local grid: this far around the robot
     cell_m: float = 0.2
     max_local_failures: int = 10  # cycles in a row without a local path: the way ahead is blocked
@@ -169,15 +171,25 @@ class Navigator:
                                       source=self.route.source, length_m=self.route.length_m)
         along, _ = progress_along(self.route.waypoints, here)
         remaining = max(self.route.length_m - along, 0.0)
-        ahead = point_at(self.route.waypoints, along + self.config.lookahead_m)
         grid, origin = self.map.obstacle_grid(here, self.config.local_half_size_m, self.config.cell_m, ground_z=ego.pose.z)
         # the look-ahead point inside the local grid (the route may run past its edge)
         half = self.config.local_half_size_m - 1.0
-        ahead = np.clip(ahead, np.asarray(here) - half, np.asarray(here) + half)
+
+        def look_ahead(scale: float) -> np.ndarray:
+            point = point_at(self.route.waypoints, along + scale * self.config.lookahead_m)
+            return np.clip(point, np.asarray(here) - half, np.asarray(here) + half)
+
+        ahead = look_ahead(1.0)
         local = self._resume(stamp, grid.T, origin, here, ego.pose.z)
         if local is None:
-            local = self.local.plan(grid.T, origin, self.config.cell_m, here, (float(ahead[0]), float(ahead[1])),
-                                    ego.pose.z)
+            # a look-ahead point on something (a parked car on the path, the target object
+            # itself at the route's end): nearer points along the route, then farther ones
+            for scale in self.config.lookahead_scales:
+                ahead = look_ahead(scale)
+                local = self.local.plan(grid.T, origin, self.config.cell_m, here, (float(ahead[0]), float(ahead[1])),
+                                        ego.pose.z)
+                if local.ok or local.reason != GOAL_BLOCKED:
+                    break
             self._local, self._local_stamp = (local, stamp) if local.ok else (None, -math.inf)
             self.counts["local_plans"] += local.ok
         else:

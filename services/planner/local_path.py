@@ -43,6 +43,9 @@ class LocalPlannerConfig:
     max_deviation_m: float = 0.5  # farther than this from its path, the robot gets a new one
 
 
+GOAL_BLOCKED = "the look-ahead point is in an obstacle's clearance"
+
+
 @dataclass
 class LocalPlan:
     states: np.ndarray | None  # (N, 4) x, y, z, heading at `times`
@@ -214,7 +217,7 @@ class LocalPlanner:
         if not space.free(*start):
             return LocalPlan(None, None, None, reason="the robot stands in an obstacle's clearance")
         if not space.free(*goal):
-            return LocalPlan(None, None, None, reason="the look-ahead point is in an obstacle's clearance")
+            return LocalPlan(None, None, None, reason=GOAL_BLOCKED)
         t = time.perf_counter()
         path, name = None, ""
         # a passage too narrow for the margin is searched with the bare clearance

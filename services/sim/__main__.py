@@ -65,9 +65,10 @@ def build(options: Any) -> tuple[Any, Any, Any]:
     from services.sim.core import Simulation, SimulationConfig  # open3d: only where needed
     from shared.world import load_world
 
-    world = load_world(options.map, seed=options.seed, synthetic_density=options.synthetic_density)
+    world_seed = options.seed if options.world_seed is None else options.world_seed
+    world = load_world(options.map, seed=world_seed, synthetic_density=options.synthetic_density)
     if options.day:
-        world, _ = next_day(world, options.seed, options.day)
+        world, _ = next_day(world, world_seed, options.day)
     config = SimulationConfig(
         dt=options.dt,
         camera_every=options.camera_every,

@@ -17,6 +17,7 @@ import numpy as np
 from shapely.geometry import Point
 from shapely.ops import nearest_points
 
+from services.sim.change import next_day
 from services.sim.tasks import (
     StartCandidate,
     TargetCandidate,
@@ -99,10 +100,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--area-m", type=float, help="targets and starts within this many metres of the map's "
                                                      "origin (default: anywhere)")
+    parser.add_argument("--day", type=int, default=0, help="the world on this day of change (as the simulator's --day)")
+    parser.add_argument("--new-only", action="store_true",
+                        help="with --day: only objects that appeared since day 0 are targets (a graph explored on "
+                             "day 0 cannot know them: the changed-world table)")
     args = parser.parse_args(argv)
+    if args.new_only and args.day < 1:
+        parser.error("--new-only needs --day 1 or later")
     world = load_world(args.map, seed=args.seed)
+    if args.day:
+        world, change = next_day(world, args.seed, args.day)
     walk = world.walk_network.largest_component()
     candidates = candidates_from_world(world, seed=args.seed, area_m=args.area_m)
+    if args.new_only:
+        new = set(change.added)
+        candidates = candidates.model_copy(update={"targets": tuple(t for t in candidates.targets if t.id in new)})
 
     def shortest(a, b):
         try:

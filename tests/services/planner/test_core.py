@@ -143,3 +143,20 @@ def test_an_obstacle_on_the_followed_path_makes_a_new_one_around_it(network):
     new = outs[-1].trajectory.states[:, :2]
     gap = np.min(np.hypot(new[:, None, 0] - box[None, :, 0], new[:, None, 1] - box[None, :, 1]))
     assert gap > nav.config.local.robot_radius_m
+
+
+def test_a_target_object_standing_on_the_goal_is_reached_not_failed(network):
+    """The goal is a bollard on the walk: its LiDAR returns put the route's end, the look-ahead
+    point near the goal, inside an obstacle's clearance. Nearer points along the route are
+    tried instead, and the robot stops within the tolerance of it."""
+    post = np.array([(-25.0 + 0.12 * np.cos(a), -20.0 + 0.12 * np.sin(a), z)
+                     for a in np.linspace(0, 2 * np.pi, 12, endpoint=False) for z in np.arange(0.3, 1.1, 0.2)])
+
+    def cloud(x, y):
+        return PointCloud(points=(post - np.array([x, y, 0.8])).astype(np.float32))
+
+    nav = navigator(network)
+    nav.on_goal(NavGoal(goal_id="post", target=Vec3(x=-25.0, y=-20.0), tolerance_m=2.0))
+    statuses, _, end = follow(nav, (-45.0, -20.0), cloud=cloud)
+    assert statuses[-1].state == NavState.REACHED, statuses[-1]
+    assert np.hypot(end[0] + 25.0, end[1] + 20.0) <= 2.0

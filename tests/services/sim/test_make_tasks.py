@@ -65,3 +65,18 @@ def test_no_object_target_has_a_look_alike_its_description_cannot_tell_apart(cam
             building = next(b for b in world.buildings if b.names.get("name:en", b.name) == t.near)
             from shapely.geometry import Point
             assert building.footprint.distance(Point(*t.xy)) <= NEAR_M + 1e-6
+
+
+def test_changed_world_tasks_are_only_for_what_appeared_that_day(campus_file, tmp_path):
+    import pytest
+
+    from services.sim.change import next_day
+
+    out = tmp_path / "tasks.json"
+    assert main(["--map", str(campus_file), "--out", str(out), "--per-range", "3", "--day", "1", "--new-only"]) == 0
+    data = json.loads(out.read_text())
+    tasks = data["tasks"] if isinstance(data, dict) else data
+    _, change = next_day(load_world(campus_file, seed=0), 0, 1)
+    assert all(t["target"]["id"] in set(change.added) for t in tasks)
+    with pytest.raises(SystemExit):
+        main(["--map", str(campus_file), "--out", str(out), "--new-only"])
