@@ -55,6 +55,12 @@ class NavigatorConfig:
     min_remaining_m: float = 3.0
     max_local_age_s: float = 2.0
     max_replans: int = 3
+    # the last metres blocked (people at a door, a parked car on the goal): within
+    # `near_goal_m` of it and no nearer by `stall_progress_m` for `stall_s`, the goal is
+    # reached as near as it can be, and the robot stops rather than hover there
+    near_goal_m: float = 8.0
+    stall_s: float = 8.0
+    stall_progress_m: float = 0.3
     voxel: VoxelMapConfig = field(default_factory=VoxelMapConfig)
     local: LocalPlannerConfig = field(default_factory=LocalPlannerConfig)
 
@@ -110,6 +116,7 @@ class Navigator:
         self._planner: GlobalPlanner | None = None
         self._failures = 0
         self._replans = 0
+        self._nearest: tuple[float, float] | None = None  # (distance to the goal, since when), near it
         self._local: LocalPlan | None = None  # the local path being followed, and when it was searched
         self._target: tuple[tuple[float, float], bool] | None = None  # where to stop for the goal, once worked out
         self._local_stamp = -math.inf
@@ -124,6 +131,7 @@ class Navigator:
             return
         self.goal, self.route, self._planner, self._local, self._target = goal, None, None, None, None
         self.state, self.reason, self._failures, self._replans = NavState.PLANNING, "", 0, 0
+        self._nearest = None
 
     def on_ego(self, ego: EgoState) -> None:
         self._ego = ego
@@ -153,11 +161,15 @@ class Navigator:
         if self._target is None:  # once per goal: the footprint search is not free
             self._target = self.approach(goal_xy)
         target, moved = self._target
-        if math.hypot(here[0] - target[0], here[1] - target[1]) <= self.goal.tolerance_m:
+        to_target = math.hypot(here[0] - target[0], here[1] - target[1])
+        if to_target <= self.goal.tolerance_m:
             away = math.hypot(here[0] - goal_xy[0], here[1] - goal_xy[1])
             self._finish(NavState.REACHED, f"at the nearest point outside the building, {away:.0f} m from the target"
                          if moved else "")
             return Step(self._status(stamp, remaining=0.0))
+        if self._stalled_near_goal(stamp, to_target):
+            self._finish(NavState.REACHED, f"stopped {to_target:.1f} m from the goal: the last metres are blocked")
+            return Step(self._status(stamp, remaining=to_target))
         plan_message = None
         if self.route is None:
             if self._planner is None:
@@ -226,6 +238,16 @@ class Navigator:
             return None
         self._local = rest
         return rest
+
+    def _stalled_near_goal(self, stamp: float, distance: float) -> bool:
+        c = self.config
+        if distance > c.near_goal_m:
+            self._nearest = None
+            return False
+        if self._nearest is None or distance < self._nearest[0] - c.stall_progress_m:
+            self._nearest = (distance, stamp)  # getting nearer: the clock starts again
+            return False
+        return stamp - self._nearest[1] >= c.stall_s
 
     def _finish(self, state: NavState, reason: str) -> None:
         self.state, self.reason = state, reason

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import networkx as nx
 import numpy as np
+from shapely.geometry import Point
 
 from services.sim.core import Simulation
 from services.sim.robot import RobotState
@@ -77,6 +78,7 @@ class EpisodeRunner:
         self._still_since: float | None = None
         self._shortest = 0.0
         self._limit = 0.0
+        self._outline = None  # a building target's footprint: reaching the building is reaching it
 
     @property
     def current(self) -> PlacedTask | None:
@@ -100,7 +102,19 @@ class EpisodeRunner:
         self._limit = self.policy.base_time_s + self.policy.seconds_per_metre * self._shortest
         self._started_at = self.sim.stamp
         self._still_since = None
+        target = task.task.target
+        self._outline = next((b.footprint for b in self.sim.world.buildings if b.id == target.id), None) \
+            if target.kind == "building" and target.id else None
         return task
+
+    def distance_to_target(self, x: float, y: float) -> float:
+        """To the task's target point, or to the outline of its building (a big building's
+        nearest walking point is one door of several)."""
+        task = self.current
+        distance = math.hypot(task.target_xy[0] - x, task.target_xy[1] - y)
+        if self._outline is not None:
+            distance = min(distance, float(self._outline.distance(Point(x, y))))
+        return distance
 
     def after_step(self) -> EpisodeScore | None:
         """Call after each simulation step; returns the score when the episode ends."""
@@ -109,7 +123,7 @@ class EpisodeRunner:
             return None
         s = self.sim.state
         now = self.sim.stamp
-        distance = math.hypot(task.target_xy[0] - s.x, task.target_xy[1] - s.y)
+        distance = self.distance_to_target(s.x, s.y)
         if abs(s.v) < STOP_SPEED_MPS and distance <= self.policy.success_radius_m:
             self._still_since = now if self._still_since is None else self._still_since
         else:
@@ -131,6 +145,7 @@ class EpisodeRunner:
             task_id=task.task.id,
             range=task.task.range,
             success_radius_m=self.policy.success_radius_m,
+            distance_m=distance,
         )
         self.scores.append(score)
         return score

@@ -202,13 +202,15 @@ def score_episode(
     range: str | None = None,
     success_radius_m: float = SUCCESS_RADIUS_M,
     stop_speed_mps: float = STOP_SPEED_MPS,
+    distance_m: float | None = None,
 ) -> EpisodeScore:
     """The score of one finished episode.
 
     A timed-out episode still succeeds if the robot stands still inside the success radius
-    at the end (it did stop there); one still moving at the timeout fails.
+    at the end (it did stop there); one still moving at the timeout fails. `distance_m`, when
+    given, is the distance to the target (a building's: to its outline), else to target_xy.
     """
-    distance = math.hypot(
+    distance = distance_m if distance_m is not None else math.hypot(
         float(final_xy[0]) - float(target_xy[0]), float(final_xy[1]) - float(target_xy[1])
     )
     stopped = bool(declared_done) or abs(final_speed_mps) < stop_speed_mps

@@ -159,4 +159,21 @@ def test_a_target_object_standing_on_the_goal_is_reached_not_failed(network):
     nav.on_goal(NavGoal(goal_id="post", target=Vec3(x=-25.0, y=-20.0), tolerance_m=2.0))
     statuses, _, end = follow(nav, (-45.0, -20.0), cloud=cloud)
     assert statuses[-1].state == NavState.REACHED, statuses[-1]
-    assert np.hypot(end[0] + 25.0, end[1] + 20.0) <= 2.0
+    assert np.hypot(end[0] + 25.0, end[1] + 20.0) <= 2.0 + 1e-6
+
+
+def test_a_goal_whose_last_metres_are_blocked_is_reached_as_near_as_it_can_be(network):
+    """People standing in a ring round the goal: the robot gets within a few metres, no nearer;
+    after `stall_s` there the goal counts as reached, with the reason, and it stops."""
+    ring = np.array([(-25.0 + 2.5 * np.cos(a), -20.0 + 2.5 * np.sin(a), z)
+                     for a in np.linspace(0, 2 * np.pi, 90, endpoint=False) for z in np.arange(0.3, 1.5, 0.2)])
+
+    def cloud(x, y):
+        return PointCloud(points=(ring - np.array([x, y, 0.8])).astype(np.float32))
+
+    nav = navigator(network)
+    nav.on_goal(NavGoal(goal_id="ring", target=Vec3(x=-25.0, y=-20.0), tolerance_m=1.0))
+    statuses, _, end = follow(nav, (-45.0, -20.0), cloud=cloud)
+    assert statuses[-1].state == NavState.REACHED, statuses[-1]
+    assert "blocked" in statuses[-1].reason
+    assert 1.0 < np.hypot(end[0] + 25.0, end[1] + 20.0) <= 8.0

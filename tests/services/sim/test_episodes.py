@@ -79,3 +79,17 @@ def test_the_exploration_route_passes_every_target_from_the_first_start(sim):
     assert (np.hypot(*np.diff(route, axis=0).T) > 0).all()  # no repeated vertices
     with pytest.raises(ValueError):
         exploration_route(walk, [])
+
+
+def test_a_building_target_is_reached_at_its_outline_not_only_at_one_door(sim):
+    building = next(b for b in sim.world.buildings if b.name == "Library")
+    minx, miny, maxx, maxy = building.footprint.bounds
+    lat, lon, _ = CAMPUS.to_wgs84(maxx + 30.0, (miny + maxy) / 2, 0.0)  # a point 30 m off, east of it
+    spec = task(sim, (-60.0, -20.0), (0.0, 0.0))
+    spec["target"] = {"lat": float(lat), "lon": float(lon), "id": building.id, "kind": "building"}
+    runner = EpisodeRunner(sim, place_tasks(parse_tasks([spec]), sim))
+    runner.start_next()
+    cx, cy = building.centroid_xy
+    west = (minx - 2.0, cy)  # 2 m off the other side: far from the target point, at the building
+    assert math.hypot(runner.current.target_xy[0] - west[0], runner.current.target_xy[1] - west[1]) > 20.0
+    assert runner.distance_to_target(*west) == pytest.approx(2.0, abs=0.5)
