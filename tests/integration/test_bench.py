@@ -17,8 +17,11 @@ from services.sim.tasks import dump_tasks, load_tasks
 def test_the_benchmark_explores_once_runs_episodes_and_writes_the_tables(tmp_path):
     made = tmp_path / "made.json"
     subprocess.run([sys.executable, "-m", "services.sim.make_tasks", "--out", str(made), "--per-range", "1",
-                    "--area-m", "150"], check=True, timeout=300)
+                    "--area-m", "300"], check=True, timeout=300)
     small = [t for t in load_tasks(made) if t.range == "small"]
+    # a building: always in the graph (from the map), so the episode tests the stack, not
+    # whether perception happened to see one object on the way
+    small.sort(key=lambda t: t.target.kind != "building")
     tasks = dump_tasks(small[:1], tmp_path / "tasks.json")
     out, cache = tmp_path / "out", tmp_path / "cache"
     run = subprocess.run([sys.executable, "-m", "shared.cli", "bench", "--tasks", str(tasks), "--variants",
