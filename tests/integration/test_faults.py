@@ -15,8 +15,8 @@ import pytest
 
 from shared.bus import Bus
 from shared.config import ZenohSettings
-from shared.demo import _http_post
 from shared.graph_replica import fetch_snapshot
+from shared.http_client import post_json
 from shared.keys import SERVICES, KeySpace, sim_key
 from shared.launcher import Supervisor, service_specs
 from shared.messages import EgoState, Health, NavState, NavStatus
@@ -43,7 +43,7 @@ async def test_every_service_killed_mid_mission_and_the_mission_still_completes(
             goal = None
             for _ in range(60):
                 try:
-                    goal = await asyncio.to_thread(_http_post, f"http://127.0.0.1:{port}/v1/goals", {"instruction": GOAL})
+                    goal = await asyncio.to_thread(post_json, f"http://127.0.0.1:{port}/v1/goals", {"instruction": GOAL})
                     break
                 except urllib.error.HTTPError:  # the graph still filling retrieval's replica
                     await asyncio.sleep(1.0)
