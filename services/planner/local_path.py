@@ -41,6 +41,9 @@ class LocalPlannerConfig:
     smoothing: float = 0.02  # splprep's s per point: how far the spline may leave the path (m²)
     search_margin_m: float = 0.2  # the search keeps this much (and a cell) more clearance: room to smooth
     max_deviation_m: float = 0.5  # farther than this from its path, the robot gets a new one
+    # a robot found inside an obstacle's clearance (a wall seen only now, a pedestrian who
+    # stepped close) leaves it by the shortest way, to free space at most this far
+    escape_m: float = 0.6
 
 
 GOAL_BLOCKED = "the look-ahead point is in an obstacle's clearance"
@@ -86,6 +89,21 @@ class FreeSpace:
         col = int((x - self.origin[0]) / self.cell_m)
         row = int((y - self.origin[1]) / self.cell_m)
         return 0 <= row < self.shape[0] and 0 <= col < self.shape[1] and bool(self.free_grid[row, col])
+
+    def nearest_free(self, x: float, y: float, within_m: float) -> tuple[float, float] | None:
+        """The centre of the nearest free cell within `within_m` of (x, y), or None."""
+        reach = int(math.ceil(within_m / self.cell_m))
+        col, row = int((x - self.origin[0]) / self.cell_m), int((y - self.origin[1]) / self.cell_m)
+        r0, r1 = max(row - reach, 0), min(row + reach + 1, self.shape[0])
+        c0, c1 = max(col - reach, 0), min(col + reach + 1, self.shape[1])
+        rows, cols = np.nonzero(self.free_grid[r0:r1, c0:c1])
+        if not len(rows):
+            return None
+        cx = self.origin[0] + (cols + c0 + 0.5) * self.cell_m
+        cy = self.origin[1] + (rows + r0 + 0.5) * self.cell_m
+        d = np.hypot(cx - x, cy - y)
+        best = int(np.argmin(d))
+        return (float(cx[best]), float(cy[best])) if d[best] <= within_m else None
 
     def free_points(self, points: np.ndarray) -> np.ndarray:
         cols = ((points[:, 0] - self.origin[0]) / self.cell_m).astype(int)
@@ -214,8 +232,12 @@ class LocalPlanner:
         # every few centimetres and can graze a corner of the clearance between two checks)
         # and by `search_margin_m`, the room the smoothing spline needs to stay free
         search = FreeSpace(grid, origin, cell_m, c.robot_radius_m + max(cell_m, c.search_margin_m))
+        robot, escape = start, None
         if not space.free(*start):
-            return LocalPlan(None, None, None, reason="the robot stands in an obstacle's clearance")
+            escape = space.nearest_free(*start, c.escape_m)
+            if escape is None:
+                return LocalPlan(None, None, None, reason="the robot stands in an obstacle's clearance")
+            start = escape  # the search starts where the clearance is left
         if not space.free(*goal):
             return LocalPlan(None, None, None, reason=GOAL_BLOCKED)
         t = time.perf_counter()
@@ -225,6 +247,8 @@ class LocalPlanner:
             path, name = plan_path(free, start, goal, c.time_budget_s, c.goal_tolerance_m)
             if path is not None:
                 break
+        if path is not None and escape is not None:
+            path = np.vstack([robot, path])  # out of the clearance first, the shortest way
         solve_ms = (time.perf_counter() - t) * 1e3
         if path is None:
             return LocalPlan(None, None, None, solve_ms=solve_ms, reason="no free path to the look-ahead point")
@@ -232,13 +256,19 @@ class LocalPlanner:
         # (a short extra leg at some angle would be a kink)
         path = path.copy()
         path[-1] = goal
-        curve, smoothed = smooth(path, space, c)
+        def clear(states: np.ndarray) -> bool:
+            free = space.free_points(states[:, :2])
+            if escape is not None:  # the leg out of the clearance is the only way out of it
+                free |= np.hypot(states[:, 0] - robot[0], states[:, 1] - robot[1]) <= c.escape_m + cell_m
+            return bool(free.all())
+
+        curve, smoothed = (densify(path, c.sample_step_m), False) if escape is not None else smooth(path, space, c)
         states, times = stamp(curve, z, c)
-        if smoothed and not space.free_points(states[:, :2]).all():
+        if smoothed and not clear(states):
             # the 10 Hz chords of the spline cut a corner into the clearance: the straight path
             curve, smoothed = densify(path, c.sample_step_m), False
             states, times = stamp(curve, z, c)
-        if not space.free_points(states[:, :2]).all():
+        if not clear(states):
             return LocalPlan(None, None, path, name, round(solve_ms, 2), reason="the trajectory leaves free space")
         return LocalPlan(states, times, path, name, round(solve_ms, 2), smoothed, curve=curve)
 

@@ -83,3 +83,18 @@ def test_a_passage_too_narrow_for_the_search_margin_is_still_taken():
     plan = LocalPlanner(LocalPlannerConfig(time_budget_s=0.1)).plan(grid, origin, CELL, (-5.0, 0.0), (5.0, 0.0))
     assert plan.ok, plan.reason
     assert FreeSpace(grid, origin, CELL, radius_m=0.4).free_points(plan.states[:, :2]).all()
+
+
+def test_a_robot_inside_a_clearance_leaves_it_the_shortest_way_then_plans():
+    """A wall seen only now, 0.3 m from the robot (its radius is 0.4): the path starts at the
+    robot, leaves the clearance straight away, and is free from there on."""
+    grid, origin = grid_with([(0.5, -3.0, 1.0, 3.0)])
+    config = LocalPlannerConfig()
+    plan = LocalPlanner(config).plan(grid, origin, CELL, (0.2, 0.0), (-5.0, 2.0))
+    assert plan.ok, plan.reason
+    states = plan.states[:, :2]
+    assert np.allclose(states[0], (0.2, 0.0), atol=1e-6)
+    space = FreeSpace(grid, origin, CELL, config.robot_radius_m)
+    outside = np.hypot(states[:, 0] - 0.2, states[:, 1]) > config.escape_m + CELL
+    assert space.free_points(states[outside]).all() and outside.sum() > 10
+    assert states[:, 0].max() <= 0.2 + 1e-6  # away from the wall, never toward it
