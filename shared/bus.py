@@ -219,13 +219,18 @@ class Subscription(Generic[M]):
                 if timeout is not None and deadline is None:
                     deadline = time.monotonic() + timeout
                 raw = await self.next_raw(None if deadline is None else max(0.0, deadline - time.monotonic()))
-            try:
-                message = decode(raw.payload, self.message_type, self._bus.max_payload)
-            except CodecError as exc:
-                self._count_malformed(raw, exc)
-                continue
-            self.stats.delivered += 1
-            return Received(raw.key, message, raw.size, raw.received_at)
+            if (received := self._decoded(raw)) is not None:
+                return received
+
+    def _decoded(self, raw: RawSample) -> Received[M] | None:
+        """The sample as a message, counted as delivered; None (counted as malformed) if it is not one."""
+        try:
+            message = decode(raw.payload, self.message_type, self._bus.max_payload)
+        except CodecError as exc:
+            self._count_malformed(raw, exc)
+            return None
+        self.stats.delivered += 1
+        return Received(raw.key, message, raw.size, raw.received_at)
 
     def __aiter__(self) -> Subscription[M]:
         return self
@@ -235,13 +240,8 @@ class Subscription(Generic[M]):
         while self._queue:
             raw = self._queue.pop()
             self._queue.clear()
-            try:
-                message = decode(raw.payload, self.message_type, self._bus.max_payload)
-            except CodecError as exc:
-                self._count_malformed(raw, exc)
-                continue
-            self.stats.delivered += 1
-            return Received(raw.key, message, raw.size, raw.received_at)
+            if (received := self._decoded(raw)) is not None:
+                return received
         return None
 
     def take_all(self) -> list[Received[M]]:
@@ -249,14 +249,8 @@ class Subscription(Generic[M]):
         missed, as `latest` would)."""
         out: list[Received[M]] = []
         while self._queue:
-            raw = self._queue.popleft()
-            try:
-                message = decode(raw.payload, self.message_type, self._bus.max_payload)
-            except CodecError as exc:
-                self._count_malformed(raw, exc)
-                continue
-            self.stats.delivered += 1
-            out.append(Received(raw.key, message, raw.size, raw.received_at))
+            if (received := self._decoded(self._queue.popleft())) is not None:
+                out.append(received)
         return out
 
     def close(self) -> None:

@@ -24,6 +24,13 @@ def network(tmp_path_factory):
     return world.walk_network
 
 
+def seen_from(points: np.ndarray):
+    """A LiDAR that sees these map points from the robot at (x, y) (its frame along the map's axes)."""
+    def cloud(x: float, y: float) -> PointCloud:
+        return PointCloud(points=(points - np.array([x, y, 0.8])).astype(np.float32))
+    return cloud
+
+
 def navigator(network) -> Navigator:
     return Navigator(NavigatorConfig(), lambda: GlobalPlanner([MapRouter(network)]), LIDAR)
 
@@ -152,12 +159,9 @@ def test_a_target_object_standing_on_the_goal_is_reached_not_failed(network):
     post = np.array([(-25.0 + 0.12 * np.cos(a), -20.0 + 0.12 * np.sin(a), z)
                      for a in np.linspace(0, 2 * np.pi, 12, endpoint=False) for z in np.arange(0.3, 1.1, 0.2)])
 
-    def cloud(x, y):
-        return PointCloud(points=(post - np.array([x, y, 0.8])).astype(np.float32))
-
     nav = navigator(network)
     nav.on_goal(NavGoal(goal_id="post", target=Vec3(x=-25.0, y=-20.0), tolerance_m=2.0))
-    statuses, _, end = follow(nav, (-45.0, -20.0), cloud=cloud)
+    statuses, _, end = follow(nav, (-45.0, -20.0), cloud=seen_from(post))
     assert statuses[-1].state == NavState.REACHED, statuses[-1]
     assert np.hypot(end[0] + 25.0, end[1] + 20.0) <= 2.0 + 1e-6
 
@@ -168,12 +172,9 @@ def test_a_goal_whose_last_metres_are_blocked_is_reached_as_near_as_it_can_be(ne
     ring = np.array([(-25.0 + 2.5 * np.cos(a), -20.0 + 2.5 * np.sin(a), z)
                      for a in np.linspace(0, 2 * np.pi, 90, endpoint=False) for z in np.arange(0.3, 1.5, 0.2)])
 
-    def cloud(x, y):
-        return PointCloud(points=(ring - np.array([x, y, 0.8])).astype(np.float32))
-
     nav = navigator(network)
     nav.on_goal(NavGoal(goal_id="ring", target=Vec3(x=-25.0, y=-20.0), tolerance_m=1.0))
-    statuses, _, end = follow(nav, (-45.0, -20.0), cloud=cloud)
+    statuses, _, end = follow(nav, (-45.0, -20.0), cloud=seen_from(ring))
     assert statuses[-1].state == NavState.REACHED, statuses[-1]
     assert "blocked" in statuses[-1].reason
     assert 1.0 < np.hypot(end[0] + 25.0, end[1] + 20.0) <= 8.0
