@@ -38,12 +38,17 @@ def sim_env(hub_env: dict[str, str], robot: str, **extra: str) -> dict[str, str]
     }
 
 
-async def test_lockstep_advances_only_with_commands_and_scores_an_episode(campus_file, tmp_path, hub_env, make_bus):  # noqa: F811
-    (slat, slon, _), (tlat, tlon, _) = CAMPUS.to_wgs84(-60.0, -20.0, 0.0), CAMPUS.to_wgs84(-45.0, -20.0, 0.0)
-    tasks = parse_tasks([{"id": "east", "instruction": "walk east", "range": "small",
+def east_task(tmp_path, instruction: str, target_x: float):
+    """A task file: one small task from (-60, -20) east along the campus walk to (target_x, -20)."""
+    (slat, slon, _), (tlat, tlon, _) = CAMPUS.to_wgs84(-60.0, -20.0, 0.0), CAMPUS.to_wgs84(target_x, -20.0, 0.0)
+    tasks = parse_tasks([{"id": "east", "instruction": instruction, "range": "small",
                           "start": {"lat": float(slat), "lon": float(slon), "yaw": 0.0},
                           "target": {"lat": float(tlat), "lon": float(tlon)}}])
-    task_file = dump_tasks(tasks, tmp_path / "tasks.json")
+    return dump_tasks(tasks, tmp_path / "tasks.json")
+
+
+async def test_lockstep_advances_only_with_commands_and_scores_an_episode(campus_file, tmp_path, hub_env, make_bus):  # noqa: F811
+    task_file = east_task(tmp_path, "walk east", -45.0)
     robot = f"sim{free_port()}"
     bus = await make_bus()
     clock = bus.subscribe("causalnav/sim/clock", ClockTick, queue_size=1024)
@@ -141,11 +146,7 @@ async def test_exploration_drives_past_the_targets_then_the_episode_begins_where
     """explore=first: the phase is "exploring" while the autopilot drives past the task's
     target, then "episode" with its instruction; each placement of the robot is announced as
     an initial pose for perception."""
-    (slat, slon, _), (tlat, tlon, _) = CAMPUS.to_wgs84(-60.0, -20.0, 0.0), CAMPUS.to_wgs84(-40.0, -20.0, 0.0)
-    tasks = parse_tasks([{"id": "east", "instruction": "the east end of the walk", "range": "small",
-                          "start": {"lat": float(slat), "lon": float(slon), "yaw": 0.0},
-                          "target": {"lat": float(tlat), "lon": float(tlon)}}])
-    task_file = dump_tasks(tasks, tmp_path / "tasks.json")
+    task_file = east_task(tmp_path, "the east end of the walk", -40.0)
     robot = f"exp{free_port()}"
     bus = await make_bus()
     phases = bus.subscribe("causalnav/sim/truth/phase", SimPhase, queue_size=256)
