@@ -55,8 +55,18 @@ class ServiceContext:
     # A service may report its own figures in its health message (e.g. graph size).
     health_extra: dict[str, Scalar] = field(default_factory=dict)
     loop_lag_ms: float = 0.0
+    # "starting" in its health until the service says it is ready (its inputs subscribed, its
+    # state loaded): a lockstep simulator waits for that before its first tick
+    ready: bool = False
+    _ready_event: asyncio.Event = field(default_factory=asyncio.Event)
     _tasks: set[asyncio.Task[Any]] = field(default_factory=set)
     _failure: asyncio.Future[BaseException] | None = None
+
+    def mark_ready(self) -> None:
+        """The service is subscribed and its state loaded: health says "ok" from now on (at
+        once, not at the next period)."""
+        self.ready = True
+        self._ready_event.set()
 
     def spawn(self, coro: Coroutine[Any, Any, Any], name: str | None = None) -> asyncio.Task[Any]:
         """Run a background task; if it raises, the whole service stops with status 1."""
@@ -109,7 +119,7 @@ def build_health(ctx: ServiceContext, previous: dict[str, int], dt: float) -> He
         service=ctx.name,
         pid=os.getpid(),
         uptime_s=round(time.monotonic() - ctx.started_at, 3),
-        state="ok",
+        state="ok" if ctx.ready else "starting",
         loop_lag_ms=round(ctx.loop_lag_ms, 3),
         rates_hz=rates,
         queue_depths=depths,
@@ -125,7 +135,11 @@ async def _health_loop(ctx: ServiceContext, period: float) -> None:
     last = time.monotonic()
     while True:
         # Health is paced by the wall clock: a paused simulator must not look like a dead service.
-        await asyncio.sleep(period)
+        if ctx.ready:
+            await asyncio.sleep(period)
+        else:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(ctx._ready_event.wait(), period)
         now = time.monotonic()
         pub.put(build_health(ctx, previous, now - last))
         last = now
@@ -228,6 +242,14 @@ async def serve_http(ctx: ServiceContext, app: Any, host: str, port: int) -> Non
     server.capture_signals = contextlib.nullcontext  # type: ignore[method-assign]
     task = asyncio.ensure_future(server.serve())
     ctx.log.info("HTTP on http://%s:%d", host, port)
+
+    async def ready_when_listening() -> None:
+        while not server.started and not task.done():
+            await asyncio.sleep(0.05)
+        if server.started:
+            ctx.mark_ready()
+
+    ctx.spawn(ready_when_listening(), "HTTP ready")
     try:
         await asyncio.shield(task)
     except asyncio.CancelledError:

@@ -67,6 +67,7 @@ async def main(ctx: ServiceContext) -> None:
     commands = bus.publisher(keys.control_cmd, ControlCommand)
     states = bus.publisher(keys.control_state, ControlStatus)
     period = 1.0 / options.rate_hz
+    ctx.mark_ready()
     while True:
         for estop in inbox.take_all("estop"):
             controller.on_estop(estop)

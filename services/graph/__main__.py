@@ -157,6 +157,7 @@ async def main(ctx: ServiceContext) -> None:
                 core.counts["summaries_by_model"] += 1
 
     ctx.spawn(describe(), "describe clusters")
+    ctx.mark_ready()
 
     try:
         while True:

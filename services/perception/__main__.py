@@ -83,6 +83,7 @@ async def main(ctx: ServiceContext) -> None:
 
     for key, kind, _, heavy in inputs:
         ctx.spawn(pump(key, kind, heavy), f"pump {key}")
+    ctx.mark_ready()
 
     # One worker: the core sees messages one at a time, in arrival order, off the event loop
     # (a sweep takes tens of milliseconds; health and liveliness must not wait for it).

@@ -61,6 +61,7 @@ async def main(ctx: ServiceContext) -> None:
     statuses = bus.publisher(keys.nav_status, NavStatus)
     handlers = {"ego": nav.on_ego, "cloud": nav.on_cloud, "movers": nav.on_movers}
     period = 1.0 / options.rate_hz
+    ctx.mark_ready()
     while True:
         for goal in inbox.take_all("goal"):
             nav.on_goal(goal)

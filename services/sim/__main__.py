@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import time
 from pathlib import Path
 from typing import Any
@@ -23,7 +24,7 @@ from services.sim.agents import CrowdConfig
 from services.sim.autopilot import follow, route_length, start_state
 from services.sim.change import next_day
 from services.sim.config import SimSettings
-from services.sim.episodes import EpisodeRunner, exploration_route, place_tasks
+from services.sim.episodes import EpisodePolicy, EpisodeRunner, exploration_route, place_tasks
 from services.sim.scoring import PathMeter, aggregate
 from services.sim.tasks import load_tasks
 from shared.messages import (
@@ -34,6 +35,7 @@ from shared.messages import (
     EgoState,
     EpisodeResult,
     GnssFix,
+    Health,
     Image,
     Imu,
     InitialPose,
@@ -76,7 +78,8 @@ def build(options: Any) -> tuple[Any, Any, Any]:
         crowd=CrowdConfig(pedestrians=options.pedestrians, vehicles=options.vehicles, quasi_static=options.quasi_static),
     )
     sim = Simulation(world, config, seed=options.seed)
-    runner = EpisodeRunner(sim, place_tasks(load_tasks(options.tasks), sim)) if options.tasks else None
+    policy = EpisodePolicy(give_up_s=options.give_up_s)
+    runner = EpisodeRunner(sim, place_tasks(load_tasks(options.tasks), sim), policy) if options.tasks else None
     return world, sim, runner
 
 
@@ -129,6 +132,11 @@ async def main(ctx: ServiceContext) -> None:
         return SimPhase(stamp=sim.stamp, phase=Phase.EPISODE, index=runner.index, count=len(runner.tasks),
                         task_id=task.task.id, range=task.task.range, instruction=task.task.instruction, started=sim.stamp)
 
+    if options.lockstep and options.lockstep_wait_for:
+        # what is seen before a service is up is lost to it (the graph would miss the first
+        # objects of an exploration): the first tick waits for every service to be ready
+        await _wait_until_ready(ctx, options.lockstep_wait_for, options.ready_timeout_s, info_pubs, sim.stamp)
+    ctx.mark_ready()
     explorer = None
     explored = PathMeter()
     if runner is None:
@@ -210,6 +218,33 @@ async def main(ctx: ServiceContext) -> None:
             phase_pub.put(phase)
             if phase.phase == Phase.DONE:
                 runner = None
+
+
+async def _wait_until_ready(ctx: ServiceContext, services: list[str], timeout: float, info_pubs: list,
+                            stamp: float) -> None:
+    """Until each of `services` says "ok" in its health, or `timeout` wall seconds. The map and
+    sensor info go out meanwhile: perception and the planner need them to get ready."""
+    waiting = set(services)
+    ctx.log.info("lockstep: waiting for %s to be ready", ", ".join(sorted(waiting)))
+    health = ctx.bus.subscribe(ctx.keys.all_health, Health, queue_size=256)
+    deadline = time.monotonic() + timeout
+    last_info = -1e9
+    try:
+        while waiting and (left := deadline - time.monotonic()) > 0:
+            if time.monotonic() - last_info >= 1.0:
+                for publisher, make in info_pubs:
+                    publisher.put(make(stamp))
+                last_info = time.monotonic()
+            with contextlib.suppress(TimeoutError):
+                got = await health.recv(timeout=min(left, 0.5))
+                if got.message.robot == ctx.keys.robot and got.message.state == "ok":
+                    waiting.discard(got.message.service)
+    finally:
+        health.close()
+    if waiting:
+        ctx.log.warning("lockstep: starting without %s (not ready after %.0f s)", ", ".join(sorted(waiting)), timeout)
+    else:
+        ctx.log.info("lockstep: every service is ready")
 
 
 async def _tracks_for(tracks: Any, stamp: float, timeout: float) -> bool:

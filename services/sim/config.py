@@ -23,9 +23,17 @@ class SimOptions(BaseModel):
         ["control", "perception"], description="lockstep: what a tick waits for: control's command for it, and "
                                               "perception's tracks of the last sweep (so the robot acts on a fresh "
                                               "estimate however slow perception is); while exploring, only perception")
+    lockstep_wait_for: list[str] = Field(
+        ["perception", "graph", "planner", "control", "retrieval"],
+        description="lockstep: the first tick waits until these services report ready (what is sensed before "
+                    "a service is up is lost to it)")
+    ready_timeout_s: float = Field(120.0, gt=0, description="lockstep: wall seconds to wait for them, then go on")
     explore: Literal["off", "first", "only"] = Field(
         "off", description="with tasks: the autopilot first drives past every task's target, so that perception "
                            "and the graph map the area, then runs the tasks ('first') or stops ('only')")
+    give_up_s: float = Field(30.0, ge=0, description="an episode ends when the robot has stood still this long away "
+                                                   "from its target (the navigator gave up; scored as it stands); "
+                                                   "0: it waits out the time limit")
     explore_speed_mps: float = Field(1.3, gt=0, le=3.0)
     dt: float = Field(0.1, gt=0, description="simulation step, seconds (the LiDAR's 10 Hz)")
     real_time_factor: float = Field(1.0, gt=0, description="simulated seconds per wall second (real-time mode)")

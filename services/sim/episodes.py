@@ -2,7 +2,9 @@
 
 An episode starts with the robot placed at the task's start (snapped onto the walking
 network) and ends when the robot has stood still inside the success radius for
-`settle_s` (it stopped there), or at its time limit. The limit grows with the task's
+`settle_s` (it stopped there), when it has stood still anywhere else for `give_up_s` (it
+stopped short, or never set off: the navigator has given up, and waiting out the time limit
+would only cost wall time), or at its time limit. The limit grows with the task's
 shortest walking path, so long tasks get the time they need at a walking pace. Pure: the
 shell calls `after_step` with each step's output and publishes what it returns.
 """
@@ -27,6 +29,7 @@ from shared.world.model import WalkNetwork
 @dataclass
 class EpisodePolicy:
     settle_s: float = 2.0
+    give_up_s: float = 30.0  # 0: a robot stopped away from its target waits out the time limit
     base_time_s: float = 30.0
     seconds_per_metre: float = 3.0  # a 140 m task gets 30 + 420 s
     success_radius_m: float = SUCCESS_RADIUS_M
@@ -75,7 +78,8 @@ class EpisodeRunner:
         self.index = -1
         self.scores: list[EpisodeScore] = []
         self._started_at = 0.0
-        self._still_since: float | None = None
+        self._still_since: float | None = None  # inside the success radius
+        self._idle_since: float | None = None  # anywhere
         self._shortest = 0.0
         self._limit = 0.0
         self._outline = None  # a building target's footprint: reaching the building is reaching it
@@ -102,6 +106,7 @@ class EpisodeRunner:
         self._limit = self.policy.base_time_s + self.policy.seconds_per_metre * self._shortest
         self._started_at = self.sim.stamp
         self._still_since = None
+        self._idle_since = None
         target = task.task.target
         self._outline = next((b.footprint for b in self.sim.world.buildings if b.id == target.id), None) \
             if target.kind == "building" and target.id else None
@@ -128,9 +133,15 @@ class EpisodeRunner:
             self._still_since = now if self._still_since is None else self._still_since
         else:
             self._still_since = None
+        if abs(s.v) < STOP_SPEED_MPS:
+            self._idle_since = now if self._idle_since is None else self._idle_since
+        else:
+            self._idle_since = None
         settled = self._still_since is not None and now - self._still_since >= self.policy.settle_s
+        gave_up = (self.policy.give_up_s > 0 and self._idle_since is not None
+                   and now - self._idle_since >= self.policy.give_up_s)
         timed_out = now - self._started_at >= self._limit
-        if not (settled or timed_out):
+        if not (settled or gave_up or timed_out):
             return None
         score = score_episode(
             final_xy=(s.x, s.y),
@@ -140,8 +151,8 @@ class EpisodeRunner:
             shortest_path_m=self._shortest,
             collisions=self.sim.contacts.count,
             time_s=now - self._started_at,
-            timed_out=timed_out and not settled,
-            declared_done=settled,
+            timed_out=timed_out and not (settled or gave_up),
+            declared_done=settled or gave_up,
             task_id=task.task.id,
             range=task.task.range,
             success_radius_m=self.policy.success_radius_m,

@@ -15,7 +15,9 @@ from shared.messages import (
     ControlCommand,
     EgoState,
     EpisodeResult,
+    Health,
     InitialPose,
+    MapInfo,
     MoverTracks,
     Phase,
     PointCloud,
@@ -34,6 +36,7 @@ def sim_env(hub_env: dict[str, str], robot: str, **extra: str) -> dict[str, str]
         "CAUSALNAV_SIM__QUASI_STATIC": "0",
         "CAUSALNAV_SIM__SYNTHETIC_DENSITY": "0",
         "CAUSALNAV_SIM__LOCKSTEP_ON": '["control"]',  # no perception here to wait for
+        "CAUSALNAV_SIM__LOCKSTEP_WAIT_FOR": "[]",  # the test plays control itself
         **extra,
     }
 
@@ -91,6 +94,37 @@ async def test_lockstep_advances_only_with_commands_and_scores_an_episode(campus
     assert code == 0, output
     assert "episode east: success=True" in output
     assert "all episodes done" in output
+
+
+async def test_lockstep_waits_for_the_services_to_be_ready_before_its_first_tick(campus_file, hub_env, make_bus):  # noqa: F811
+    robot = f"rdy{free_port()}"
+    bus = await make_bus()
+    clock = bus.subscribe("causalnav/sim/clock", ClockTick, queue_size=1024)
+    map_info = bus.subscribe(f"causalnav/{robot}/map/info", MapInfo, queue_size=64)
+    health = bus.publisher(f"causalnav/{robot}/control/health", Health)
+    process = spawn(
+        [sys.executable, "-m", "services.sim", "--map", str(campus_file), "--lockstep", "--seed", "1"],
+        env=sim_env(hub_env, robot, CAUSALNAV_SIM__LOCKSTEP_WAIT_FOR='["control"]', CAUSALNAV_SIM__CMD_TIMEOUT_S="0.1"),
+    )
+
+    def report(state: str) -> None:
+        health.put(Health(stamp=0.0, robot=robot, service="control", pid=1, uptime_s=1.0, state=state))
+
+    try:
+        # the map goes out while it waits (perception and the planner need it to get ready)
+        await map_info.recv(timeout=60)
+        await map_info.recv(timeout=5)
+        report("starting")  # up, not ready: still no tick
+        with pytest.raises(TimeoutError):
+            await clock.recv(timeout=2.0)
+        report("ok")
+        first = (await clock.recv(timeout=10)).message
+        assert first.tick == 0 and first.lockstep
+    finally:
+        code = stop(process)
+    output = process.stdout.read()
+    assert code == 0, output
+    assert "waiting for control to be ready" in output and "every service is ready" in output
 
 
 def test_a_bad_task_file_is_a_clear_error(tmp_path, hub_env):

@@ -64,3 +64,42 @@ async def test_a_failing_task_ends_the_service_with_status_1(hub):
         await asyncio.Event().wait()
 
     assert await asyncio.wait_for(serve("fragile", main, settings_for(hub, f"f{free_port()}")), 10) == EXIT_CRASH
+
+
+
+async def _readiness(hub, make_bus, period_s: float) -> tuple[list[str], str]:
+    """The states a service reports before it is ready (for 1.5 s), and its first after."""
+    robot = f"rdy{free_port()}"
+    observer = await make_bus()
+    health = observer.subscribe(f"causalnav/{robot}/slow/health", Health, queue_size=64)
+    loaded = asyncio.Event()
+
+    async def main(ctx):
+        await loaded.wait()  # loading its state
+        ctx.mark_ready()
+        await asyncio.Event().wait()
+
+    service = asyncio.create_task(serve("slow", main, ServiceSettings(robot=robot, zenoh=peer_settings(hub),
+                                                                      health_period_s=period_s)))
+    try:
+        await asyncio.sleep(1.5)
+        before = [h.message.state for h in health.take_all()]
+        loaded.set()
+        after = (await health.recv(timeout=5)).message.state
+        if after == "starting" and period_s < 1.0:  # one sent just before it was ready, still in flight
+            after = (await health.recv(timeout=5)).message.state
+    finally:
+        os.kill(os.getpid(), __import__("signal").SIGTERM)
+        assert await asyncio.wait_for(service, 10) == EXIT_OK
+    return before, after
+
+
+async def test_health_says_starting_until_the_service_is_ready(hub, make_bus):
+    before, after = await _readiness(hub, make_bus, period_s=0.2)
+    assert before and set(before) == {"starting"}
+    assert after == "ok"
+
+
+async def test_a_service_that_gets_ready_says_so_at_once_not_at_its_next_period(hub, make_bus):
+    before, after = await _readiness(hub, make_bus, period_s=60.0)
+    assert before == [] and after == "ok"

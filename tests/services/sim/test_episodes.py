@@ -60,6 +60,23 @@ def test_standing_still_far_away_times_out_and_fails(sim):
     assert score.time_s == pytest.approx(2.0, abs=0.11)
 
 
+def test_a_robot_stopped_away_from_its_target_gives_up_before_the_time_limit(sim):
+    placed = place_tasks(parse_tasks([task(sim, (-60.0, -20.0), (40.0, 30.0))]), sim)
+    runner = EpisodeRunner(sim, placed, EpisodePolicy(give_up_s=3.0))
+    runner.start_next()
+    score = None
+    # drives 2 s, waits 2 s (a pedestrian in the way: not given up), drives again, then stops
+    plan = [1.0] * 20 + [0.0] * 20 + [1.0] * 20 + [0.0] * 200
+    for speed in plan:
+        sim.step(speed, 0.0)
+        if (score := runner.after_step()) is not None:
+            break
+    assert score is not None and not score.success and not score.timed_out and score.stopped
+    # the robot needs a moment to brake; the episode ends 3 s after it stood still
+    assert 6.0 + 3.0 <= score.time_s <= 6.0 + 3.0 + 1.5
+    assert score.time_s < runner._limit
+
+
 def test_the_exploration_route_passes_every_target_from_the_first_start(sim):
     from services.sim.episodes import exploration_route
 
