@@ -65,6 +65,9 @@ from shared.messages import (
 )
 
 CACHE = Path("var/bench/cache")  # explored graphs, reused across runs (--cache)
+# part of the cache key: raised when the exploration itself changes (its route, its driving),
+# so that a graph explored the old way is not reused
+EXPLORATION_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -241,7 +244,7 @@ def cache_key(map_file: Path | None, tasks_file: Path, seed: int, graph_env: dic
         stat = map_file.stat()
         h.update(f"{map_file.resolve()}:{stat.st_size}:{int(stat.st_mtime)}".encode())
     h.update(tasks_file.read_bytes())
-    h.update(json.dumps([seed, sorted(graph_env.items())]).encode())
+    h.update(json.dumps([EXPLORATION_VERSION, seed, sorted(graph_env.items())]).encode())
     return h.hexdigest()[:16]
 
 

@@ -74,30 +74,48 @@ def start_state(route: np.ndarray) -> RobotState:
 def follow(sim: Simulation, route: np.ndarray, speed: float = 1.3, lookahead_m: float = 2.5,
            goal_tolerance_m: float = 1.0, max_steps: int | None = None) -> Iterator[StepOutput]:
     """Step the simulation along `route` ((N, 2) or a list of points) with pure pursuit;
-    yields each step's output."""
+    yields each step's output.
+
+    The route is driven to every corner: progress along it advances only a little per step
+    and never past a sharp turn (over 90°) the robot has not reached, and the pursued point
+    stops at that turn. An out-and-back stub (the exploration's detour to a target) is so
+    driven to its tip instead of being cut short where its two legs are close."""
     route = np.asarray(route, dtype=np.float64)
     seg = np.diff(route, axis=0)
     seg_len = np.hypot(*seg.T)
     cum = np.r_[0.0, np.cumsum(seg_len)]
     total = cum[-1]
+    heading = np.arctan2(seg[:, 1], seg[:, 0])
+    turn = np.abs(np.angle(np.exp(1j * np.diff(heading)))) if len(seg) > 1 else np.zeros(0)
+    sharp = np.r_[cum[1:-1][turn > math.pi / 2], total]  # route positions of the sharp turns, and the end
+    reached_m = 0.5  # a sharp turn within this of the progress is reached
     progress = 0.0
-    steps = 0
+    steps = stuck_since = 0
+    stuck_s = 10.0
     limit = max_steps if max_steps is not None else int(4 * total / max(speed, 0.1) / sim.config.dt) + 100
     while steps < limit:
         s = sim.state
-        # progress: the closest point on the route, searched a little ahead of the last one
-        window = (cum[1:] >= progress - 1.0) & (cum[:-1] <= progress + 10.0)
+        corner = float(sharp[np.searchsorted(sharp, progress + reached_m)]) if progress + reached_m < total else total
+        # progress: the closest point on the route a little ahead of the last, short of the corner
+        # (from the segment it is on: the other leg of a stub lies on top of this one)
+        ahead = min(progress + 2.0, corner)
+        current = min(int(np.searchsorted(cum, progress, side="right")) - 1, len(seg) - 1)
+        window = (np.arange(len(seg)) >= current) & (cum[:-1] <= ahead)
         best, best_d = progress, math.inf
         for i in np.flatnonzero(window):
             t = np.clip(np.dot([s.x - route[i, 0], s.y - route[i, 1]], seg[i]) / max(seg_len[i] ** 2, 1e-12), 0.0, 1.0)
             px, py = route[i] + t * seg[i]
             d = math.hypot(s.x - px, s.y - py)
             if d < best_d:
-                best, best_d = cum[i] + t * seg_len[i], d
+                best, best_d = min(cum[i] + t * seg_len[i], ahead), d
+        if best > progress + 0.1:
+            stuck_since = steps
+        elif (steps - stuck_since) * sim.config.dt > stuck_s and corner < total:
+            best, stuck_since = corner, steps  # a corner it cannot get to (someone stands there): go on
         progress = max(progress, best)
         if total - progress <= goal_tolerance_m:
             return
-        target_s = min(progress + lookahead_m, total)
+        target_s = min(progress + lookahead_m, corner)
         i = min(int(np.searchsorted(cum, target_s, side="right")) - 1, len(seg) - 1)
         tx, ty = route[i] + seg[i] * ((target_s - cum[i]) / max(seg_len[i], 1e-12))
         alpha = wrap_angle(math.atan2(ty - s.y, tx - s.x) - s.yaw)
@@ -105,6 +123,8 @@ def follow(sim: Simulation, route: np.ndarray, speed: float = 1.3, lookahead_m: 
             v, omega = 0.0, math.copysign(1.0, alpha)
         else:
             v = speed * max(0.2, math.cos(alpha))
-            omega = 2.0 * v * math.sin(alpha) / lookahead_m
+            # the arc through the pursued point: by its own distance, which is less than the
+            # look-ahead near a corner (by the look-ahead, the robot would circle the corner)
+            omega = 2.0 * v * math.sin(alpha) / max(math.hypot(tx - s.x, ty - s.y), 0.3)
         steps += 1
         yield sim.step(v, omega)

@@ -33,3 +33,15 @@ def test_the_robot_follows_a_route_of_the_asked_length_to_its_end(campus_file):
     assert end <= 1.5, end
     assert np.percentile(deviation, 95) < 1.0, max(deviation)
     assert sim.path.length_m == pytest.approx(90.0, rel=0.1)
+
+
+def test_an_out_and_back_stub_is_driven_to_its_tip(campus_file):
+    # along the campus walk and back (the exploration's detour to a target): the two legs lie
+    # on each other, and a follower that looks for the nearest route point turns back early
+    world = load_world(campus_file, seed=0, synthetic_density=0.0, origin=(CAMPUS.lat0, CAMPUS.lon0))
+    route = np.array([[-60.0, -20.0], [-30.0, -20.0], [-60.0, -20.0]])
+    sim = Simulation(world, SimulationConfig(crowd=CrowdConfig(pedestrians=0, vehicles=0, quasi_static=0)),
+                     seed=0, start=start_state(route))
+    farthest = max(sim.state.x for _ in follow(sim, route, speed=1.3))
+    assert farthest >= -30.0 - 0.8, farthest
+    assert np.hypot(sim.state.x + 60.0, sim.state.y + 20.0) <= 1.5  # and back
