@@ -446,7 +446,9 @@ class EmbodiedGraph:
             [(n.id, n.level, n.position.x, n.position.y, n.label) for n in by_kind.get(NodeKind.CLUSTER, [])],
             [(e.source, e.target, e.kind) for e in snapshot.edges],
         )
-        graph.hierarchy.rebuild()
+        # re-clustered at the first cycle, which sends what changed (nothing, unless the
+        # hierarchy's settings did: a graph restored with another α is clustered by it)
+        graph.hierarchy.invalidate()
         graph.counts["restored_nodes"] = len(snapshot.nodes)
         return graph
 

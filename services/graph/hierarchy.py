@@ -255,8 +255,12 @@ class Hierarchy:
 
     def rebuild(self) -> HierarchyChanges:
         """Re-cluster everything (after a restore, or a configuration change)."""
-        self._dirty.update(self._members)
+        self.invalidate()
         return self.update()
+
+    def invalidate(self) -> None:
+        """Everything is re-clustered at the next `update()`."""
+        self._dirty.update(self._members)
 
     # --- the 1 Hz cycle -------------------------------------------------------------------
     def update(self) -> HierarchyChanges:

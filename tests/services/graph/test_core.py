@@ -162,6 +162,27 @@ def test_restore_brings_back_the_same_graph_and_the_next_cycle_changes_nothing()
     assert int(new_ego.id.split("/")[1]) == max(int(n.id.split("/")[1]) for n in graph.nodes.values() if n.kind == NodeKind.EGO) + 1
 
 
+def test_a_graph_restored_with_another_alpha_is_clustered_by_it_at_its_first_cycle():
+    from services.graph.hierarchy import HierarchyConfig
+
+    def members(graph: EmbodiedGraph) -> list[list[str]]:
+        kids: dict[str, list[str]] = {}
+        for source, target, kind in graph.edges:
+            if kind == CLUSTER_CHILD and target.startswith("object/"):
+                kids.setdefault(source, []).append(graph.nodes[target].label)
+        return sorted(sorted(k) for k in kids.values())
+
+    spatial = make(hierarchy=HierarchyConfig(alpha=0.0))
+    drive_past_benches(spatial)
+    semantic = make(hierarchy=HierarchyConfig(alpha=1.0))
+    drive_past_benches(semantic)
+    assert members(spatial) != members(semantic)
+    restored = EmbodiedGraph.restore(spatial.snapshot(), semantic.config, default_embedder(), FRAME, [LIBRARY])
+    delta = restored.cycle(30.0)
+    assert delta is not None and any(n.kind == NodeKind.CLUSTER for n in delta.upserted_nodes)
+    assert members(restored) == members(semantic)
+
+
 def test_a_removed_object_takes_its_edges_and_its_cluster_with_it():
     graph = make()
     drive_past_benches(graph)
