@@ -15,7 +15,10 @@ simulator in lockstep, goals in words over HTTP.
    lockstep (each tick waits for control's command and perception's tracks) running the
    tasks; at the start of each the harness POSTs its instruction to the retrieval API and the
    simulator scores it when the robot has stopped at the target or its time is up.
-4. **Tables** under `OUT`: Markdown, CSV and a PNG each, and `summary.json`, which is also the
+4. **The α / β / γ ablation** (`bench.goal_ablation`, seconds, no episodes): over the explored
+   graph, the goal each setting would send the robot to for each task, its accuracy and the
+   walking distance to it (planned TL).
+5. **Tables** under `OUT`: Markdown, CSV and a PNG each, and `summary.json`, which is also the
    last line printed.
 
 Variants: `causalnav` (everything as shipped), `no-cbf` (the controller without barrier
@@ -46,6 +49,7 @@ from typing import Any
 
 import numpy as np
 
+from bench import goal_ablation
 from services.sim.scoring import RANGES
 from services.sim.tasks import Task, dump_tasks, load_tasks
 from shared.bus import Bus
@@ -433,6 +437,22 @@ def write_tables(summary: dict[str, Any], out: Path) -> list[Path]:
         figure.savefig(out / "table4.png", dpi=110)
         plt.close(figure)
         written += [out / "table4.md", out / "table4.csv", out / "table4.png"]
+    if summary.get("ablation"):
+        header = ["setting", "goal accuracy %", "TL m (planned)", "TL ratio", "goal off p50 m", "tasks"]
+        rows = [[name, v["accuracy"], v["TL"], v["TL_ratio"], v["goal_off_m_p50"], v["tasks"]]
+                for name, v in summary["ablation"].items()]
+        (out / "ablation.md").write_text(markdown_table(rows, header) + "\n")
+        with (out / "ablation.csv").open("w", newline="") as f:
+            csv.writer(f).writerows([header, *rows])
+        figure, ax = plt.subplots(figsize=(7, 3))
+        ax.bar([r[0] for r in rows], [r[1] or 0 for r in rows])
+        ax.set_ylabel("goal accuracy %")
+        ax.set_ylim(0, 100)
+        ax.tick_params(axis="x", rotation=45, labelsize=7)
+        figure.tight_layout()
+        figure.savefig(out / "ablation.png", dpi=110)
+        plt.close(figure)
+        written += [out / "ablation.md", out / "ablation.csv", out / "ablation.png"]
     return written
 
 
@@ -475,7 +495,7 @@ async def bench(args: argparse.Namespace) -> dict[str, Any]:
             area = 2 * args.area_m if args.area_m else None
             changed = make_tasks(args.map, args.per_range or (2 if args.quick else 25), args.seed, changed_file, area, 1)
         log(f"== changed world: {len(changed)} tasks for objects new on day 1")
-    summary: dict[str, Any] = {"table1": {}, "table3": {}, "table4": {}, "realtime_factor": None,
+    summary: dict[str, Any] = {"table1": {}, "table3": {}, "table4": {}, "ablation": {}, "realtime_factor": None,
                                "tasks": len(tasks), "trials": trials, "seed": args.seed, "exploration": {},
                                "goals_resolved": {}, "unfinished_sessions": 0}
     sessions: dict[str, list[Session]] = {}
@@ -487,6 +507,11 @@ async def bench(args: argparse.Namespace) -> dict[str, Any]:
         limit = wall_limit(v_tasks)
         graph, explored = await explore(args.map, v_file, args.seed, variant.graph_env, out, limit, args.cache)
         summary["exploration"][variant.name] = explored
+        if variant.name == "causalnav" and args.ablation:
+            # the goal each α / β / γ would send the robot to, over this graph (no episodes)
+            summary["ablation"] = await goal_ablation.ablation(graph, v_tasks, args.map)
+            log("== ablation (goals over the explored graph): " + "; ".join(
+                f"{name} {row['accuracy']}% TL {row['TL']} m" for name, row in summary["ablation"].items()))
         for trial in range(trials):
             session = await episodes(variant, trial, graph, args.map, v_file, v_tasks, args.seed, out, limit)
             sessions.setdefault(variant.name, []).append(session)
@@ -517,6 +542,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--variants", type=lambda s: [v.strip() for v in s.split(",") if v.strip()],
                         help=f"comma-separated, of {', '.join(VARIANTS)} (default: all; causalnav with --quick)")
     parser.add_argument("--quick", action="store_true", help="2 tasks a range, 1 trial, CausalNav only")
+    parser.add_argument("--no-ablation", dest="ablation", action="store_false",
+                        help="skip the α / β / γ ablation of the goals (it runs no episodes: seconds)")
     parser.add_argument("--per-range", type=int, help="tasks a range when they are made (default 25; 2 with --quick)")
     parser.add_argument("--max-tasks", type=int, help="run only the first N tasks")
     parser.add_argument("--area-m", type=float, default=150.0,
