@@ -127,3 +127,31 @@ async def ablation(store: Path, tasks: list[Task], map_file: Path | None) -> dic
             views[alpha] = GraphView(graph.nodes, graph.edges)
         rows[name] = await evaluate(views[alpha], judge, config)
     return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m bench.goal_ablation --graph STORE --tasks FILE [--map FILE]`: the ablation
+    alone, over a graph a benchmark explored (var/bench/cache/graph-*.sqlite)."""
+    import argparse
+    import asyncio
+    import json
+
+    from services.sim.tasks import load_tasks
+
+    parser = argparse.ArgumentParser(prog="python -m bench.goal_ablation", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--graph", type=Path, required=True, help="a graph store (SQLite) the exploration wrote")
+    parser.add_argument("--tasks", type=Path, required=True, help="the tasks it was explored for")
+    parser.add_argument("--map", type=Path, help="the map (default: central Helsinki)")
+    args = parser.parse_args(argv)
+    if not args.graph.exists():
+        parser.error(f"no graph store at {args.graph}")
+    rows = asyncio.run(ablation(args.graph, load_tasks(args.tasks), args.map))
+    for name, row in rows.items():
+        print(f"{name}: accuracy {row['accuracy']} %, TL {row['TL']} m (ratio {row['TL_ratio']}), "
+              f"goal off p50 {row['goal_off_m_p50']} m", flush=True)
+    print(json.dumps({"ablation": rows}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
