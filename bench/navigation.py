@@ -342,7 +342,45 @@ async def episodes(variant: Variant, trial: int, graph: Path, map_file: Path | N
     (work / "episodes.json").write_text(json.dumps(
         {"results": [r.model_dump(mode="json") for r in session.results], "goals": session.goals,
          "sim_s": session.sim_s, "wall_s": session.wall_s}, indent=1))
+    for picture in draw_episodes(session, store, map_file, work / "episodes"):
+        log(f"   [{variant.name} trial {trial}] wrote {picture}")
     return session
+
+
+def draw_episodes(session: Session, store: Path, map_file: Path | None, out: Path) -> list[Path]:
+    """A PNG per scored episode (`shared.run_picture`): the robot's trail, the target, the goal
+    the instruction resolved to, the contacts, the graph's objects as the run left them."""
+    from shared.run_picture import RunPicture, draw_run
+    from shared.world import load_world
+
+    if not session.results:
+        return []
+    world = load_world(map_file, synthetic_density=0)
+    objects: list[tuple[float, float]] = []
+    if store.exists():
+        with sqlite3.connect(store) as db:
+            if _has_table(db, "nodes"):
+                for (data,) in db.execute("SELECT data FROM nodes WHERE kind = 'object'"):
+                    p = json.loads(data).get("position") or {}
+                    objects.append((float(p.get("x", math.nan)), float(p.get("y", math.nan))))
+    goals = {g["index"]: g for g in session.goals}
+    written = []
+    for r in session.results:
+        goal, goal_xy, notes = goals.get(r.index), None, []
+        if goal is not None and goal.get("target") is not None:
+            x, y, _ = world.frame.to_enu(goal["target"][0], goal["target"][1], 0.0)
+            goal_xy = (float(x), float(y))
+            notes.append(f"goal: {goal['resolved']!r}" + (f"; planner {goal['planner']['state']}" if "planner" in goal else ""))
+        elif goal is not None:
+            notes.append(f"no goal: {goal.get('refused')}")
+        verdict = "reached" if r.success else ("timed out" if r.timed_out else "missed")
+        picture = RunPicture(
+            title=f"{r.task_id} ({r.range}): {r.instruction!r}: {verdict}, SPL {r.spl:.2f}, "
+                  f"{r.path_length_m:.0f} m for {r.shortest_path_m:.0f} m, {r.collisions} contacts, {r.time_s:.0f} s",
+            trail=r.trail, target=r.target_xy, target_label="target", goal=goal_xy, goal_label="goal sent",
+            contacts=r.contacts_at, objects=objects, notes=notes)
+        written.append(draw_run(out / f"{r.index:03d}-{r.task_id}.png", picture, world))
+    return written
 
 
 # --- the tables ------------------------------------------------------------------------------

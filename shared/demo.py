@@ -181,48 +181,14 @@ def _print_outcome(outcome: dict) -> None:
 
 def _draw(path: str, outcome: dict, target: dict, snapshot) -> str:
     """The map's buildings around the run, the graph's objects, the trajectory and the target."""
-    from pathlib import Path
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
+    from shared.run_picture import RunPicture, draw_run
     from shared.world import load_world
 
     world = load_world(None, synthetic_density=0)
     goal_xy = world.frame.xy_from_lonlat([target["lon"], target["lat"]])[0]
-    track = np.array(outcome["track"]).reshape(-1, 2)
-    points = np.vstack([track, [goal_xy]]) if len(track) else np.array([goal_xy])
-    lo, hi = points.min(axis=0) - 40.0, points.max(axis=0) + 40.0
-    fig, ax = plt.subplots(figsize=(8, 8), dpi=110)
-    for b in world.buildings:
-        minx, miny, maxx, maxy = b.footprint.bounds
-        if maxx < lo[0] or minx > hi[0] or maxy < lo[1] or miny > hi[1]:
-            continue
-        polys = getattr(b.footprint, "geoms", [b.footprint])
-        for poly in polys:
-            x, y = poly.exterior.xy
-            ax.fill(x, y, color="#d9d4cc", edgecolor="#a59d92", linewidth=0.5)
-    if snapshot is not None:
-        objects = np.array([(n.position.x, n.position.y) for n in snapshot.nodes if n.kind.value == "object"]).reshape(-1, 2)
-        if len(objects):
-            ax.scatter(objects[:, 0], objects[:, 1], s=8, color="#2f7ebc", label=f"graph objects ({len(objects)})", zorder=3)
-    if len(track):
-        ax.plot(track[:, 0], track[:, 1], color="#d9480f", linewidth=2, label=f"trajectory ({outcome['path_m']:.0f} m)", zorder=4)
-        ax.scatter(*track[0], marker="o", s=60, color="#2b8a3e", label="start", zorder=5)
-    ax.scatter(*goal_xy, marker="*", s=220, color="#c92a2a", label=f"target: {target['label']}", zorder=5)
-    ax.set_xlim(lo[0], hi[0])
-    ax.set_ylim(lo[1], hi[1])
-    ax.set_aspect("equal")
-    ax.set_xlabel("east (m)")
-    ax.set_ylabel("north (m)")
+    objects = [(n.position.x, n.position.y) for n in snapshot.nodes if n.kind.value == "object"] if snapshot is not None else []
     verdict = "reached" if outcome["state"] == NavState.REACHED.value else outcome["state"]
-    ax.set_title(f"CausalNav demo: {verdict}, {outcome['time_s']:.0f} s, collisions {outcome['collisions']}")
-    ax.legend(loc="best", fontsize=8)
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, bbox_inches="tight")
-    plt.close(fig)
-    return str(out)
+    picture = RunPicture(title=f"CausalNav demo: {verdict}, {outcome['time_s']:.0f} s, collisions {outcome['collisions']}",
+                         trail=outcome["track"], target=(float(goal_xy[0]), float(goal_xy[1])),
+                         target_label=f"target: {target['label']}", objects=objects)
+    return str(draw_run(path, picture, world))

@@ -486,6 +486,10 @@ class EpisodeResult(Message):
     time_s: float
     timed_out: bool = False
     final_distance_m: float
+    # the episode's picture, in the simulator's map frame (empty from an older simulator)
+    trail: list[tuple[float, float]] = Field(default_factory=list, description="where the robot went, every 0.5 m")
+    contacts_at: list[tuple[float, float]] = Field(default_factory=list, description="where each contact began")
+    target_xy: tuple[float, float] | None = None
 
 
 class InitialPose(Message):

@@ -200,7 +200,8 @@ class Simulation:
         timings["agents_ms"] = (time.perf_counter() - t) * 1e3
 
         movers = [(("agent", a.id), a.x, a.y, MOVER_SHAPES.get(a.label, ("", (a.radius,)))[1][0] if a.kind is AgentKind.PEDESTRIAN else a.radius) for a in self.crowd.agents]
-        new_contacts = self.contacts.update(contacts((self.state.x, self.state.y), c.limits.radius_m, self.static, movers))
+        new_contacts = self.contacts.update(contacts((self.state.x, self.state.y), c.limits.radius_m, self.static, movers),
+                                            where=(round(self.state.x, 2), round(self.state.y, 2)))
 
         pose = (self.state.x, self.state.y, self.state.yaw)
         messages: dict[str, Any] = {}

@@ -157,6 +157,10 @@ class EpisodeRunner:
             range=task.task.range,
             success_radius_m=self.policy.success_radius_m,
             distance_m=distance,
-        )
+        ).model_copy(update={
+            "trail": [(round(x, 2), round(y, 2)) for x, y in self.sim.path.path()],
+            "contacts_at": [e.where for e in self.sim.contacts.events if e.where is not None],
+            "target_xy": (round(task.target_xy[0], 2), round(task.target_xy[1], 2)),
+        })
         self.scores.append(score)
         return score

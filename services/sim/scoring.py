@@ -93,6 +93,7 @@ def contacts(
 class ContactEvent:
     tick: int
     obstacle_id: Hashable
+    where: tuple[float, float] | None = None  # the robot's position when it began
 
 
 @dataclass
@@ -123,8 +124,9 @@ class ContactCounter:
             out[e.obstacle_id] = out.get(e.obstacle_id, 0) + 1
         return out
 
-    def update(self, in_contact: Iterable[Hashable]) -> set[Hashable]:
-        """Feed one tick's contact set; returns the ids that started a new event this tick."""
+    def update(self, in_contact: Iterable[Hashable], where: tuple[float, float] | None = None) -> set[Hashable]:
+        """Feed one tick's contact set (and where the robot is); returns the ids that started a
+        new event this tick."""
         self.tick += 1
         new: set[Hashable] = set()
         for obstacle in in_contact:
@@ -133,7 +135,7 @@ class ContactCounter:
                 new.add(obstacle)
             self._last_contact[obstacle] = self.tick
         for obstacle in sorted(new, key=repr):  # a stable order for the event log
-            self.events.append(ContactEvent(self.tick, obstacle))
+            self.events.append(ContactEvent(self.tick, obstacle, where))
         return new
 
 
@@ -143,16 +145,26 @@ class ContactCounter:
 
 @dataclass
 class PathMeter:
-    """Travelled length (TL): the sum of the distances between successive positions."""
+    """Travelled length (TL): the sum of the distances between successive positions; and the
+    trail, a point every `trail_step_m` (for the run's picture)."""
 
     length_m: float = 0.0
+    trail_step_m: float = 0.5
+    trail: list[tuple[float, float]] = field(default_factory=list)
     _last: tuple[float, float] | None = None
 
     def add(self, x: float, y: float) -> float:
+        here = (float(x), float(y))
         if self._last is not None:
             self.length_m += math.hypot(x - self._last[0], y - self._last[1])
-        self._last = (float(x), float(y))
+        if not self.trail or math.hypot(x - self.trail[-1][0], y - self.trail[-1][1]) >= self.trail_step_m:
+            self.trail.append(here)
+        self._last = here
         return self.length_m
+
+    def path(self) -> list[tuple[float, float]]:
+        """The trail with the last position: where the robot went."""
+        return [*self.trail, self._last] if self._last is not None and self.trail[-1] != self._last else list(self.trail)
 
 
 # --------------------------------------------------------------------------------------------
@@ -185,6 +197,10 @@ class EpisodeScore(BaseModel):
     timed_out: bool = False
     final_distance_m: float = Field(ge=0, description="robot to target at the end")
     stopped: bool = True
+    # for the episode's picture, in the simulator's map frame
+    trail: list[tuple[float, float]] = Field(default_factory=list, description="where the robot went, every 0.5 m")
+    contacts_at: list[tuple[float, float]] = Field(default_factory=list, description="where each contact began")
+    target_xy: tuple[float, float] | None = None
 
 
 def score_episode(

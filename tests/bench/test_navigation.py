@@ -12,6 +12,7 @@ from bench.navigation import (
     Session,
     cache_key,
     copy_store,
+    draw_episodes,
     latency_table,
     main,
     summarise,
@@ -19,6 +20,7 @@ from bench.navigation import (
     write_tables,
 )
 from services.sim.tasks import parse_tasks
+from tests.campus import campus_file  # noqa: F401  (fixture)
 
 
 def result(range_: str, success: bool, spl: float, collisions: int = 0, length: float = 50.0) -> dict:
@@ -94,3 +96,21 @@ def test_bad_options_are_refused(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["--tasks", str(tmp_path / "missing.json"), "--out", str(tmp_path)])
     assert not (tmp_path / "summary.json").exists()
+
+
+def test_every_scored_episode_gets_a_picture(tmp_path, campus_file):  # noqa: F811
+    from shared.messages import EpisodeResult
+    from shared.world import load_world
+
+    world = load_world(campus_file, synthetic_density=0)
+    lat, lon, _ = world.frame.to_wgs84(-20.0, -20.0, 0.0)
+    session = Session(
+        results=[EpisodeResult(stamp=50.0, index=0, task_id="small-001", range="small", instruction="the bench",
+                               success=False, spl=0.0, path_length_m=20.0, shortest_path_m=40.0, collisions=1,
+                               time_s=50.0, final_distance_m=20.0, trail=[(-60.0, -20.0), (-40.0, -20.0)],
+                               contacts_at=[(-45.0, -20.0)], target_xy=(-5.0, -23.0))],
+        goals=[{"index": 0, "task_id": "small-001", "resolved": "bench", "target": [float(lat), float(lon)],
+                "planner": {"state": "failed", "reason": "blocked", "remaining_m": 20.0}}])
+    (picture,) = draw_episodes(session, tmp_path / "no-store.sqlite", campus_file, tmp_path / "episodes")
+    assert picture.name == "000-small-001.png" and picture.stat().st_size > 10_000
+    assert draw_episodes(Session(), tmp_path / "x.sqlite", campus_file, tmp_path / "none") == []

@@ -44,6 +44,13 @@ def test_driving_to_the_target_and_stopping_succeeds_with_spl(sim):
     assert score.shortest_path_m == pytest.approx(50.0, abs=0.5)
     assert score.spl == pytest.approx(score.shortest_path_m / max(score.path_length_m, score.shortest_path_m))
     assert 0.9 < score.spl <= 1.0
+    # the picture's data: the trail from the start to where it stopped, a point every 0.5 m
+    trail = np.array(score.trail)
+    assert np.hypot(*(trail[0] - started.start_xy)) < 1e-6
+    assert np.hypot(trail[-1, 0] - sim.state.x, trail[-1, 1] - sim.state.y) < 0.01
+    assert np.all(np.hypot(*np.diff(trail[:-1], axis=0).T) >= 0.5 - 1e-9)
+    assert len(trail) >= 2 * score.path_length_m * 0.8 and score.contacts_at == []
+    assert score.target_xy == pytest.approx(started.target_xy, abs=0.01)
     assert runner.start_next() is None and runner.done
 
 

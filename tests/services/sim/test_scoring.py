@@ -47,12 +47,14 @@ def test_grazing_along_a_wall_is_one_event():
     assert counter.events[0].tick == 0
 
 
-def test_separate_touches_are_separate_events():
+def test_separate_touches_are_separate_events_each_where_it_began():
     counter = ContactCounter(separation_ticks=5)
-    new = [counter.update(t) for t in [{"wall"}, {"wall"}] + [set()] * 5 + [{"wall"}]]
+    ticks = [{"wall"}, {"wall"}] + [set()] * 5 + [{"wall"}]
+    new = [counter.update(t, where=(float(i), 0.0)) for i, t in enumerate(ticks)]
     assert counter.count == 2
     assert new[0] == {"wall"} and new[-1] == {"wall"} and new[1] == set()
     assert [e.tick for e in counter.events] == [0, 7]
+    assert [e.where for e in counter.events] == [(0.0, 0.0), (7.0, 0.0)]
 
 
 def test_two_obstacles_at_once_are_two_events():
@@ -95,6 +97,16 @@ def test_path_meter_sums_segments():
     for xy in [(0, 0), (3, 4), (3, 4), (3, 0)]:
         meter.add(*xy)
     assert meter.length_m == pytest.approx(9.0)
+
+
+def test_the_path_keeps_a_point_every_half_metre_and_the_last_position():
+    meter = PathMeter()
+    for k in range(31):  # 3 m east in 10 cm steps
+        meter.add(0.1 * k, 0.0)
+    path = meter.path()
+    assert [round(x, 6) for x, _ in path] == [0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0]
+    meter.add(3.2, 0.0)
+    assert meter.path()[-1] == (3.2, 0.0) and len(meter.trail) == 7
 
 
 def _score(range_, success, spl_, cc, tl, timed_out=False):
