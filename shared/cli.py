@@ -95,6 +95,9 @@ async def _status(settings: ServiceSettings, robot: str | None, wait: float) -> 
                 loop_lag_ms=h.loop_lag_ms,
                 dropped=sum(h.dropped.values()),
                 malformed=sum(h.malformed.values()),
+                in_hz=round(sum(v for k, v in h.rates_hz.items() if k.startswith("sub:")), 1),
+                out_hz=round(sum(v for k, v in h.rates_hz.items() if k.startswith("pub:")), 1),
+                rates_hz=h.rates_hz,
             )
         rows.append(row)
     return rows
@@ -120,9 +123,10 @@ def status(
     from rich.console import Console
     from rich.table import Table
 
-    table = Table("robot", "service", "pid", "uptime s", "loop lag ms", "dropped", "malformed")
+    table = Table("robot", "service", "state", "pid", "uptime s", "in Hz", "out Hz", "loop lag ms", "dropped", "malformed")
     for r in rows:
-        table.add_row(r["robot"], r["service"], *(str(r.get(k, "?")) for k in ("pid", "uptime_s", "loop_lag_ms", "dropped", "malformed")))
+        table.add_row(r["robot"], r["service"], *(str(r.get(k, "?")) for k in (
+            "state", "pid", "uptime_s", "in_hz", "out_hz", "loop_lag_ms", "dropped", "malformed")))
     Console().print(table)
 
 
@@ -132,17 +136,24 @@ def monitor(
     count: Annotated[int | None, typer.Option("--count", "-n", help="exit after N messages")] = None,
     rate: Annotated[bool, typer.Option("--rate", help="per-key rates each second instead of messages")] = False,
     duration: Annotated[float | None, typer.Option("--duration", help="exit after this many seconds")] = None,
+    fmt: Annotated[str, typer.Option("--format", help="json (lines) or table (live, a row per key)")] = "json",
     hub: HubOption = None,
     config: ConfigOption = None,
 ) -> None:
-    """Subscribe and print decoded messages as JSON lines (arrays summarised)."""
+    """Subscribe and print decoded messages as JSON lines (arrays summarised), or watch a live
+    table of every key: rate, bandwidth, size, age and latest value (`--format table`)."""
     from shared.bus import Bus
     from shared.monitor import monitor as run_monitor
+    from shared.monitor import monitor_table
 
+    if fmt not in ("json", "table"):
+        raise typer.BadParameter(f"--format is json or table, not {fmt!r}")
     settings = tool_settings(hub, config)
 
     async def go() -> int:
         async with Bus(settings.zenoh, settings.bus) as bus:
+            if fmt == "table":
+                return await monitor_table(bus, keyexpr, duration_s=duration)
             return await run_monitor(bus, keyexpr, count=count, rate=rate, duration_s=duration)
 
     try:

@@ -1,4 +1,6 @@
-"""`causalnav monitor`: what is on the bus, as JSON lines a person or `jq` can read."""
+"""`causalnav monitor`: what is on the bus, as JSON lines a person or `jq` can read, or as a
+live table (`--format table`): a row per key with its type, rate, bandwidth, last size, the
+age of its last sample and that sample in short."""
 
 from __future__ import annotations
 
@@ -57,6 +59,89 @@ class RateMeter:
         self.counts.clear()
         self.sizes.clear()
         return out
+
+
+@dataclass
+class KeyTable:
+    """The live table's state: per key, its samples in the current period and its latest."""
+
+    width: int = 70  # characters of the latest value shown
+    meter: RateMeter = field(default_factory=RateMeter)
+    last_size: dict[str, int] = field(default_factory=dict)
+    last_seen: dict[str, float] = field(default_factory=dict)
+    latest: dict[str, str] = field(default_factory=dict)
+    total: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+
+    def add(self, record: dict[str, Any], now: float) -> None:
+        key = record["key"]
+        self.meter.add(key, record["size"], record.get("type"))
+        self.last_size[key] = record["size"]
+        self.last_seen[key] = now
+        self.total[key] += 1
+        value = record.get("message", {"error": record.get("error")})
+        text = json.dumps(value, default=str, separators=(",", ":"))
+        self.latest[key] = text if len(text) <= self.width else text[: self.width - 1] + "…"
+
+    def rows(self, period_s: float, now: float) -> list[dict[str, Any]]:
+        """One row per key seen so far (a key gone quiet keeps its row, at 0 Hz)."""
+        rates = {r["key"]: r for r in self.meter.report(period_s)}
+        return [{"key": key, "type": self.meter.types.get(key), "hz": rates.get(key, {}).get("hz", 0.0),
+                 "kB_per_s": round(rates.get(key, {}).get("bytes_per_s", 0.0) / 1000, 1),
+                 "last_size": self.last_size[key], "age_s": round(now - self.last_seen[key], 1),
+                 "count": self.total[key], "latest": self.latest[key]}
+                for key in sorted(self.last_seen)]
+
+
+def render_table(rows: list[dict[str, Any]]) -> Any:
+    """The rows as a rich table."""
+    from rich.table import Table
+
+    table = Table("key", "type", "Hz", "kB/s", "last B", "age s", "count", "latest", expand=False)
+    for r in rows:
+        table.add_row(r["key"], r["type"] or "?", f"{r['hz']:.1f}", f"{r['kB_per_s']:.1f}", str(r["last_size"]),
+                      f"{r['age_s']:.1f}", str(r["count"]), r["latest"], style="dim" if r["hz"] == 0 else None)
+    return table
+
+
+async def monitor_table(bus: Bus, keyexpr: str, duration_s: float | None = None, period_s: float = 1.0,
+                        show: Callable[[list[dict[str, Any]]], None] | None = None) -> int:
+    """Refresh a per-key table every `period_s` (with `show`, hand it the rows instead of
+    drawing) until `duration_s` passed. Returns the number of samples seen."""
+    live = None
+    if show is None:
+        from rich.live import Live
+
+        live = Live(render_table([]), refresh_per_second=4, transient=False)
+        live.start()
+        show = lambda rows: live.update(render_table(rows))  # noqa: E731
+    sub = bus.subscribe(keyexpr, queue_size=4096)
+    view = KeyTable()
+    seen = 0
+    started = time.monotonic()
+    next_report = started + period_s
+    try:
+        while duration_s is None or time.monotonic() - started < duration_s:
+            wait = next_report - time.monotonic()
+            if duration_s is not None:
+                wait = min(wait, started + duration_s - time.monotonic())
+            try:
+                raw = await sub.next_raw(max(wait, 0.0))
+            except TimeoutError:
+                raw = None
+            except StopAsyncIteration:
+                break
+            if raw is not None:
+                seen += 1
+                view.add(describe(raw, bus.max_payload), time.monotonic())
+            if time.monotonic() >= next_report:
+                show(view.rows(period_s, time.monotonic()))
+                next_report += period_s
+        show(view.rows(period_s, time.monotonic()))
+    finally:
+        sub.close()
+        if live is not None:
+            live.stop()
+    return seen
 
 
 async def monitor(

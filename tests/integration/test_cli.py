@@ -113,7 +113,48 @@ def test_status_lists_live_services(hub, hub_env):
                 break
             time.sleep(0.3)
         assert rows and rows[0]["service"] == "planner" and rows[0]["pid"] == service.pid
+        # no simulator here: it waits for the map frame, up but not ready
+        assert rows[0]["state"] == "starting" and "in_hz" in rows[0] and "out_hz" in rows[0]
+        table = subprocess.run([*CLI, "status", "--hub", hub, "--robot", robot], capture_output=True, text=True,
+                               timeout=30, env={**os.environ, "COLUMNS": "200"})
+        assert "planner" in table.stdout and "starting" in table.stdout and "in Hz" in table.stdout
     finally:
         assert stop(service) == 0
     result = subprocess.run([*CLI, "status", "--hub", hub, "--robot", robot], capture_output=True, text=True, timeout=30)
     assert result.returncode == 1 and "no live services" in result.stdout
+
+
+def test_monitor_as_a_table_has_a_row_per_key_with_its_rate_and_latest_value(hub):
+    keys = [f"causalnav/test/table/{free_port()}/a", f"causalnav/test/table/{free_port()}/b"]
+    script = f"""
+import asyncio
+from shared.bus import Bus
+from shared.config import ZenohSettings
+from shared.messages import Text
+async def main():
+    async with Bus(ZenohSettings(connect=[{hub!r}])) as bus:
+        pubs = [bus.publisher(k, Text) for k in {keys!r}]
+        print("ready", flush=True)
+        await pubs[0].wait_for_subscribers(20)
+        for n in range(400):
+            pubs[0].put(Text(text=f"a{{n}}"))
+            if n % 4 == 0:
+                pubs[1].put(Text(text=f"b{{n}}"))
+            await asyncio.sleep(0.02)
+asyncio.run(main())
+"""
+    publisher = spawn([sys.executable, "-c", script])
+    try:
+        assert publisher.stdout.readline().strip() == "ready"
+        pattern = keys[0].rsplit("/", 2)[0].rsplit("/", 1)[0] + "/**"
+        result = subprocess.run([*CLI, "monitor", pattern, "--format", "table", "--duration", "4", "--hub", hub],
+                                capture_output=True, text=True, timeout=60, env={**os.environ, "COLUMNS": "200"})
+    finally:
+        stop(publisher)
+    assert result.returncode == 0, result.stderr
+    out = result.stdout
+    for key in keys:
+        assert key in out
+    assert "Hz" in out and "latest" in out  # the rows themselves: tests/shared/test_monitor.py
+    bad = subprocess.run([*CLI, "monitor", "--format", "xml", "--hub", hub], capture_output=True, text=True, timeout=30)
+    assert bad.returncode != 0 and "json or table" in bad.stderr
