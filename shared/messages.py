@@ -474,6 +474,8 @@ class Health(Message):
 class EpisodeResult(Message):
     """The simulator's score of one finished task (ground truth: `causalnav/sim/truth/...`)."""
 
+    SCHEMA_VERSION: ClassVar[int] = 2  # 2: the trail, the contacts' places, the target
+
     index: int
     task_id: str
     range: str | None = None
