@@ -14,18 +14,31 @@ from __future__ import annotations
 import asyncio
 import ipaddress
 import time
+from typing import Any
 
 from services.retrieval.api import create_app
 from services.retrieval.config import RetrievalSettings
 from services.retrieval.core import GraphView, Retriever
 from services.retrieval.goals import GoalBook, better_target
+from services.retrieval.live import LiveState, map_layers
 from shared.config import ConfigError
 from shared.graph_replica import GraphReplica, follow_graph
 from shared.keys import alive_key, alive_pattern
 from shared.llm import EmbeddedModel, LanguageModel
 from shared.llm_chat import LLMSettings, make_model
-from shared.messages import EgoState, GraphSnapshot, LLMSetting, NavGoal, NavStatus, Vec3
-from shared.service import ServiceContext, run, serve_http
+from shared.messages import (
+    EgoState,
+    GlobalPlan,
+    GraphSnapshot,
+    LLMSetting,
+    LocalTrajectory,
+    MapInfo,
+    MoverTracks,
+    NavGoal,
+    NavStatus,
+    Vec3,
+)
+from shared.service import ServiceContext, first_message, run, serve_http
 
 NAME = "retrieval"
 
@@ -61,6 +74,9 @@ class Backend:
         self._graph_down: str | None = None
         self._goal_pub = ctx.bus.publisher(ctx.keys.nav_goal, NavGoal)
         self.regrounded = 0
+        self.live = LiveState()  # what the web map shows
+        self._map_layers: dict[str, Any] | None = None
+        self._map_why = "waiting for the map frame (map/info)"
         self._llm_pub = ctx.bus.publisher(ctx.keys.llm_setting, LLMSetting)
 
     def graph(self) -> tuple[GraphView, int, bool]:
@@ -105,6 +121,47 @@ class Backend:
     async def follow_ego(self) -> None:
         async for received in self.ctx.bus.subscribe(self.ctx.keys.ego_state, EgoState, queue_size=4):
             self._ego = received.message
+            self.live.on_ego(received.message)
+
+    async def follow_for_the_map(self) -> None:
+        """The movers, the global plan and the local trajectory, for the web map (the latest of
+        each: the page is throttled, the bus is not)."""
+        keys, bus = self.ctx.keys, self.ctx.bus
+        subs = [(bus.subscribe(keys.mover_tracks, MoverTracks, queue_size=2), self.live.on_movers),
+                (bus.subscribe(keys.global_plan, GlobalPlan, queue_size=2), self.live.on_plan),
+                (bus.subscribe(keys.local_trajectory, LocalTrajectory, queue_size=2), self.live.on_trajectory)]
+
+        async def pump(sub: Any, handler: Any) -> None:
+            async for received in sub:
+                handler(received.message)
+
+        await asyncio.gather(*(pump(sub, handler) for sub, handler in subs))
+
+    async def load_map(self, map_file: Any, map_origin: tuple[float, float] | None) -> None:
+        """The offline map's layers, once the map frame is known (from map/info, as the other
+        services take it, unless configured)."""
+        from shared.geodesy import EnuFrame
+        from shared.world import load_world
+
+        if map_origin is not None:
+            frame = EnuFrame(*map_origin)
+        else:
+            info = await first_message(self.ctx, self.ctx.bus.subscribe(self.ctx.keys.map_info, MapInfo, queue_size=1),
+                                       "the map frame")
+            frame = EnuFrame(info.lat0, info.lon0, info.h0)
+        self._map_why = "loading the map"
+        try:
+            world = await asyncio.to_thread(load_world, map_file, origin=frame, synthetic_density=0)
+            self._map_layers = await asyncio.to_thread(map_layers, world)
+        except Exception as exc:  # the API goes on without the map; the page says why
+            self._map_why = f"the map could not be loaded: {exc}"
+            self.ctx.log.warning("%s", self._map_why)
+            return
+        self.ctx.log.info("web map: %d buildings, %d footpaths", len(self._map_layers["buildings"]),
+                          len(self._map_layers["paths"]))
+
+    def map_layers(self) -> tuple[dict[str, Any] | None, str | None]:
+        return self._map_layers, None if self._map_layers is not None else self._map_why
 
     def graph_down(self) -> str | None:
         return self._graph_down
@@ -205,6 +262,8 @@ async def main(ctx: ServiceContext) -> None:
     ctx.spawn(follow_graph(ctx.bus, keys.graph_deltas, keys.graph_snapshot, backend.replica, on_change), "graph replica")
     ctx.spawn(backend.follow_ego(), "ego")
     ctx.spawn(backend.follow_status(), "planner status")
+    ctx.spawn(backend.follow_for_the_map(), "web map inputs")
+    ctx.spawn(backend.load_map(options.map, options.map_origin), "web map layers")
     ctx.spawn(backend.follow_graph_liveliness(), "graph liveliness")
     ctx.spawn(backend.resend_to_restarted_planner(), "planner liveliness")
     if options.reground_s > 0:

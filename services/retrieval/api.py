@@ -9,6 +9,7 @@ setting.
     GET    /v1/graph/nodes/{id}              one node and its edges
     GET    /v1/llm, PUT /v1/llm {backend, model, base_url}   which language model answers (PUT: token)
     GET    /healthz, /readyz, /v1/services
+    GET    /, /v1/map, /v1/live...          the live web map (services/retrieval/web.py)
 
 Every request is validated by its model: a bad one is answered 422 with what is wrong; a
 missing or wrong token 401; an unknown goal or node 404; a goal while the graph is still
@@ -30,6 +31,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from services.retrieval.core import Answer, GraphView, Retriever
 from services.retrieval.goals import GoalBook, GoalRecord
+from services.retrieval.live import LiveState
+from services.retrieval.web import add_web_routes
 from shared.graph_export import to_geojson, to_json
 from shared.keys import parse_alive
 from shared.llm import LanguageModel
@@ -58,6 +61,9 @@ class RetrievalBackend(Protocol):
     def now(self) -> float: ...
     async def alive_keys(self) -> list[str]: ...
     def uptime(self) -> float: ...
+    # the web map (services/retrieval/web.py)
+    live: LiveState
+    def map_layers(self) -> tuple[dict[str, Any] | None, str | None]: ...
 
 
 class ServiceEntry(BaseModel):
@@ -232,6 +238,7 @@ def create_app(backend: RetrievalBackend) -> FastAPI:
         await backend.set_llm(settings)
         return describe(backend.llm_settings)
 
+    add_web_routes(app, backend)
     return app
 
 

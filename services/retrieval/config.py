@@ -3,6 +3,8 @@ the environment."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from pydantic import BaseModel, ConfigDict, Field, SecretStr
 
 from services.retrieval.core import RetrievalConfig
@@ -15,6 +17,10 @@ class RetrievalOptions(BaseModel):
 
     # Loopback by default; a container, or a robot that serves other machines, listens on all
     # interfaces (compose sets that for its container).
+    map: Path | None = Field(None, description="the offline map the web map draws (OSM PBF or GeoJSON); default: "
+                                               "central Helsinki, as the simulator")
+    map_origin: tuple[float, float] | None = Field(
+        None, description="lat, lon of the map frame's origin; default: from the map/info key")
     http_host: str = "127.0.0.1"
     http_port: int = Field(8080, ge=0, le=65535)
     api_token: SecretStr | None = Field(

@@ -10,6 +10,7 @@ import pytest
 from services.retrieval.api import create_app
 from services.retrieval.core import GraphView, Retriever
 from services.retrieval.goals import GoalBook
+from services.retrieval.live import LiveState
 from shared.llm import EmbeddedModel
 from shared.llm_chat import LLMSettings, make_model
 from shared.messages import GraphSnapshot, NavState, NavStatus
@@ -35,6 +36,11 @@ class FakeBackend:
         self.robot: tuple[float, float] | None = None
         self.clock = 100.0
         self.down: str | None = None
+        self.live = LiveState()
+        self.layers: dict | None = None
+
+    def map_layers(self):
+        return self.layers, None if self.layers is not None else "loading the map"
 
     def graph(self):
         return self.view, 7, self.in_sync
