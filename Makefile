@@ -3,10 +3,13 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
-# Debian packages the stack needs at run time (open3d-cpu loads libusb).
+# Debian packages the stack needs at run time (open3d-cpu loads libusb); the tests also drive
+# the web map in a real browser (Debian's chromium and its driver).
 SYSTEM_PACKAGES := libusb-1.0-0
+TEST_PACKAGES := $(SYSTEM_PACKAGES) chromium chromium-driver
 
-.PHONY: demo test test-all bench lint sysdeps clean
+.PHONY: demo test test-all bench lint sysdeps testdeps clean
+PACKAGES ?= $(SYSTEM_PACKAGES)
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -16,7 +19,7 @@ $(STAMP): pyproject.toml
 
 # Install missing Debian packages when we can (root with apt); otherwise say what is missing.
 sysdeps:
-	@missing=""; for p in $(SYSTEM_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	@missing=""; for p in $(PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
 	if [ -n "$$missing" ]; then \
 	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
 	    echo "installing$$missing"; (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing) >/dev/null \
@@ -27,10 +30,13 @@ sysdeps:
 demo: $(STAMP) sysdeps
 	$(VENV)/bin/causalnav demo
 
-test: $(STAMP) sysdeps
+testdeps:
+	@$(MAKE) --no-print-directory sysdeps PACKAGES="$(TEST_PACKAGES)"
+
+test: $(STAMP) testdeps
 	$(PY) -m pytest
 
-test-all: $(STAMP) sysdeps
+test-all: $(STAMP) testdeps
 	$(PY) -m pytest -m ''
 
 bench: $(STAMP)
