@@ -408,17 +408,46 @@ def percentiles(values: list[float]) -> dict[str, float | None]:
     return {"p50": round(float(p50), 2), "p95": round(float(p95), 2), "samples": len(values)}
 
 
-def latency_table(sessions: list[Session]) -> dict[str, dict[str, float | None]]:
+def latency_samples(sessions: list[Session]) -> dict[str, list[float]]:
     """Per-cycle wall latency, ms. The loop (the simulator's sweep published → control's
     command and perception's tracks for it back) and control's solve per cycle; perception's
     sweep and the planner's cycle as their health reports them, once a second."""
     def extras(service: str, key: str) -> list[float]:
         return [float(e[key]) for s in sessions for e in s.health.get(service, []) if isinstance(e.get(key), int | float)]
 
-    return {"loop_sensor_to_command": percentiles(extras("sim", "loop_ms")),
-            "perception_sweep": percentiles(extras("perception", "sweep_ms")),
-            "planner_cycle": percentiles(extras("planner", "cycle_ms")),
-            "control_solve": percentiles([ms for s in sessions for ms in s.solve_ms])}
+    return {"loop_sensor_to_command": extras("sim", "loop_ms"), "perception_sweep": extras("perception", "sweep_ms"),
+            "planner_cycle": extras("planner", "cycle_ms"), "control_solve": [ms for s in sessions for ms in s.solve_ms]}
+
+
+def latency_table(sessions: list[Session]) -> dict[str, dict[str, float | None]]:
+    """p50 / p95 of each of `latency_samples`."""
+    return {name: percentiles(values) for name, values in latency_samples(sessions).items()}
+
+
+def plot_latencies(samples: dict[str, list[float]], path: Path) -> Path | None:
+    """The distribution of each cycle's latency (log-scaled ms), p50 and p95 marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    drawn = {name: values for name, values in samples.items() if values}
+    if not drawn:
+        return None
+    figure, axes = plt.subplots(len(drawn), 1, figsize=(7, 1.8 * len(drawn)), squeeze=False)
+    for ax, (name, values) in zip(axes[:, 0], drawn.items(), strict=True):
+        data = np.maximum(np.asarray(values, float), 0.05)
+        ax.hist(data, bins=np.geomspace(data.min(), data.max() * 1.01 + 1e-9, 40), color="#4c6ef5")
+        for q, style in ((50, "-"), (95, "--")):
+            ax.axvline(np.percentile(data, q), color="#c92a2a", linestyle=style, label=f"p{q} {np.percentile(data, q):.1f} ms")
+        ax.set_xscale("log")
+        ax.set_title(f"{name} ({len(data)} samples)", fontsize=9)
+        ax.legend(fontsize=7)
+    axes[-1, 0].set_xlabel("ms")
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+    return path
 
 
 def markdown_table(rows: list[list[Any]], header: list[str]) -> str:
@@ -482,11 +511,29 @@ def write_tables(summary: dict[str, Any], out: Path) -> list[Path]:
         (out / "ablation.md").write_text(markdown_table(rows, header) + "\n")
         with (out / "ablation.csv").open("w", newline="") as f:
             csv.writer(f).writerows([header, *rows])
-        figure, ax = plt.subplots(figsize=(7, 3))
-        ax.bar([r[0] for r in rows], [r[1] or 0 for r in rows])
-        ax.set_ylabel("goal accuracy %")
-        ax.set_ylim(0, 100)
-        ax.tick_params(axis="x", rotation=45, labelsize=7)
+        # one panel per parameter: accuracy and TL ratio against its value (the defaults' row
+        # is the point at the default value of each)
+        from bench.goal_ablation import settings as ablation_settings
+
+        defaults = {"alpha": None, "beta": None, "gamma": None}
+        figure, axes = plt.subplots(1, 3, figsize=(10, 3))
+        for ax, parameter in zip(axes, defaults, strict=True):
+            points = []
+            for name, alpha, config in ablation_settings():
+                value = {"alpha": alpha, "beta": config.beta, "gamma": config.gamma}[parameter]
+                if (name == "defaults" or name.startswith(parameter + "=")) and name in summary["ablation"]:
+                    points.append((value, summary["ablation"][name]))
+            points.sort(key=lambda p: p[0])
+            xs = [p[0] for p in points]
+            ax.plot(xs, [p[1]["accuracy"] or 0 for p in points], "o-", color="#1c7ed6", label="goal accuracy %")
+            ax.set_ylim(0, 105)
+            ax.set_xlabel(parameter)
+            twin = ax.twinx()
+            twin.plot(xs, [p[1]["TL_ratio"] or 0 for p in points], "s--", color="#e8590c", label="TL ratio")
+            twin.set_ylim(0, max([2.0] + [p[1]["TL_ratio"] or 0 for p in points]) * 1.1)
+        axes[0].set_ylabel("goal accuracy %")
+        twin.set_ylabel("TL / shortest")
+        figure.legend(*axes[0].get_legend_handles_labels(), loc="upper left", fontsize=7)
         figure.tight_layout()
         figure.savefig(out / "ablation.png", dpi=110)
         plt.close(figure)
@@ -562,6 +609,8 @@ async def bench(args: argparse.Namespace) -> dict[str, Any]:
                                                for r, m in summary[variant.table][variant.name].items()))
     timed = [s for name in ("causalnav",) for s in sessions.get(name, [])] or [s for ss in sessions.values() for s in ss]
     summary["table4"] = latency_table(timed)
+    if (figure := plot_latencies(latency_samples(timed), out / "latency.png")) is not None:
+        log(f"== wrote {figure}")
     sim_s, wall_s = sum(s.sim_s for ss in sessions.values() for s in ss), sum(s.wall_s for ss in sessions.values() for s in ss)
     summary["realtime_factor"] = round(sim_s / wall_s, 2) if wall_s > 0 else None
     summary["wall_s"] = round(time.monotonic() - started, 1)

@@ -13,7 +13,9 @@ from bench.navigation import (
     cache_key,
     copy_store,
     draw_episodes,
+    latency_samples,
     latency_table,
+    plot_latencies,
     main,
     summarise,
     wall_limit,
@@ -114,3 +116,21 @@ def test_every_scored_episode_gets_a_picture(tmp_path, campus_file):  # noqa: F8
     (picture,) = draw_episodes(session, tmp_path / "no-store.sqlite", campus_file, tmp_path / "episodes")
     assert picture.name == "000-small-001.png" and picture.stat().st_size > 10_000
     assert draw_episodes(Session(), tmp_path / "x.sqlite", campus_file, tmp_path / "none") == []
+
+
+def test_the_ablation_and_the_latency_distributions_are_plotted(tmp_path):
+    from bench.goal_ablation import settings
+
+    rows = {name: {"accuracy": 100.0 - 10 * i, "TL": 50.0 + i, "TL_ratio": 1.0 + 0.1 * i, "goal_off_m_p50": 0.5, "tasks": 6}
+            for i, (name, _, _) in enumerate(settings())}
+    written = write_tables({"table1": {}, "table3": {}, "table4": {}, "ablation": rows}, tmp_path)
+    assert sorted(p.name for p in written) == ["ablation.csv", "ablation.md", "ablation.png"]
+    table = (tmp_path / "ablation.md").read_text()
+    assert "| defaults | 100.0 | 50.0 | 1.0 |" in table and "| gamma=30.0 |" in table
+    session = Session(solve_ms=[2.0, 3.0, 40.0])
+    session.health = {"sim": [{"loop_ms": 30.0}, {"loop_ms": 500.0}]}
+    samples = latency_samples([session])
+    assert samples["control_solve"] == [2.0, 3.0, 40.0] and samples["planner_cycle"] == []
+    figure = plot_latencies(samples, tmp_path / "latency.png")
+    assert figure is not None and figure.stat().st_size > 5000
+    assert plot_latencies({"x": []}, tmp_path / "none.png") is None
