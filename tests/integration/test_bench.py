@@ -40,5 +40,8 @@ def test_the_benchmark_explores_once_runs_episodes_and_writes_the_tables(tmp_pat
     assert summary["table1"]["causalnav"]["small"]["SR"] == 100.0, text[-4000:]
     assert summary["realtime_factor"] > 0.2
     assert summary["table4"]["loop_sensor_to_command"]["samples"] > 0
-    for name in ("table1.md", "table1.csv", "table1.png", "table4.md"):
+    for name in ("table1.md", "table1.csv", "table1.png", "table4.md", "latency.png", "ablation.md", "ablation.png"):
         assert (out / name).exists(), name
+    assert summary["ablation"]["defaults"]["tasks"] == 1
+    # a picture of each episode
+    assert len(list((out / "runs" / "causalnav-0" / "episodes").glob("*.png"))) == 1
