@@ -98,11 +98,11 @@ def point_at(points: np.ndarray, s: float) -> np.ndarray:
 
 class Navigator:
     def __init__(self, config: NavigatorConfig, make_planner: Callable[[], GlobalPlanner], T_base_lidar: np.ndarray,
-                 approach: Callable[[tuple[float, float]], tuple[tuple[float, float], bool]] | None = None) -> None:
+                 approach: Callable[..., tuple[tuple[float, float], bool]] | None = None) -> None:
         self.config = config
         self.make_planner = make_planner
         # where to stop for a target (`global_route.Approach`: outside the building it is in)
-        self.approach = approach or (lambda xy: (xy, False))
+        self.approach = approach or (lambda xy, toward=None: (xy, False))
         self.T_base_lidar = np.asarray(T_base_lidar, float)
         self.map = HashedVoxelMap(config.voxel)
         self.local = LocalPlanner(config.local)
@@ -159,7 +159,10 @@ class Navigator:
         here = (ego.pose.x, ego.pose.y)
         goal_xy = (self.goal.target.x, self.goal.target.y)
         if self._target is None:  # once per goal: the footprint search is not free
-            self._target = self.approach(goal_xy)
+            # a building is reached at any side: the robot's own; an object mapped inside a
+            # wall at the side nearest to it
+            building = (self.goal.target_node or "").startswith("building/")
+            self._target = self.approach(goal_xy, toward=here if building else None)
         target, moved = self._target
         to_target = math.hypot(here[0] - target[0], here[1] - target[1])
         if to_target <= self.goal.tolerance_m:

@@ -193,14 +193,16 @@ class Approach:
     """Where to stop for a target: the target itself, unless it lies inside a building's
     footprint (a building goal is its centre, and an object may be mapped inside a wall): then
     the point of the footprint grown by `margin_m` nearest to the target, the first one outside
-    every footprint (adjoining buildings share walls)."""
+    every footprint (adjoining buildings share walls). Given the robot's position (`toward`,
+    for a building goal: any side of it is the building), the point nearest the robot instead:
+    the robot stops on its own side rather than walking round to the side nearest the centre."""
 
     def __init__(self, footprints: Sequence, margin_m: float = 1.0) -> None:
         self.footprints = list(footprints)
         self.tree = shapely.STRtree(self.footprints)
         self.margin_m = margin_m
 
-    def __call__(self, target: XY) -> tuple[XY, bool]:
+    def __call__(self, target: XY, toward: XY | None = None) -> tuple[XY, bool]:
         """The point to drive to, and whether it was moved out of a footprint."""
         point = shapely.Point(target)
         inside = self.tree.query(point, predicate="within")
@@ -211,9 +213,10 @@ class Approach:
                                   for i in self.tree.query(footprint.buffer(self.margin_m), predicate="intersects")])
         # the grown outline, nearest first; the first candidate not inside any footprint wins
         outline = ring.exterior if hasattr(ring, "exterior") else max(ring.geoms, key=lambda g: g.area).exterior
-        candidates = [shapely.Point(shapely.shortest_line(outline, point).coords[0])]
+        near = shapely.Point(toward) if toward is not None else point
+        candidates = [shapely.Point(shapely.shortest_line(outline, near).coords[0])]
         coords = np.asarray(outline.segmentize(1.0).coords)
-        order = np.argsort(np.hypot(coords[:, 0] - target[0], coords[:, 1] - target[1]))
+        order = np.argsort(np.hypot(coords[:, 0] - near.x, coords[:, 1] - near.y))
         candidates += [shapely.Point(coords[i]) for i in order]
         for c in candidates:
             if not len(self.tree.query(c, predicate="within")):

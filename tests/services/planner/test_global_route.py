@@ -91,3 +91,8 @@ def test_a_target_inside_a_building_is_approached_from_outside():
     assert moved and abs(x - 61.0) < 1e-6 and not hall.contains(shapely.Point(x, y))
     (x, y), moved = approach((39.5, 15.0))  # next to the shared wall: not into the annex
     assert moved and not annex.buffer(0.5).contains(shapely.Point(x, y)) and not hall.contains(shapely.Point(x, y))
+    # a building goal (its centre) approached from the robot's side: the north wall, not the
+    # south one that is nearer the centre
+    (x, y), moved = approach((20.0, 12.0), toward=(10.0, 50.0))
+    assert moved and abs(x - 10.0) < 1e-6 and abs(y - 31.0) < 1e-6
+    assert approach((-5.0, 5.0), toward=(10.0, 50.0)) == ((-5.0, 5.0), False)
