@@ -85,14 +85,16 @@ async def test_the_map_shows_the_robot_moving_to_a_goal_typed_in_its_box(tmp_pat
             assert "Labs" in hits[0].text, [h.text for h in hits]
             x0, y0 = float(robot.get_attribute("data-x")), float(robot.get_attribute("data-y"))
             driver.find_element("id", "go").click()
-            wait_for(driver, lambda d: d.find_elements("id", "goal-state"), 30, "the goal")
+            # the goal's lines are redrawn with every frame: read them in one script, not by element
+            goal_state = "return document.getElementById('goal-state')?.textContent"
+            wait_for(driver, lambda d: d.execute_script(goal_state), 30, "the goal")
 
             def moved(d) -> float:
                 x, y = float(robot.get_attribute("data-x")), float(robot.get_attribute("data-y"))
                 return ((x - x0) ** 2 + (y - y0) ** 2) ** 0.5 > 3.0
 
             wait_for(driver, moved, 120, "the robot moving")
-            state = driver.find_element("id", "goal-state").text
+            state = driver.execute_script(goal_state)
             SCREENSHOTS.mkdir(parents=True, exist_ok=True)
             driver.save_screenshot(str(SCREENSHOTS / "web-map.png"))
             driver.save_screenshot(str(tmp_path / "web-map.png"))
