@@ -13,7 +13,8 @@ the task's start) and the goal is judged:
   the target; more when it sends the robot farther, less when it stops short).
 
 α changes how the hierarchy is built, so the explored graph is re-clustered with it (a
-restore under another α re-clusters at its first cycle); β and γ change only the ranking.
+restore under another α re-clusters at its first cycle); β and γ change only the ranking. A
+last row, `flat`, is the baseline that scores every node at once (`mode: flat`).
 """
 
 from __future__ import annotations
@@ -84,11 +85,12 @@ class Judge:
         return distance
 
 
-async def evaluate(view: GraphView, judge: Judge, config: RetrievalConfig) -> dict[str, Any]:
+async def evaluate(view: GraphView, judge: Judge, config: RetrievalConfig, flat: bool = False) -> dict[str, Any]:
     retriever, model = Retriever(config), EmbeddedModel()
+    run = retriever.flat if flat else retriever.query
     right, lengths, ratios, offs = [], [], [], []
     for i, task in enumerate(judge.tasks):
-        answer = await retriever.query(view, task.instruction, model, k=3, location=judge.starts[i])
+        answer = await run(view, task.instruction, model, k=3, location=judge.starts[i])
         if not answer.hits:
             right.append(False)
             continue
@@ -126,6 +128,8 @@ async def ablation(store: Path, tasks: list[Task], map_file: Path | None) -> dic
             graph.cycle(0.0)
             views[alpha] = GraphView(graph.nodes, graph.edges)
         rows[name] = await evaluate(views[alpha], judge, config)
+    # and the flat baseline (every node scored at once), with the defaults
+    rows["flat"] = await evaluate(views[HierarchyConfig().alpha], judge, RetrievalConfig(), flat=True)
     return rows
 
 

@@ -339,9 +339,11 @@ async def episodes(variant: Variant, trial: int, graph: Path, map_file: Path | N
     session = await run_stack(env, work / "services.log", wall_limit_s, mode=variant.mode, progress=progress)
     if not session.finished:
         log(f"   [{variant.name} trial {trial}] unfinished: {session.why}; {len(session.results)} of {len(tasks)} scored")
+    # everything the tables take from this run, so that a benchmark cut short keeps it
     (work / "episodes.json").write_text(json.dumps(
         {"results": [r.model_dump(mode="json") for r in session.results], "goals": session.goals,
-         "sim_s": session.sim_s, "wall_s": session.wall_s}, indent=1))
+         "sim_s": session.sim_s, "wall_s": session.wall_s, "latency_ms": latency_samples([session]),
+         "finished": session.finished, "why": session.why}, indent=1))
     for picture in draw_episodes(session, store, map_file, work / "episodes"):
         log(f"   [{variant.name} trial {trial}] wrote {picture}")
     return session
@@ -607,17 +609,25 @@ async def bench(args: argparse.Namespace) -> dict[str, Any]:
         summary["goals_resolved"][variant.name] = {"posted": len(goals), "refused": sum(g["refused"] is not None for g in goals)}
         log(f"== {variant.name}: " + "; ".join(f"{r} SR {m['SR']}% SPL {m['SPL']}% CC {m['CC']} TL {m['TL']} m ({m['episodes']})"
                                                for r, m in summary[variant.table][variant.name].items()))
+        write_summary(summary, sessions, out, started, quiet=True)  # what is done so far, in case the run is cut short
+    write_summary(summary, sessions, out, started)
+    return summary
+
+
+def write_summary(summary: dict[str, Any], sessions: dict[str, list[Session]], out: Path, started: float,
+                  quiet: bool = False) -> None:
+    """Table IV, the real-time factor and every table and plot from the sessions so far."""
     timed = [s for name in ("causalnav",) for s in sessions.get(name, [])] or [s for ss in sessions.values() for s in ss]
     summary["table4"] = latency_table(timed)
-    if (figure := plot_latencies(latency_samples(timed), out / "latency.png")) is not None:
-        log(f"== wrote {figure}")
+    figure = plot_latencies(latency_samples(timed), out / "latency.png")
     sim_s, wall_s = sum(s.sim_s for ss in sessions.values() for s in ss), sum(s.wall_s for ss in sessions.values() for s in ss)
     summary["realtime_factor"] = round(sim_s / wall_s, 2) if wall_s > 0 else None
     summary["wall_s"] = round(time.monotonic() - started, 1)
-    for path in write_tables(summary, out):
-        log(f"== wrote {path}")
+    written = write_tables(summary, out) + ([figure] if figure is not None else [])
+    if not quiet:
+        for path in written:
+            log(f"== wrote {path}")
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
-    return summary
 
 
 def main(argv: list[str] | None = None) -> int:

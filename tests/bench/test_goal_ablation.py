@@ -58,9 +58,9 @@ async def test_each_setting_judges_the_goals_and_their_walking_distance(explored
         task("hydrant", "find the fire hydrant", (-60.0, -20.0), (43.0, -40.0), kind="object", category="fire_hydrant"),
     ])
     rows = await ablation(store, tasks, campus_file)
-    assert list(rows) == [name for name, _, _ in settings()]
+    assert list(rows) == [name for name, _, _ in settings()] + ["flat"]
     # one parameter at a time around the defaults (whose own values are the "defaults" row)
-    assert len(rows) == 1 + (len(ALPHAS) - 1) + (len(BETAS) - 1) + (len(GAMMAS) - 1)
+    assert len(rows) == 1 + (len(ALPHAS) - 1) + (len(BETAS) - 1) + (len(GAMMAS) - 1) + 1
     assert {"alpha=0.0", "alpha=1.0", "beta=0.0", "beta=0.9", "gamma=1.0", "gamma=30.0"} <= set(rows)
     defaults = rows["defaults"]
     assert defaults["tasks"] == 3

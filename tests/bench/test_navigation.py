@@ -19,6 +19,7 @@ from bench.navigation import (
     plot_latencies,
     summarise,
     wall_limit,
+    write_summary,
     write_tables,
 )
 from services.sim.tasks import parse_tasks
@@ -134,3 +135,15 @@ def test_the_ablation_and_the_latency_distributions_are_plotted(tmp_path):
     figure = plot_latencies(samples, tmp_path / "latency.png")
     assert figure is not None and figure.stat().st_size > 5000
     assert plot_latencies({"x": []}, tmp_path / "none.png") is None
+
+
+def test_the_summary_so_far_is_written_after_every_variant(tmp_path):
+    import json
+    import time
+
+    session = Session(solve_ms=[1.0, 2.0], sim_s=100.0, wall_s=50.0)
+    summary = {"table1": {"causalnav": summarise([result("small", True, 1.0)])}, "table3": {}, "table4": {}, "ablation": {}}
+    write_summary(summary, {"causalnav": [session]}, tmp_path, time.monotonic(), quiet=True)
+    written = json.loads((tmp_path / "summary.json").read_text())
+    assert written["realtime_factor"] == 2.0 and written["table4"]["control_solve"]["samples"] == 2
+    assert (tmp_path / "table1.md").exists() and (tmp_path / "latency.png").exists()
