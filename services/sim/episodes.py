@@ -98,7 +98,7 @@ class EpisodeRunner:
         task = self.current
         if task is None:
             return None
-        sx, sy = task.start_xy
+        sx, sy = self.clear_of_obstacles(*task.start_xy)
         self.sim.reseed(self.index)  # per-episode seeds: episode i is the same whatever ran before
         self.sim.reset_robot(RobotState(sx, sy, task.start_yaw, 0.0, 0.0))
         walk = self.sim.world.walk_network.largest_component()
@@ -111,6 +111,20 @@ class EpisodeRunner:
         self._outline = next((b.footprint for b in self.sim.world.buildings if b.id == target.id), None) \
             if target.kind == "building" and target.id else None
         return task
+
+    def clear_of_obstacles(self, x: float, y: float, margin_m: float = 0.1, search_m: float = 3.0) -> tuple[float, float]:
+        """The start itself, or the nearest point within `search_m` where the robot touches no
+        building or object: a footpath can run along a wall, and a robot placed against it
+        would count a contact it never made."""
+        static, radius = self.sim.static, self.sim.config.limits.radius_m + margin_m
+        if static is None or not static.within(x, y, radius):
+            return x, y
+        for r in np.arange(0.1, search_m + 1e-9, 0.1):
+            for a in np.linspace(0.0, 2 * math.pi, 24, endpoint=False):
+                px, py = x + r * math.cos(a), y + r * math.sin(a)
+                if not static.within(px, py, radius):
+                    return float(px), float(py)
+        return x, y
 
     def distance_to_target(self, x: float, y: float) -> float:
         """To the task's target point, or to the outline of its building (a big building's

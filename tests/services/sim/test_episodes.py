@@ -117,3 +117,19 @@ def test_a_building_target_is_reached_at_its_outline_not_only_at_one_door(sim):
     west = (minx - 2.0, cy)  # 2 m off the other side: far from the target point, at the building
     assert math.hypot(runner.current.target_xy[0] - west[0], runner.current.target_xy[1] - west[1]) > 20.0
     assert runner.distance_to_target(*west) == pytest.approx(2.0, abs=0.5)
+
+
+def test_a_start_against_a_wall_is_moved_clear_of_it(sim):
+    # the Main Hall's south wall runs along y = -10 from x = -50 to -20: a start against it
+    (placed,) = place_tasks(parse_tasks([task(sim, (-60.0, -20.0), (40.0, 30.0))]), sim)
+    against = placed.model_copy(update={"start_xy": (-35.0, -10.05)})
+    radius = sim.config.limits.radius_m
+    assert sim.static.within(-35.0, -10.05, radius)
+    runner = EpisodeRunner(sim, [against])
+    runner.start_next()
+    assert not sim.static.within(sim.state.x, sim.state.y, radius)
+    assert sim.state.y < -10.0 - radius and math.hypot(sim.state.x + 35.0, sim.state.y + 10.05) < radius + 0.5
+    sim.step(0.0, 0.0)
+    assert sim.contacts.count == 0
+    # a start in the open stays where it is
+    assert runner.clear_of_obstacles(-60.0, -20.0) == (-60.0, -20.0)
