@@ -133,6 +133,7 @@ async def _drive(goal_id: str, truth, statuses, commands, sim_health, drive_s: f
     track: list[tuple[float, float, float]] = []  # stamp, x, y of the true robot
     state, remaining, reason = "planning", None, ""
     contacts0 = contacts = None
+    touched: list[tuple[float, float]] = []
     started = None
     last_print = -1e9
     while True:
@@ -149,8 +150,11 @@ async def _drive(goal_id: str, truth, statuses, commands, sim_health, drive_s: f
             if s.message.goal_id == goal_id:
                 state, remaining, reason = s.message.state.value, s.message.distance_remaining_m, s.message.reason
         if (h := sim_health.latest()) is not None:
+            before = contacts
             contacts = int(h.message.extra.get("contacts", 0))
             contacts0 = contacts if contacts0 is None else contacts0
+            if before is not None and contacts > before:  # where it was (the report comes once a second)
+                touched.append((pose.x, pose.y))
         if stamp - last_print >= 10.0:
             last_print = stamp
             c = commands.latest()
@@ -166,7 +170,7 @@ async def _drive(goal_id: str, truth, statuses, commands, sim_health, drive_s: f
     length = sum(((x1 - x0) ** 2 + (y1 - y0) ** 2) ** 0.5 for (x0, y0), (x1, y1) in zip(xy[:-1], xy[1:], strict=True))
     return {"state": state, "reason": reason, "path_m": length, "time_s": (track[-1][0] - track[0][0]) if track else 0.0,
             "collisions": (contacts - contacts0) if contacts is not None and contacts0 is not None else None,
-            "remaining_m": remaining, "track": xy}
+            "remaining_m": remaining, "track": xy, "contacts_at": touched}
 
 
 def _print_outcome(outcome: dict) -> None:
@@ -190,5 +194,6 @@ def _draw(path: str, outcome: dict, target: dict, snapshot) -> str:
     verdict = "reached" if outcome["state"] == NavState.REACHED.value else outcome["state"]
     picture = RunPicture(title=f"CausalNav demo: {verdict}, {outcome['time_s']:.0f} s, collisions {outcome['collisions']}",
                          trail=outcome["track"], target=(float(goal_xy[0]), float(goal_xy[1])),
-                         target_label=f"target: {target['label']}", objects=objects)
+                         target_label=f"target: {target['label']}", objects=objects,
+                         contacts=outcome.get("contacts_at", []))
     return str(draw_run(path, picture, world))
