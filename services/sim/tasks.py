@@ -372,6 +372,7 @@ def generate_tasks(
     max_path_queries: int | None = None,
     to_latlon: ToLatLon | None = None,
     strict: bool = False,
+    min_start_m: float = 15.0,
 ) -> list[Task]:
     """Tasks whose shortest walking path falls within ±tolerance of each range's nominal length.
 
@@ -383,7 +384,9 @@ def generate_tasks(
     at most once overall. Deterministic for a seed (given a deterministic shortest_path_fn).
 
     A range that cannot be filled within `max_path_queries` path queries (default 200 per
-    wanted task) comes back short, or raises ValueError with `strict`.
+    wanted task) comes back short, or raises ValueError with `strict`. A start closer than
+    `min_start_m` in a straight line to its target is never used: the robot would stand inside
+    the success radius (10 m) at once, whatever the walking path.
     """
     ranges = dict(NOMINAL_RANGES_M if ranges is None else ranges)
     if per_range < 0:
@@ -444,7 +447,8 @@ def generate_tasks(
             target = targets[ti]
             if ti not in reach:
                 near = tree.query_ball_point(target.xy, r=high)
-                reach[ti] = sorted(int(s) for s in near)
+                reach[ti] = sorted(int(s) for s in near
+                                   if np.hypot(*(start_xy[int(s)] - target.xy)) >= min_start_m)
             options = [s for s in reach[ti] if (s, ti) not in tried and (s, ti) not in used_pairs]
             if not options:
                 pools[kind].remove(ti)  # no start left for this target in this range

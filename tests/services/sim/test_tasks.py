@@ -2,6 +2,7 @@ import json
 import math
 
 import networkx as nx
+import numpy as np
 import pytest
 import yaml
 
@@ -223,6 +224,23 @@ def test_generator_is_deterministic_and_buckets_by_range(candidates, path_fn, tm
     for name in ("out.json", "out.yaml"):
         dump_tasks(tasks, tmp_path / name)
         assert load_tasks(tmp_path / name) == tasks
+
+
+def test_no_task_starts_within_reach_of_its_target(candidates, path_fn):
+    # a start 7 m from its target stands inside the success radius at once, however long the walk
+    near = candidates.model_copy(update={"starts": tuple(candidates.starts) + tuple(
+        StartCandidate(xy=(t.xy[0] + 7.0, t.xy[1])) for t in candidates.targets)})
+    far_enough = generate_tasks(near, lambda a, b: 40.0, rng_seed=3, per_range=20, to_latlon=fake_latlon,
+                                ranges={"small": 40.0})
+    assert far_enough
+    for t in far_enough:
+        sx, sy = fake_enu(t.start.lat, t.start.lon)
+        tx, ty = fake_enu(t.target.lat, t.target.lon)
+        assert math.hypot(sx - tx, sy - ty) >= 15.0
+    anything = generate_tasks(near, lambda a, b: 40.0, rng_seed=3, per_range=20, to_latlon=fake_latlon,
+                              ranges={"small": 40.0}, min_start_m=0.0)
+    assert any(math.hypot(*np.subtract(fake_enu(t.start.lat, t.start.lon), fake_enu(t.target.lat, t.target.lon))) < 15.0
+               for t in anything)
 
 
 def test_generator_comes_back_short_or_raises_when_a_range_cannot_be_filled(candidates, path_fn):
