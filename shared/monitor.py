@@ -61,6 +61,15 @@ class RateMeter:
         return out
 
 
+async def _next_sample(sub: Any, wait: float | None) -> RawSample | None:
+    """The next sample, or None once `wait` seconds passed (None: no limit); raises
+    StopAsyncIteration when the subscription is closed."""
+    try:
+        return await sub.next_raw(None if wait is None else max(wait, 0.0))
+    except TimeoutError:
+        return None
+
+
 @dataclass
 class KeyTable:
     """The live table's state: per key, its samples in the current period and its latest."""
@@ -125,9 +134,7 @@ async def monitor_table(bus: Bus, keyexpr: str, duration_s: float | None = None,
             if duration_s is not None:
                 wait = min(wait, started + duration_s - time.monotonic())
             try:
-                raw = await sub.next_raw(max(wait, 0.0))
-            except TimeoutError:
-                raw = None
+                raw = await _next_sample(sub, wait)
             except StopAsyncIteration:
                 break
             if raw is not None:
@@ -167,9 +174,7 @@ async def monitor(
         if deadline is not None:
             wait = min(wait, deadline - now) if wait is not None else deadline - now
         try:
-            raw = await sub.next_raw(wait)
-        except TimeoutError:
-            raw = None
+            raw = await _next_sample(sub, wait)
         except StopAsyncIteration:
             break
         if raw is not None:
