@@ -152,12 +152,18 @@ def test_an_obstacle_on_the_followed_path_makes_a_new_one_around_it(network):
     assert gap > nav.config.local.robot_radius_m
 
 
+def ring_of_points(x: float, y: float, radius: float, n: int, top: float) -> np.ndarray:
+    """LiDAR returns on a vertical ring round (x, y), from 0.3 m up to `top`: a post, or people
+    standing round a spot."""
+    return np.array([(x + radius * np.cos(a), y + radius * np.sin(a), z)
+                     for a in np.linspace(0, 2 * np.pi, n, endpoint=False) for z in np.arange(0.3, top, 0.2)])
+
+
 def test_a_target_object_standing_on_the_goal_is_reached_not_failed(network):
     """The goal is a bollard on the walk: its LiDAR returns put the route's end, the look-ahead
     point near the goal, inside an obstacle's clearance. Nearer points along the route are
     tried instead, and the robot stops within the tolerance of it."""
-    post = np.array([(-25.0 + 0.12 * np.cos(a), -20.0 + 0.12 * np.sin(a), z)
-                     for a in np.linspace(0, 2 * np.pi, 12, endpoint=False) for z in np.arange(0.3, 1.1, 0.2)])
+    post = ring_of_points(-25.0, -20.0, 0.12, 12, top=1.1)
 
     nav = navigator(network)
     nav.on_goal(NavGoal(goal_id="post", target=Vec3(x=-25.0, y=-20.0), tolerance_m=2.0))
@@ -169,8 +175,7 @@ def test_a_target_object_standing_on_the_goal_is_reached_not_failed(network):
 def test_a_goal_whose_last_metres_are_blocked_is_reached_as_near_as_it_can_be(network):
     """People standing in a ring round the goal: the robot gets within a few metres, no nearer;
     after `stall_s` there the goal counts as reached, with the reason, and it stops."""
-    ring = np.array([(-25.0 + 2.5 * np.cos(a), -20.0 + 2.5 * np.sin(a), z)
-                     for a in np.linspace(0, 2 * np.pi, 90, endpoint=False) for z in np.arange(0.3, 1.5, 0.2)])
+    ring = ring_of_points(-25.0, -20.0, 2.5, 90, top=1.5)
 
     nav = navigator(network)
     nav.on_goal(NavGoal(goal_id="ring", target=Vec3(x=-25.0, y=-20.0), tolerance_m=1.0))
