@@ -39,9 +39,16 @@ class WallClock:
         await asyncio.sleep(max(0.0, when - time.time()))
 
 
+# A deadline computed as `now + period` can land an ulp past the tick stamped
+# `start + n * dt` that it means (0.7 + 0.1 > 8 * 0.1); waking only at the tick after
+# would skip a cycle, and a lockstep simulator would wait out its timeout for it.
+_TICK_TOLERANCE_S = 1e-6
+
+
 class SimClock:
     """Simulated time: `now()` is the stamp of the latest tick; sleepers wake when a tick
-    reaches their deadline. Time never runs backwards: a stale tick is ignored."""
+    reaches their deadline (within a microsecond: rounding never skips a tick). Time never
+    runs backwards: a stale tick is ignored."""
 
     def __init__(self, start: float = 0.0) -> None:
         self._now = start
@@ -67,7 +74,7 @@ class SimClock:
         if tick is not None:
             self._tick = tick
         self.ticks_seen += 1
-        while self._sleepers and self._sleepers[0][0] <= stamp:
+        while self._sleepers and self._sleepers[0][0] <= stamp + _TICK_TOLERANCE_S:
             _, _, future = heapq.heappop(self._sleepers)
             if not future.done():
                 future.set_result(None)
@@ -77,7 +84,7 @@ class SimClock:
         await self.sleep_until(self._now + max(0.0, seconds))
 
     async def sleep_until(self, when: float) -> None:
-        if when <= self._now:
+        if when <= self._now + _TICK_TOLERANCE_S:
             await asyncio.sleep(0)
             return
         future: asyncio.Future[None] = asyncio.get_running_loop().create_future()

@@ -25,6 +25,28 @@ async def test_sim_clock_wakes_sleepers_in_order_when_ticks_reach_them():
     assert woke[0][1] == pytest.approx(0.1) and woke[1][1] == pytest.approx(0.3)
 
 
+async def test_sim_clock_a_periodic_sleeper_wakes_at_every_tick_despite_rounding():
+    # a service that sleeps `period` after each wake-up computes now + 0.1, which for some
+    # ticks is an ulp past the tick's own stamp n * 0.1 (0.7 + 0.1 > 8 * 0.1): it must
+    # still wake at that tick, not the next one
+    clock = SimClock()
+    woke: list[int] = []
+
+    async def periodic() -> None:
+        while True:
+            await clock.sleep(0.1)
+            woke.append(clock.tick)
+
+    task = asyncio.create_task(periodic())
+    await asyncio.sleep(0)
+    for tick in range(1, 400):
+        clock.advance(tick * 0.1, tick)
+        for _ in range(3):
+            await asyncio.sleep(0)
+    task.cancel()
+    assert woke == list(range(1, 400))
+
+
 def test_sim_clock_never_runs_backwards():
     clock = SimClock()
     assert clock.advance(1.0, 10)
