@@ -171,15 +171,17 @@ async def main(ctx: ServiceContext) -> None:
             phase_pub.put(phase.model_copy(update={"stamp": stamp, "explored_m": round(explored.length_m, 1)}))
             last_info = stamp
 
+        tracks_back: asyncio.Task[float | None] | None = None
         if options.lockstep:
             waited = time.perf_counter()  # the sweep and this tick's clock were just published
+            if tracks is not None and output is not None and "lidar" in output.messages:
+                # the next step needs only the command: it runs while perception finishes
+                # the sweep, and the next tick waits for both (two cores, not one)
+                tracks_back = asyncio.create_task(_tracks_for(tracks, output.messages["lidar"].stamp, options.cmd_timeout_s))
             if explorer is None and "control" in options.lockstep_on:
                 command, timed_out = await _command_for(commands, command, stamp, options.cmd_timeout_s)
                 timeouts += timed_out
-            if tracks is not None and output is not None and "lidar" in output.messages:
-                timeouts += await _tracks_for(tracks, output.messages["lidar"].stamp, options.cmd_timeout_s)
-            # the stack's loop: from the sweep published to its tracks and the tick's command back
-            ctx.health_extra["loop_ms"] = round((time.perf_counter() - waited) * 1e3, 2)
+            command_back = time.perf_counter()
         else:
             # pace by deadline: the average rate stays exact even when a step runs long
             due = wall_start + (stamp - sim_start + options.dt) / options.real_time_factor
@@ -206,6 +208,11 @@ async def main(ctx: ServiceContext) -> None:
             fresh = stamp - command.stamp <= options.cmd_stale_s
             output = await asyncio.to_thread(sim.step, command.linear if fresh else 0.0, command.angular if fresh else 0.0)
 
+        if options.lockstep:
+            arrived = command_back if tracks_back is None else await tracks_back
+            timeouts += arrived is None
+            # the stack's loop: from the sweep published to its tracks and the tick's command back
+            ctx.health_extra["loop_ms"] = round((max(command_back, arrived or time.perf_counter()) - waited) * 1e3, 2)
         ctx.health_extra.update(
             sim_time=round(sim.stamp, 3), tick=sim.tick, lockstep_timeouts=timeouts, phase=phase.phase.value,
             tick_ms=round(output.timings_ms["tick_ms"], 2), contacts=sim.contacts.count,
@@ -247,20 +254,21 @@ async def _wait_until_ready(ctx: ServiceContext, services: list[str], timeout: f
         ctx.log.info("lockstep: every service is ready")
 
 
-async def _tracks_for(tracks: Any, stamp: float, timeout: float) -> bool:
+async def _tracks_for(tracks: Any, stamp: float, timeout: float) -> float | None:
     """Lockstep: wait until perception has published its tracks of the sweep stamped `stamp`
-    (it has registered the sweep: the ego estimate is up to date). True on timeout."""
+    (it has registered the sweep: the ego estimate is up to date). The `perf_counter` time
+    they came, or None on timeout."""
     deadline = time.monotonic() + timeout
     while True:
         remaining = deadline - time.monotonic()
         if remaining <= 0:
-            return True
+            return None
         try:
             got = await tracks.recv(timeout=remaining)
         except TimeoutError:
-            return True
+            return None
         if got.message.stamp >= stamp - 1e-6:
-            return False
+            return time.perf_counter()
 
 
 async def _command_for(commands: Any, last: ControlCommand, stamp: float, timeout: float) -> tuple[ControlCommand, bool]:
