@@ -226,7 +226,8 @@ class Backend:
                 except Exception as exc:  # a chat model that fails keeps the goal as it is
                     self.ctx.log.warning("asking %s again failed: %s", record.goal_id, exc)
                     continue
-                hit = better_target(record, answer.hits, margin)
+                current = record.target.get("node_id")
+                hit = better_target(record, answer.hits, margin, still_there=current is None or current in view.nodes)
                 if hit is None:
                     continue
                 old = record.target.get("label")

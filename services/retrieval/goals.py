@@ -7,6 +7,7 @@ beyond `keep` so the book does not grow without end.
 
 from __future__ import annotations
 
+import math
 import uuid
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -72,16 +73,26 @@ class GoalBook:
         return record
 
 
-def better_target(record: GoalRecord, hits: list, margin: float) -> object | None:
+def better_target(record: GoalRecord, hits: list, margin: float, still_there: bool = True,
+                  moved_m: float = 1.0) -> object | None:
     """The goal asked again on a newer graph: the hit to drive to instead, or None. A new best
     hit wins only by `margin` over the current target's own score in the same answer (or the
     score it was chosen with, when it is no longer among the hits), so two near-equal
-    candidates do not trade places every time the robot moves."""
+    candidates do not trade places every time the robot moves. A target that has left the
+    graph (`still_there` False: the bench was seen gone, or it moved and was mapped anew)
+    gives way to the best hit, whatever its score. The same target wins again when the graph
+    has moved it by `moved_m` or more, so the goal goes where it is now."""
     if not hits:
         return None
     best = hits[0]
     current = record.target.get("node_id")
     if best.node_id == current:
-        return None
+        # the same thing, seen better: follow it once it has moved (a refined position)
+        x, y = record.target.get("x"), record.target.get("y")
+        if x is None or y is None or math.hypot(best.x - x, best.y - y) < moved_m:
+            return None
+        return best
+    if not still_there:
+        return best
     old = next((h.score for h in hits if h.node_id == current), record.target.get("score", 0.0))
     return best if best.score >= old + margin else None

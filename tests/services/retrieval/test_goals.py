@@ -28,3 +28,18 @@ def test_a_near_tie_or_the_same_target_keeps_the_goal():
 def test_a_target_gone_from_the_answer_is_weighed_by_the_score_it_was_chosen_with():
     assert better_target(record(score=0.6), [hit("object/9", 0.63)], 0.05) is None
     assert better_target(record(score=0.6), [hit("object/9", 0.7)], 0.05).node_id == "object/9"
+
+
+def test_a_target_that_left_the_graph_gives_way_to_the_best_hit():
+    # seen gone (or moved and mapped anew): even a weaker match beats a target that is not there
+    assert better_target(record(score=0.6), [hit("object/9", 0.5)], 0.05, still_there=False).node_id == "object/9"
+    assert better_target(record(score=0.6), [hit("object/9", 0.5)], 0.05, still_there=True) is None
+
+
+def test_the_same_target_moved_by_the_graph_is_followed():
+    moved = Hit(node_id="object/1", kind="object", label="bench", x=4.0, y=0.0, z=0.0, lat=None, lon=None,
+                score=0.6, relevance=0.6, path=["object/1"], path_score=1.0)
+    here = {"node_id": "object/1", "score": 0.6, "x": 0.0, "y": 0.0}
+    assert better_target(GoalRecord("g", "the bench", 0.0, here), [moved], 0.05).x == 4.0
+    near = {"node_id": "object/1", "score": 0.6, "x": 3.5, "y": 0.0}
+    assert better_target(GoalRecord("g", "the bench", 0.0, near), [moved], 0.05) is None
