@@ -37,6 +37,7 @@ from shared.messages import (
 )
 from shared.service import ServiceContext, frame_and_mount, run
 from shared.world import load_world
+from shared.world.knowledge import load_knowledge
 
 NAME = "graph"
 QUEUE = 256
@@ -55,15 +56,20 @@ async def main(ctx: ServiceContext) -> None:
     t = time.perf_counter()
     world = await asyncio.to_thread(load_world, options.map, origin=frame, synthetic_density=0)
     buildings = buildings_from_world(world)
+    layer = options.core.map_layer
+    knowledge = (await asyncio.to_thread(load_knowledge, options.map, frame)
+                 if layer.streets or layer.places else None)
     embedder = default_embedder()
     if store is not None and store.seq > 0:
         snapshot = await asyncio.to_thread(store.load)
-        core = await asyncio.to_thread(EmbodiedGraph.restore, snapshot, options.core, embedder, frame, buildings)
+        core = await asyncio.to_thread(EmbodiedGraph.restore, snapshot, options.core, embedder, frame, buildings,
+                                       knowledge)
         ctx.log.info("restored %d nodes, %d edges at seq %d from %s", len(snapshot.nodes), len(snapshot.edges),
                      snapshot.seq, store.path)
     else:
-        core = await asyncio.to_thread(EmbodiedGraph, options.core, embedder, frame, buildings)
-    ctx.log.info("map %s: %d buildings (ready in %.1f s)", world.source or "default", len(buildings), time.perf_counter() - t)
+        core = await asyncio.to_thread(EmbodiedGraph, options.core, embedder, frame, buildings, knowledge)
+    ctx.log.info("map %s: %d buildings, %s (ready in %.1f s)", world.source or "default", len(buildings),
+                 knowledge.counts() if knowledge is not None else "no streets or places", time.perf_counter() - t)
 
     deltas = bus.publisher(keys.graph_deltas, GraphDelta)
 

@@ -12,6 +12,7 @@ from services.graph.association import AssociationConfig
 from services.graph.corridor import CorridorConfig, VelocityConfig
 from services.graph.ego_trail import EgoTrailConfig
 from services.graph.hierarchy import HierarchyConfig
+from services.graph.map_layer import MapLayerConfig
 from services.graph.temporal_window import TemporalWindowConfig
 from shared.config import ServiceSettings
 
@@ -39,6 +40,7 @@ class GraphCoreConfig(BaseModel):
     window: TemporalWindowConfig = Field(default_factory=TemporalWindowConfig)
     ego_trail: EgoTrailConfig = Field(default_factory=EgoTrailConfig)
     hierarchy: HierarchyConfig = Field(default_factory=HierarchyConfig)
+    map_layer: MapLayerConfig = Field(default_factory=MapLayerConfig)
 
 
 class GraphOptions(BaseModel):

@@ -15,9 +15,14 @@ a stored snapshot, and the first cycle after it changes nothing that did not cha
 What is not stored is what heals by itself within seconds of a restart: the movers'
 corridors, the temporal window's miss counts, the 2D-track-to-node hints.
 
-Node ids: `object/<n>`, `ego/<n>`, `cluster/<n>`, `building/<map id>`. Edge kinds:
+Node ids: `object/<n>`, `ego/<n>`, `cluster/<n>`, `building/<map id>`, and from the map's
+knowledge (`map_layer`) `street/<name>`, `intersection/<a>+<b>`, `place/<map id>`. Edge kinds:
 `ego_ego` (the trajectory, weight = metres), `seen_from` (object → the ego node it was seen
-nearest from, weight = metres), `cluster_child`, `building_child`.
+nearest from, weight = metres), `cluster_child`, `building_child`, and `map_layer`'s
+`on_street`, `at_corner`, `street_corner`, `building_place`. An observation of a place the map
+has (a bus stop sign at the map's bus stop) confirms the place (its `observations`,
+`last_seen` and a position refined from the map's by what was seen) instead of becoming an
+object; the map's places and streets are never removed by what is not seen.
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ from services.graph.config import GraphCoreConfig
 from services.graph.corridor import CorridorFilter, VelocityFilter, inside
 from services.graph.ego_trail import EgoEdge, EgoNode, EgoTrail
 from services.graph.hierarchy import Building, Cluster, Hierarchy
+from services.graph.map_layer import MAP_EDGES, MapLayer, PlaceMatcher
 from services.graph.temporal_window import TemporalWindow
 from shared.embedding import Embedder
 from shared.geodesy import EnuFrame
@@ -53,6 +59,7 @@ from shared.messages import (
     ObjectObservations,
     Vec3,
 )
+from shared.world.knowledge import MapKnowledge
 
 EdgeKey = tuple[str, str, str]
 EGO_EGO = "ego_ego"
@@ -78,18 +85,25 @@ class MapBuilding:
 
 
 def buildings_from_world(world) -> list[MapBuilding]:
-    """The buildings of a `shared.world.World`."""
-    return [MapBuilding(f"building/{b.id}", b.name, b.kind, tuple(dict.fromkeys(b.names.values())), b.footprint,
-                        b.height_m) for b in world.buildings]
+    """The buildings of a `shared.world.World`, each shown by its English name where the map
+    has one (every name stays searchable)."""
+    return [MapBuilding(f"building/{b.id}", b.names.get("name:en") or b.name, b.kind,
+                        tuple(dict.fromkeys(b.names.values())), b.footprint, b.height_m) for b in world.buildings]
 
 
 class EmbodiedGraph:
     def __init__(self, config: GraphCoreConfig, embedder: Embedder, frame: EnuFrame,
-                 buildings: Sequence[MapBuilding] = ()) -> None:
+                 buildings: Sequence[MapBuilding] = (), knowledge: MapKnowledge | None = None) -> None:
         self.config = config
         self.embedder = embedder
         self.frame = frame
         self.map_buildings = {b.id: b for b in buildings}
+        self.map_layer = MapLayer.build(knowledge, list(buildings), config.map_layer, level=config.hierarchy.levels + 1)
+        self.places = PlaceMatcher(self.map_layer.places, embedder.embed, config.map_layer)
+        # what perception made of each place: observations, first and last seen, the sum of
+        # the positions seen (the map's position counts as one)
+        self._place_seen: dict[str, list[float]] = {}
+        self._object_links: dict[str, tuple[tuple[float, float], set[EdgeKey]]] = {}
         self.associator = ObjectAssociator(embedder, config.association)
         self.corridor = CorridorFilter(config.corridor, same_kind=self._same_kind)
         self.velocity = VelocityFilter(config.velocity)
@@ -155,6 +169,11 @@ class EmbodiedGraph:
                 continue
             if self._dynamic(obs.position.x, obs.position.y, obs.labels or [obs.label], obs.box.size):
                 self.counts["observations_dynamic"] += 1
+                continue
+            place = self.places.match(obs.position.x, obs.position.y, obs.labels or [obs.label])
+            if place is not None:
+                self._confirm_place(place.id, place.xy, obs.position.x, obs.position.y, message.stamp)
+                self.counts["places_confirmed"] += 1
                 continue
             node, new = self.associator.observe(obs, message.stamp)
             self.counts["objects_inserted" if new else "objects_updated"] += 1
@@ -251,6 +270,28 @@ class EmbodiedGraph:
     def _touch_object(self, node: ObjectNode) -> None:
         self._touched.add(node.id)
         self.hierarchy.set_object(node.id, float(node.position[0]), float(node.position[1]), node.embedding, node.label)
+        self._link_object(node.id, float(node.position[0]), float(node.position[1]))
+
+    def _link_object(self, node_id: str, x: float, y: float) -> None:
+        """An object's streets and corners, looked up again once it has moved a metre."""
+        before = self._object_links.get(node_id)
+        if before is not None and math.hypot(before[0][0] - x, before[0][1] - y) < 1.0:
+            return
+        edges = self.map_layer.links(node_id, shapely.Point(x, y)) if self.map_layer.nodes else []
+        keys = {(e.source, e.target, e.kind) for e in edges}
+        for key in (before[1] - keys) if before is not None else ():
+            self._remove_edge(key)
+        for edge in edges:
+            self._add_edge(edge)
+        self._object_links[node_id] = ((x, y), keys)
+
+    def _confirm_place(self, place_id: str, map_xy: tuple[float, float], x: float, y: float, stamp: float) -> None:
+        seen = self._place_seen.setdefault(place_id, [0, stamp, stamp, map_xy[0], map_xy[1]])
+        seen[0] += 1
+        seen[2] = stamp
+        seen[3] += x
+        seen[4] += y
+        self._touched.add(place_id)
 
     def _remove_object(self, node_id: str, reason: str) -> None:
         if self.associator.remove(node_id) is None:
@@ -259,6 +300,7 @@ class EmbodiedGraph:
         self.hierarchy.remove_object(node_id)
         self.window.forget(node_id)
         self._seen_from.pop(node_id, None)
+        self._object_links.pop(node_id, None)
         self._touched.discard(node_id)
         self._removed.add(node_id)
 
@@ -351,7 +393,16 @@ class EmbodiedGraph:
         if kind == "building":
             building = self.map_buildings.get(node_id)
             return None if building is None else self._building_message(building)
-        return None
+        return self._map_message(node_id)
+
+    def _map_message(self, node_id: str) -> GraphNode | None:
+        node = self.map_layer.nodes.get(node_id)
+        seen = self._place_seen.get(node_id)
+        if node is None or seen is None:
+            return node
+        n, first, last, sx, sy = seen
+        return node.model_copy(update={"observations": int(n), "first_seen": first, "last_seen": last,
+                                       "position": Vec3(x=sx / (n + 1), y=sy / (n + 1)), "lat": None, "lon": None})
 
     def _object_message(self, node: ObjectNode) -> GraphNode:
         x, y, z = (float(v) for v in node.position)
@@ -396,8 +447,12 @@ class EmbodiedGraph:
         return [Building(b.id, b.label, b.footprint, v) for b, v in zip(buildings, vectors, strict=True)]
 
     def _publish_buildings(self) -> None:
-        """Building nodes come from the map, at the top level, in the first delta."""
+        """Building nodes come from the map, at the top level, in the first delta; so do the
+        streets, corners and places, and their edges."""
         self._touched.update(self.map_buildings)
+        self._touched.update(self.map_layer.nodes)
+        for edge in self.map_layer.edges:
+            self._add_edge(edge)
 
     def _building_message(self, b: MapBuilding) -> GraphNode:
         c = b.footprint.centroid
@@ -413,27 +468,41 @@ class EmbodiedGraph:
     # --- restart --------------------------------------------------------------------------
     @classmethod
     def restore(cls, snapshot: GraphSnapshot, config: GraphCoreConfig, embedder: Embedder, frame: EnuFrame,
-                buildings: Sequence[MapBuilding] = ()) -> EmbodiedGraph:
+                buildings: Sequence[MapBuilding] = (), knowledge: MapKnowledge | None = None) -> EmbodiedGraph:
         """The core as it was when `snapshot` was taken (the graph, its ids and its clusters)."""
-        graph = cls(config, embedder, frame, buildings)
+        graph = cls(config, embedder, frame, buildings, knowledge)
         graph.seq = snapshot.seq
         graph.nodes = {n.id: n for n in snapshot.nodes}
         graph.kind_counts = Counter(n.kind.value for n in snapshot.nodes)
         graph.edges = {(e.source, e.target, e.kind): e for e in snapshot.edges}
         graph._touched.clear()
-        # buildings of the map the stored graph lacks, or holds otherwise (a new map, a new
-        # way of naming them), go out again next cycle
-        for building_id, building in graph.map_buildings.items():
-            stored, fresh = graph.nodes.get(building_id), graph._building_message(building)
-            if stored is None or stored.label != fresh.label or stored.attributes != fresh.attributes:
-                graph._touched.add(building_id)
-        graph._removed |= {n.id for n in snapshot.nodes if n.kind == NodeKind.BUILDING and n.id not in graph.map_buildings}
+        graph._edges_added = {k: e for k, e in graph._edges_added.items() if k not in graph.edges}
+        # what perception made of the places comes back with them
+        for node in snapshot.nodes:
+            if node.kind == NodeKind.PLACE and node.id in graph.map_layer.nodes and node.observations:
+                n = node.observations  # the sums hold the map's position and n sightings
+                graph._place_seen[node.id] = [n, node.first_seen or 0.0, node.last_seen or 0.0,
+                                              node.position.x * (n + 1), node.position.y * (n + 1)]
+        # buildings, streets and places of the map the stored graph lacks, or holds otherwise
+        # (a new map, a new way of naming them), go out again next cycle
+        for node_id in [*graph.map_buildings, *graph.map_layer.nodes]:
+            stored, fresh = graph.nodes.get(node_id), graph._node_message(node_id)
+            if stored is None or fresh is None or stored.label != fresh.label or stored.attributes != fresh.attributes:
+                graph._touched.add(node_id)
+        map_kinds = (NodeKind.BUILDING, NodeKind.STREET, NodeKind.INTERSECTION, NodeKind.PLACE)
+        graph._removed |= {n.id for n in snapshot.nodes if n.kind in map_kinds
+                           and n.id not in graph.map_buildings and n.id not in graph.map_layer.nodes}
         by_kind: dict[NodeKind, list[GraphNode]] = {}
         for node in snapshot.nodes:
             by_kind.setdefault(node.kind, []).append(node)
+        map_links: dict[str, set[EdgeKey]] = {}
+        for key in graph.edges:
+            if key[2] in MAP_EDGES:
+                map_links.setdefault(key[0], set()).add(key)
         for node in by_kind.get(NodeKind.OBJECT, []):
             obj = _object_from_message(node)
             graph.associator.restore(obj)
+            graph._object_links[obj.id] = ((float(obj.position[0]), float(obj.position[1])), map_links.get(obj.id, set()))
             graph.hierarchy.set_object(obj.id, float(obj.position[0]), float(obj.position[1]), obj.embedding, obj.label)
         egos = [EgoNode(n.id, n.position.x, n.position.y, *(n.attributes.get("velocity") or [0.0, 0.0]),
                         n.first_seen or 0.0, n.lat, n.lon) for n in by_kind.get(NodeKind.EGO, [])]
