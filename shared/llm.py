@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from shared.embedding import Embedder, default_embedder
+from shared.spatial_phrases import SpatialQuery, parse_spatial
 
 NUMBER_WORDS = ("no", "a", "two", "three", "four", "five", "six", "seven", "eight", "nine", "ten")
 IRREGULAR_PLURALS = {"person": "people", "man": "men", "woman": "women", "child": "children", "bus": "buses"}
@@ -63,6 +64,14 @@ class Scores:
     extra: dict[str, float] = field(default_factory=dict)
 
 
+@dataclass
+class ParsedInstruction:
+    query: SpatialQuery
+    reason: str = ""  # why the rules answered instead of the model ("" when nothing went wrong)
+    calls: int = 1
+    prompt_tokens: int = 0
+
+
 class LanguageModel(ABC):
     """One backend. `name` identifies it in answers and health ("embedded-extractive",
     "gpt-4o", "ollama:llama3.1", ...)."""
@@ -78,6 +87,10 @@ class LanguageModel(ABC):
     @abstractmethod
     async def score(self, query: str, candidates: Sequence[Candidate]) -> Scores:
         """How well each candidate answers the query, in one call."""
+
+    async def parse_spatial(self, text: str) -> ParsedInstruction:
+        """The instruction's target, relations to anchors and transit route. Here: the rules."""
+        return ParsedInstruction(parse_spatial(text), calls=0)
 
 
 class EmbeddedModel(LanguageModel):

@@ -102,3 +102,23 @@ def write_town(directory) -> Path:
 def object_nodes() -> list[GraphNode]:
     return [GraphNode(id=i, kind=NodeKind.OBJECT, label=label, position=Vec3(x=x, y=y), observations=5,
                       attributes={"labels": [label]}) for i, label, x, y in OBJECTS]
+
+
+def town_graph(directory):
+    """The town's graph as the graph service publishes it (buildings, streets, corners and
+    places from the map), with `OBJECTS` in it as perception would have mapped them."""
+    from services.graph.config import GraphCoreConfig
+    from services.graph.core import EmbodiedGraph, buildings_from_world
+    from shared.embedding import default_embedder
+    from shared.world import load_world
+    from shared.world.knowledge import load_knowledge
+
+    path = write_town(directory)
+    world = load_world(path, origin=TOWN, synthetic_density=0)
+    graph = EmbodiedGraph(GraphCoreConfig(), default_embedder(), TOWN, buildings_from_world(world),
+                          load_knowledge(path, TOWN))
+    graph.cycle(0.0)
+    nodes = dict(graph.nodes)
+    for node in object_nodes():
+        nodes[node.id] = node
+    return nodes, list(graph.edges.values())

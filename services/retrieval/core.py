@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import difflib
 import math
-import re
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -48,9 +47,11 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from shared.llm import Candidate, LanguageModel, Scores
 from shared.messages import GraphEdge, GraphNode, NodeKind
+from shared.spatial_phrases import SpatialQuery, parse_spatial
 
-CHILD_EDGES = ("cluster_child", "building_child")
-SEARCHABLE = (NodeKind.BUILDING, NodeKind.CLUSTER, NodeKind.OBJECT)
+CHILD_EDGES = ("cluster_child", "building_child", "building_place")
+SEARCHABLE = (NodeKind.BUILDING, NodeKind.CLUSTER, NodeKind.OBJECT, NodeKind.PLACE)
+NAMED = (NodeKind.BUILDING, NodeKind.PLACE, NodeKind.STREET, NodeKind.INTERSECTION)  # scored by their names too
 
 
 class RetrievalConfig(BaseModel):
@@ -104,6 +105,8 @@ class Answer:
     reasons: list[str] = field(default_factory=list)
     latency_ms: float = 0.0
     mode: str = "hierarchical"
+    summary: str = ""  # the answer in words, with the anchors and relations it used
+    spatial: dict | None = None  # the parsed phrase and the anchors found
 
 
 class GraphView:
@@ -141,11 +144,21 @@ class GraphView:
         if key in self._texts:
             return self._texts[key]
         node = self.nodes[node_id]
+        names = [n for n in node.attributes.get("names") or [] if n != node.label]
+        also = f" (also {', '.join(names[:3])})" if names else ""
         if node.kind == NodeKind.BUILDING:
-            names = [n for n in node.attributes.get("names") or [] if n != node.label]
             kind = node.attributes.get("building_kind") or ""
             what = "building" if kind in ("", "yes", "building") else f"{kind} building"
-            text = f"{node.label}, {what}" + (f" (also {', '.join(names[:3])})" if names else "")
+            text = f"{node.label}, {what}{also}"
+        elif node.kind == NodeKind.PLACE:
+            text = f"{node.label}, {node.attributes.get('place_kind') or 'place'}{also}"
+            routes = node.attributes.get("routes") or []
+            if routes:
+                text += f"; {', '.join(str(r) for r in routes[:4])}"
+        elif node.kind == NodeKind.STREET:
+            text = f"{node.label}, street{also}"
+        elif node.kind == NodeKind.INTERSECTION:
+            text = f"the corner of {' and '.join(node.attributes.get('street_names') or [node.label])}"
         else:
             labels = [str(v) for v in node.attributes.get("labels") or [node.label]]
             text = ", ".join(labels[:3]) if node.kind == NodeKind.OBJECT else node.label
@@ -190,43 +203,14 @@ class GraphView:
         return float(np.hypot(east, north).max())
 
 
-RELATIONS = (" next to ", " close to ", " in front of ", " behind ", " beside ", " outside ", " opposite ",
-             " across from ", " near ", " by ", " at ", " in ")
-COMPASS = {"east": 0.0, "north-east": 45.0, "northeast": 45.0, "north": 90.0, "north-west": 135.0, "northwest": 135.0,
-           "west": 180.0, "south-west": 225.0, "southwest": 225.0, "south": 270.0, "south-east": 315.0,
-           "southeast": 315.0}
-# "the bench on the north side of the library", "the bench north-east of the library"
-_SIDE = re.compile(r"\s(?:on\s+the\s+)?(" + "|".join(sorted(COMPASS, key=len, reverse=True)) + r")(?:\s+side)?\s+of\s",
-                   re.IGNORECASE)
-
-
-def parse_relation(text: str) -> tuple[str, str | None, float | None]:
-    """(head, anchor, bearing): "the bench on the north side of the library" → ("the bench",
-    "the library", π/2); "the bench near the library" → (…, …, None); no relation → (text,
-    None, None). The bearing (radians, counter-clockwise from east) is where the head lies
-    seen from the anchor."""
-    padded = f" {' '.join(text.split())} "
-    side = _SIDE.search(padded)
-    if side is not None:
-        head, anchor = padded[:side.start()].strip(), padded[side.end():].strip()
-        if head and anchor:
-            return head, anchor, math.radians(COMPASS[side.group(1).casefold()])
-    low = padded.casefold()
-    for relation in RELATIONS:
-        at = low.find(relation)
-        if at > 0:
-            head, anchor = padded[:at].strip(), padded[at + len(relation):].strip()
-            if head and anchor:
-                return head, anchor, None
-    return text, None, None
-
-
 def split_relation(text: str) -> tuple[str, str | None]:
-    """"the bench near the library" → ("the bench", "the library"); no relation → (text, None).
+    """"the bench near the library" → ("bench", "library"); no relation → (text, None).
     A sentence embedding scores a whole relational phrase by its loudest noun; split, the
     head is what to find and the anchor where to look."""
-    head, anchor, _ = parse_relation(text)
-    return head, anchor
+    parsed = parse_spatial(text)
+    if not parsed.relations or not parsed.target:
+        return text, None
+    return parsed.target, parsed.relations[0].anchors[0]
 
 
 ARTICLES = ("the ", "a ", "an ")
@@ -264,6 +248,9 @@ def softmax(values: np.ndarray, gamma: float) -> np.ndarray:
 class Retriever:
     def __init__(self, config: RetrievalConfig | None = None) -> None:
         self.config = config or RetrievalConfig()
+        from services.retrieval.spatial import SpatialResolver
+
+        self.spatial = SpatialResolver(self)
 
     async def query(self, view: GraphView, text: str, model: LanguageModel, k: int = 3,
                     location: tuple[float, float] | None = None) -> Answer:
@@ -271,16 +258,16 @@ class Retriever:
         c = self.config
         started = time.perf_counter()
         answer = Answer(query=text, hits=[], backend=model.name)
-        # a chat model reads the relation itself; the embedded scorer looks for the anchor at
-        # the top and for the head below it
-        head, anchor, bearing = (text, None, None) if model.is_llm else parse_relation(text)
+        # "the bin across the road from the town hall": anchors and geometry (`spatial`)
+        parsed = await self.parse(text, model, answer)
+        if parsed.spatial:
+            return await self.spatial.answer(view, parsed, model, k, location, answer, started)
+        head = text
         relevance: dict[str, float] = {}
         lam: dict[str, float] = {}  # Λ of the path down to the node
         paths: dict[str, list[str]] = {}
         level = list(view.roots)
         depth = 0
-        if anchor is not None:
-            return await self._by_anchor(view, text, head, anchor, model, k, location, answer, started, bearing)
         while level and depth < c.max_depth:
             asked = head
             scores = await self._score(view, asked, level, model)
@@ -330,52 +317,18 @@ class Retriever:
         answer.latency_ms = round((time.perf_counter() - started) * 1e3, 3)
         return answer
 
-    async def _by_anchor(self, view: GraphView, text: str, head: str, anchor: str, model: LanguageModel, k: int,
-                         location: tuple[float, float] | None, answer: Answer, started: float,
-                         bearing: float | None = None) -> Answer:
-        """"X by Y": find Y among the roots (one call), then X among the objects within
-        `relation_radius_m` of Y's outline (one more call); nearer to Y breaks ties, and with
-        a side named ("north of Y") the objects on that side are preferred."""
-        c = self.config
-        roots = list(view.roots)
-        scores = await self._score(view, anchor, roots, model)
-        self._account(answer, scores)
-        s = np.array([scores.scores.get(n, 0.0) for n in roots])
-        pi = softmax(s, c.gamma)
-        order = np.argsort(-pi, kind="stable")
-        anchors = [roots[i] for i in order[: c.beam]]
-        answer.levels.append(LevelTrace(
-            depth=0, candidates=len(roots),
-            top=[{"id": roots[i], "label": view.nodes[roots[i]].label, "relevance": round(float(s[i]), 4),
-                  "probability": round(float(pi[i]), 4)} for i in order[:5]],
-            opened=anchors[:1], backend=scores.backend, degraded=scores.degraded, reason=scores.reason))
-        where = anchors[0]
-        x, y = view.position(where)
-        near = view.objects_near(x, y, view.extent_m(where) + c.relation_radius_m)
-        ids = [n for n, _ in near]
-        if not ids:
-            answer.latency_ms = round((time.perf_counter() - started) * 1e3, 3)
-            return answer
-        distance = dict(near)
-        scores = await self._score(view, head, ids, model)
-        self._account(answer, scores)
-        ranked = []
-        for node_id in ids:
-            own = scores.scores.get(node_id, 0.0)
-            score = own * (0.9 + 0.1 * math.exp(-distance[node_id] / c.relation_radius_m))
-            if bearing is not None:
-                ox, oy = view.position(node_id)
-                seen_at = math.atan2(oy - y, ox - x)
-                score *= 0.75 + 0.25 * max(0.0, math.cos(seen_at - bearing))
-            ranked.append((self._eta(view, node_id, score, location), own, node_id))
-        ranked.sort(key=lambda r: (-r[0], r[2]))
-        answer.levels.append(LevelTrace(
-            depth=1, candidates=len(ids),
-            top=[{"id": n, "label": view.nodes[n].label, "relevance": round(own, 4)} for _, own, n in ranked[:5]],
-            opened=[], backend=scores.backend, degraded=scores.degraded, reason=scores.reason))
-        answer.hits = [self._hit(view, n, eta, own, [where, n], float(pi[order[0]])) for eta, own, n in ranked[:k]]
-        answer.latency_ms = round((time.perf_counter() - started) * 1e3, 3)
-        return answer
+    @staticmethod
+    async def parse(text: str, model: LanguageModel, answer: Answer) -> SpatialQuery:
+        """The instruction's target, relations and route: from a chat model when it gives a
+        valid structure, else by the rules (`shared.spatial_phrases`), saying why."""
+        parsed = await model.parse_spatial(text)
+        answer.calls += parsed.calls
+        answer.prompt_tokens += parsed.prompt_tokens
+        if parsed.reason:
+            answer.degraded = True
+            if parsed.reason not in answer.reasons:
+                answer.reasons.append(parsed.reason)
+        return parsed.query
 
     @staticmethod
     def _path(view: GraphView, node_id: str) -> list[str]:
@@ -407,7 +360,7 @@ class Retriever:
         if not model.is_llm:
             for n in ids:
                 node = view.nodes[n]
-                if node.kind == NodeKind.BUILDING:
+                if node.kind in NAMED:
                     names = dict.fromkeys(str(v) for v in node.attributes.get("names") or [])
                     candidates += [Candidate(f"{n}\0{k}", name) for k, name in enumerate(names) if name != node.label]
         scores = await model.score(query, candidates)
@@ -421,7 +374,7 @@ class Retriever:
             wanted = name_key(query)
             for c in candidates:
                 node_id = c.id.split("\0", 1)[0]
-                if view.nodes[node_id].kind == NodeKind.BUILDING:
+                if view.nodes[node_id].kind in NAMED:
                     name = name_key(c.text.split(",")[0] if "\0" not in c.id else c.text)
                     folded[node_id] = max(folded.get(node_id, 0.0), spelled_alike(wanted, name))
         scores.scores = folded

@@ -50,6 +50,18 @@ def rule_scores(user_content: str) -> list[dict[str, Any]]:
     ]
 
 
+def rule_parse(user_content: str) -> dict[str, Any]:
+    """The instruction read by the project's own rules, in the schema a model answers in."""
+    import math
+
+    from shared.spatial_phrases import parse_spatial
+
+    parsed = parse_spatial(json.loads(user_content)["instruction"])
+    return {"target": parsed.target, "route": None if parsed.route is None else parsed.route.model_dump(),
+            "relations": [{"kind": r.kind, "anchors": r.anchors,
+                           "bearing": None if r.bearing is None else math.degrees(r.bearing)} for r in parsed.relations]}
+
+
 class OpenAIStub:
     def __init__(self, mode: str = "ok", slow_s: float = 3.0, lifetime_s: float = 60.0) -> None:
         self.mode = mode
@@ -121,7 +133,22 @@ class OpenAIStub:
         if "response_format" not in body:
             return self.completion(SUMMARY_PHRASE)
         user = body["messages"][-1]["content"]
+        if "instruction" in json.loads(user):
+            return self.completion(json.dumps(rule_parse(user)))
         return self.completion(json.dumps({"scores": rule_scores(user)}))
+
+    def bodies_of(self, kind: str) -> list[dict[str, Any]]:
+        """The bodies of the requests of one kind: "scores", "spatial_query" (an instruction
+        parsed) or "summary"."""
+        out = []
+        for body in self.bodies():
+            if not isinstance(body, dict):
+                continue
+            fmt = body.get("response_format")
+            name = "summary" if fmt is None else fmt.get("json_schema", {}).get("name")
+            if name == kind:
+                out.append(body)
+        return out
 
     def answer(self, body: Any) -> tuple[int | str, dict[str, Any] | bytes]:
         mode = self.mode

@@ -31,8 +31,9 @@ async def test_each_level_is_one_request_restricted_to_its_candidates(view, embe
         finally:
             await model.aclose()
     assert answer.backend == "llamacpp:stub" and not answer.degraded and answer.hits
-    assert answer.calls == len(stub.bodies()) == len(answer.levels)
-    for body, level in zip(stub.bodies(), answer.levels, strict=True):
+    # one request reads the instruction, then one a level
+    assert answer.calls == len(stub.bodies()) == len(answer.levels) + 1 and len(stub.bodies_of("spatial_query")) == 1
+    for body, level in zip(stub.bodies_of("scores"), answer.levels, strict=True):
         ids = body["response_format"]["json_schema"]["schema"]["properties"]["scores"]["items"]["properties"]["id"]["enum"]
         assert len(ids) == level.candidates
         user = json.loads(body["messages"][-1]["content"])

@@ -4,8 +4,6 @@ robot's position breaking ties, one model call per level, and the flat baseline.
 
 from __future__ import annotations
 
-import math
-
 import pytest
 
 from services.retrieval.core import RetrievalConfig, Retriever
@@ -74,15 +72,3 @@ def test_the_view_knows_roots_children_and_words(view):
     assert NodeKind.BUILDING in kinds and all(view.nodes[r].kind != NodeKind.EGO for r in view.roots)
     post_box = next(n for n in view.nodes.values() if n.label == "post box")
     assert view.text(post_box.id).startswith("post box") and "by Library" in view.text(post_box.id)
-
-
-def test_a_side_of_a_building_is_a_relation_with_a_bearing():
-    from services.retrieval.core import parse_relation
-
-    head, anchor, bearing = parse_relation("find the bollard on the north side of Ministry of Defence")
-    assert (head, anchor) == ("find the bollard", "Ministry of Defence") and bearing == pytest.approx(math.pi / 2)
-    head, anchor, bearing = parse_relation("go to the bench south-west of the Library")
-    assert (head, anchor) == ("go to the bench", "the Library") and bearing == pytest.approx(math.radians(225))
-    assert parse_relation("navigate to the hydrant close to Main Hall")[:2] == ("navigate to the hydrant", "Main Hall")
-    assert parse_relation("the bench near the library")[2] is None
-    assert parse_relation("take me to Ateneum") == ("take me to Ateneum", None, None)

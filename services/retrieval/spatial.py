@@ -1,0 +1,419 @@
+"""Spatial phrases resolved on the graph: the anchors found (streets, corners, buildings,
+places), then every candidate for the target scored by what it is *and* where it stands
+relative to them.
+
+    resolver = SpatialResolver(retriever)
+    answer = await resolver.answer(view, parse_spatial(text), model, k, location, answer)
+
+Anchors: one call of the model per anchor over the nodes of the kinds that anchor can be
+(a street for "on S" and "the corner of A and B"; a building, place, street or object for
+the rest), with every name the map has spelled out (`Retriever._score`). The candidates for
+the target are the objects and places within reach of the anchors, scored in one more call.
+A candidate's score is its relevance times the relation's geometry g ∈ (0, 1]:
+
+    near X, by X        g = 0.9 + 0.1 · exp(−d / R)        d: to X's outline, R = relation_radius_m
+    next to X           g = exp(−d / 10 m)
+    side (north of X)   near, times 0.75 + 0.25 · max(0, cos(bearing seen from X − the side's))
+    corner of A and B   g = exp(−d / 15 m)                  d: to the intersection of A and B
+    on S                g = exp(−d / 10 m), none beyond street_reach_m
+    across from X       on the other side of X's street: exp(−|Δs| / 25 m) · exp(−d_S / 15 m)
+                        (Δs: how far apart along the street, d_S: from the street)
+    in front of X       towards X's street from X: exp(−d / 10 m) · cos, cos > 0
+    behind X            away from it: exp(−d / 10 m) · (−cos), cos < 0
+    between X and Y     near the segment X–Y and not beyond either: exp(−d_seg / max(8 m, |XY| / 4))
+    inside X            in X's footprint: 1 (within 2 m of its wall: 0.5)
+
+"The stop for the 4 to the harbour": stops whose routes include line 4, scored by how well
+the route's destination matches (spelled alike, else the model's relevance), nearest first
+when they tie. With the robot's position known, η weighs nearness in as everywhere else.
+The answer's `summary` says what was used: "trash can, 8 m across Main Street from Town Hall
+(Raatihuone)". Pure: a graph view and a model in, an answer out.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import shapely
+from shapely.geometry import LineString, MultiLineString, Point, Polygon
+
+from shared.llm import Candidate, LanguageModel
+from shared.messages import NodeKind
+from shared.spatial_phrases import Relation, SpatialQuery
+
+if TYPE_CHECKING:
+    from services.retrieval.core import Answer, GraphView, Retriever
+
+STREET_REACH_M = 25.0
+ANCHOR_KINDS = (NodeKind.BUILDING, NodeKind.PLACE, NodeKind.STREET, NodeKind.OBJECT, NodeKind.INTERSECTION)
+TARGET_KINDS = (NodeKind.OBJECT, NodeKind.PLACE)
+
+
+def _metres_per_degree(lat: float) -> tuple[float, float]:
+    """(east per degree of longitude, north per degree of latitude) at `lat` (WGS84)."""
+    phi = math.radians(lat)
+    north = 111132.954 - 559.822 * math.cos(2 * phi) + 1.175 * math.cos(4 * phi)
+    east = 111412.84 * math.cos(phi) - 93.5 * math.cos(3 * phi)
+    return east, north
+
+
+class Shapes:
+    """The geometry of a view's map nodes in the map frame, made once per view: street
+    lines from `line_xy`, building outlines from `footprint_lonlat` (placed by the node's
+    own position and lat/lon)."""
+
+    def __init__(self, view: GraphView) -> None:
+        self.view = view
+        self._cache: dict[str, object] = {}
+        streets = [n.id for n in view.nodes.values() if n.kind == NodeKind.STREET and self.of(n.id) is not None]
+        self.street_ids = streets
+        self._street_tree = shapely.STRtree([self.of(s) for s in streets]) if streets else None
+
+    def of(self, node_id: str):
+        """The node's shape: a (Multi)LineString for a street, a Polygon for a building with an
+        outline, else its point."""
+        if node_id in self._cache:
+            return self._cache[node_id]
+        node = self.view.nodes[node_id]
+        shape = Point(node.position.x, node.position.y)
+        a = node.attributes
+        if node.kind == NodeKind.STREET and isinstance(a.get("line_xy"), list):
+            xy = np.asarray(a["line_xy"], float).reshape(-1, 2)
+            parts, start = [], 0
+            for n in a.get("line_parts") or [len(xy)]:
+                if n >= 2:
+                    parts.append(LineString(xy[start:start + n]))
+                start += n
+            shape = MultiLineString(parts) if parts else None
+        elif node.kind == NodeKind.BUILDING and isinstance(a.get("footprint_lonlat"), list) and node.lat is not None:
+            ring = np.asarray(a["footprint_lonlat"], float).reshape(-1, 2)
+            if len(ring) >= 3:
+                east, north = _metres_per_degree(node.lat)
+                x = node.position.x + (ring[:, 0] - node.lon) * east
+                y = node.position.y + (ring[:, 1] - node.lat) * north
+                shape = Polygon(np.column_stack([x, y])).buffer(0)
+        self._cache[node_id] = shape
+        return shape
+
+    def nearest_street(self, geometry, within_m: float = 40.0) -> str | None:
+        if self._street_tree is None:
+            return None
+        near = self._street_tree.query(geometry, predicate="dwithin", distance=within_m)
+        if len(near) == 0:
+            return None
+        return min((self.street_ids[i] for i in near), key=lambda s: (self.of(s).distance(geometry), s))
+
+
+def shapes_of(view: GraphView) -> Shapes:
+    shapes = getattr(view, "_shapes", None)
+    if shapes is None:
+        shapes = Shapes(view)
+        view._shapes = shapes  # one per view: a view is rebuilt only when the graph changes
+    return shapes
+
+
+def side_of(line, point: Point) -> tuple[float, float, float]:
+    """(side, along, distance): which side of `line` the point lies on (+1 left, −1 right of
+    its direction), how far along the line its foot is, and how far from it."""
+    if isinstance(line, MultiLineString):
+        line = min(line.geoms, key=lambda g: g.distance(point))
+    s = line.project(point)
+    foot = line.interpolate(s)
+    ahead = line.interpolate(min(s + 1.0, line.length))
+    behind = line.interpolate(max(s - 1.0, 0.0))
+    tx, ty = ahead.x - behind.x, ahead.y - behind.y
+    cross = tx * (point.y - foot.y) - ty * (point.x - foot.x)
+    return (1.0 if cross >= 0 else -1.0), s, float(foot.distance(point))
+
+
+@dataclass
+class Anchor:
+    text: str
+    node_id: str | None
+    label: str
+    score: float
+
+
+class SpatialResolver:
+    def __init__(self, retriever: Retriever) -> None:
+        self.retriever = retriever
+
+    @property
+    def config(self):
+        return self.retriever.config
+
+    async def answer(self, view: GraphView, query: SpatialQuery, model: LanguageModel, k: int,
+                     location: tuple[float, float] | None, answer: Answer, started: float) -> Answer:
+        if query.route is not None:
+            await self._route(view, query, model, k, location, answer)
+        else:
+            await self._relation(view, query, query.relations[0], model, k, location, answer)
+        answer.spatial = {"target": query.target, "relations": [r.model_dump() for r in query.relations],
+                          "route": None if query.route is None else query.route.model_dump(), **(answer.spatial or {})}
+        answer.latency_ms = round((time.perf_counter() - started) * 1e3, 3)
+        return answer
+
+    # --- anchors --------------------------------------------------------------------------
+    async def anchor(self, view: GraphView, text: str, kinds, model: LanguageModel, answer: Answer) -> Anchor:
+        ids = sorted(n.id for n in view.nodes.values() if n.kind in kinds)
+        if not ids:
+            return Anchor(text, None, text, 0.0)
+        scores = await self.retriever._score(view, text, ids, model)
+        self.retriever._account(answer, scores)
+        best = max(ids, key=lambda n: (scores.scores.get(n, 0.0), -ids.index(n)))
+        ranked = sorted(ids, key=lambda n: -scores.scores.get(n, 0.0))[:5]
+        self._trace(answer, f"anchor {text!r}", ids, ranked, scores, view)
+        return Anchor(text, best, view.nodes[best].label, scores.scores.get(best, 0.0))
+
+    def _corner(self, view: GraphView, a: Anchor, b: Anchor, location) -> tuple[Point | None, str | None]:
+        """Where streets a and b meet: their intersection node (the one nearest the robot when
+        they meet twice), else where the two lines come within 15 m of each other."""
+        if a.node_id is None or b.node_id is None:
+            return None, None
+        both = {a.node_id, b.node_id}
+        corners = [n for n in view.nodes.values() if n.kind == NodeKind.INTERSECTION
+                   and both <= set(n.attributes.get("streets") or [])]
+        if corners:
+            ref = location or (0.0, 0.0)
+            best = min(corners, key=lambda n: (math.hypot(n.position.x - ref[0], n.position.y - ref[1]), n.id))
+            return Point(best.position.x, best.position.y), best.id
+        shapes = shapes_of(view)
+        sa, sb = shapes.of(a.node_id), shapes.of(b.node_id)
+        if sa is None or sb is None or sa.distance(sb) > 15.0:
+            return None, None
+        p, q = shapely.ops.nearest_points(sa, sb)
+        return Point((p.x + q.x) / 2, (p.y + q.y) / 2), None
+
+    # --- relations ------------------------------------------------------------------------
+    async def _relation(self, view: GraphView, query: SpatialQuery, relation: Relation, model: LanguageModel, k: int,
+                        location, answer: Answer) -> None:
+        shapes = shapes_of(view)
+        street_only = relation.kind in ("corner", "on_street")
+        kinds = (NodeKind.STREET,) if street_only else ANCHOR_KINDS
+        anchors = [await self.anchor(view, text, kinds, model, answer) for text in relation.anchors]
+        answer.spatial = {"anchors": [{"text": a.text, "node_id": a.node_id, "label": a.label,
+                                       "score": round(a.score, 4)} for a in anchors]}
+        if any(a.node_id is None for a in anchors):
+            answer.reasons.append(f"no {'street' if street_only else 'place'} in the graph for "
+                                  f"{', '.join(a.text for a in anchors if a.node_id is None)}")
+            return
+        corner_id = None
+        if relation.kind == "corner":
+            region, corner_id = self._corner(view, anchors[0], anchors[1], location)
+            if region is None:
+                answer.reasons.append(f"{anchors[0].label} and {anchors[1].label} do not meet on the map")
+                return
+            if not query.target and corner_id is not None:  # "the corner of A and B" itself
+                answer.hits = [self.retriever._hit(view, corner_id, 1.0, 1.0, [anchors[0].node_id, corner_id], 1.0)]
+                answer.summary = f"the corner of {anchors[0].label} and {anchors[1].label}"
+                return
+        else:
+            region = shapes.of(anchors[0].node_id)
+        reach = self._reach(relation, region, anchors, shapes)
+        ids = self._candidates(view, reach, {a.node_id for a in anchors})
+        if not ids:
+            answer.reasons.append(f"nothing mapped {relation.kind.replace('_', ' ')} {', '.join(a.label for a in anchors)}")
+            return
+        scores = await self.retriever._score(view, query.target or query.text, ids, model)
+        self.retriever._account(answer, scores)
+        street = None
+        if relation.kind in ("across", "front", "behind"):
+            street = shapes.nearest_street(region)
+            if street is None:
+                answer.reasons.append(f"no street by {anchors[0].label}: {relation.kind} means nothing there")
+        ranked = []
+        for node_id in ids:
+            own = scores.scores.get(node_id, 0.0)
+            g, how = self._geometry(relation, view, shapes, node_id, region, anchors, street)
+            if g <= 0.0:
+                continue
+            ranked.append((self.retriever._eta(view, node_id, own * g, location), own, g, how, node_id))
+        ranked.sort(key=lambda r: (-r[0], r[4]))
+        self._trace(answer, query.target or query.text, ids, [r[4] for r in ranked[:5]], scores, view)
+        path = [a.node_id for a in anchors]
+        answer.hits = [self.retriever._hit(view, n, eta, own, [*path, n], g) for eta, own, g, _, n in ranked[:k]]
+        if ranked:
+            answer.summary = f"{view.nodes[ranked[0][4]].label}, {ranked[0][3]}"
+
+    def _reach(self, relation: Relation, region, anchors: list[Anchor], shapes: Shapes):
+        """Where the candidates may stand: a buffer around the anchors."""
+        c = self.config
+        if relation.kind == "between":
+            other = shapes.of(anchors[1].node_id)
+            return shapely.union(region, other).convex_hull.buffer(15.0)
+        if relation.kind == "on_street":
+            return region.buffer(STREET_REACH_M)
+        if relation.kind == "across":
+            return region.buffer(60.0)
+        return region.buffer(c.relation_radius_m)
+
+    def _candidates(self, view: GraphView, reach, exclude: set[str]) -> list[str]:
+        tree_ids, points = _target_index(view)
+        if not tree_ids:
+            return []
+        inside = shapely.contains_xy(reach, points[:, 0], points[:, 1])
+        return [tree_ids[i] for i in np.flatnonzero(inside) if tree_ids[i] not in exclude]
+
+    def _geometry(self, relation: Relation, view: GraphView, shapes: Shapes, node_id: str, region,
+                  anchors: list[Anchor], street: str | None) -> tuple[float, str]:
+        """g ∈ [0, 1] (0: not so related) and the relation in words, for the summary."""
+        c = self.config
+        x, y = view.position(node_id)
+        p = Point(x, y)
+        name = self._name(view, anchors[0].node_id)
+        d = float(region.distance(p))
+        kind = relation.kind
+        if kind in ("near", "side"):
+            g = 0.9 + 0.1 * math.exp(-d / c.relation_radius_m)
+            how = f"{d:.0f} m from {name}"
+            if kind == "side" and relation.bearing is not None:
+                centre = region.centroid
+                seen_at = math.atan2(y - centre.y, x - centre.x)
+                g *= 0.75 + 0.25 * max(0.0, math.cos(seen_at - relation.bearing))
+                how = f"{_compass(seen_at)} of {name}, {d:.0f} m away"
+            return g, how
+        if kind == "next_to":
+            if region.geom_type in ("Polygon", "MultiPolygon") and region.contains(p):
+                return 0.0, ""  # inside it is not next to it
+            return math.exp(-d / 10.0), f"next to {name} ({d:.0f} m)"
+        if kind == "corner":
+            b = self._name(view, anchors[1].node_id)
+            return math.exp(-d / 15.0), f"{d:.0f} m from the corner of {name} and {b}"
+        if kind == "on_street":
+            return (math.exp(-d / 10.0) if d <= STREET_REACH_M else 0.0), f"on {name}, {d:.0f} m from it"
+        if kind == "inside":
+            if region.geom_type not in ("Polygon", "MultiPolygon"):
+                return (math.exp(-d / 15.0) if d <= 15.0 else 0.0), f"at {name}"
+            return (1.0 if region.contains(p) else 0.5 if d <= 2.0 else 0.0), f"inside {name}"
+        if kind == "between":
+            other = shapes.of(anchors[1].node_id)
+            a, b = region.centroid, other.centroid
+            segment = LineString([(a.x, a.y), (b.x, b.y)])
+            t = segment.project(p, normalized=True)
+            if not 0.02 < t < 0.98:
+                return 0.0, ""
+            d_seg = float(segment.distance(p))
+            return math.exp(-d_seg / max(8.0, segment.length / 4)), \
+                f"between {name} and {self._name(view, anchors[1].node_id)}"
+        if street is None:
+            return 0.0, ""
+        line = shapes.of(street)
+        street_name = self._name(view, street)
+        if kind == "across":
+            side_x, along_x, _ = side_of(line, region.centroid)
+            side_c, along_c, d_street = side_of(line, p)
+            if side_c == side_x or d_street > STREET_REACH_M:
+                return 0.0, ""
+            return (math.exp(-abs(along_c - along_x) / 25.0) * math.exp(-d_street / 15.0),
+                    f"across {street_name} from {name}")
+        # front / behind: the building's street side is its front; what is inside it is neither
+        if region.geom_type in ("Polygon", "MultiPolygon") and region.contains(p):
+            return 0.0, ""
+        centre = region.centroid
+        street_part = min(getattr(line, "geoms", [line]), key=lambda g: g.distance(centre))
+        foot = street_part.interpolate(street_part.project(centre))
+        fx, fy = foot.x - centre.x, foot.y - centre.y
+        cx, cy = x - centre.x, y - centre.y
+        norm = math.hypot(fx, fy) * math.hypot(cx, cy)
+        cos = (fx * cx + fy * cy) / norm if norm > 0 else 0.0
+        if d > 25.0:
+            return 0.0, ""
+        if kind == "front":
+            if side_of(line, p)[0] != side_of(line, centre)[0]:
+                return 0.0, ""  # across the street is not in front any more
+            return (math.exp(-d / 10.0) * cos if cos > 0.2 else 0.0), f"in front of {name}, on the {street_name} side"
+        return (math.exp(-d / 10.0) * -cos if cos < -0.2 else 0.0), f"behind {name}, away from {street_name}"
+
+    # --- transit --------------------------------------------------------------------------
+    async def _route(self, view: GraphView, query: SpatialQuery, model: LanguageModel, k: int, location,
+                     answer: Answer) -> None:
+        from services.retrieval.core import name_key, spelled_alike
+
+        wanted = query.route
+        ref = wanted.ref.casefold()
+        served: list[tuple[str, int]] = []  # (stop, index of the route on it)
+        for node in view.nodes.values():
+            if node.kind != NodeKind.PLACE:
+                continue
+            refs = [str(r).casefold() for r in node.attributes.get("route_refs") or []]
+            modes = [str(m) for m in node.attributes.get("route_modes") or []]
+            for i, r in enumerate(refs):
+                if r == ref and (wanted.mode is None or i >= len(modes) or not modes[i]
+                                 or _same_mode(modes[i], wanted.mode)):
+                    served.append((node.id, i))
+        answer.spatial = {"anchors": []}
+        if not served:
+            answer.reasons.append(f"no stop on the map is served by line {wanted.ref}")
+            return
+        match: dict[tuple[str, int], float] = {key: 1.0 for key in served}
+        if wanted.destination:
+            texts = {key: self._route_words(view, *key) for key in served}
+            scores = await model.score(wanted.destination,
+                                       [Candidate(f"{s}\0{i}", t) for (s, i), t in texts.items()])
+            self.retriever._account(answer, scores)
+            want = name_key(wanted.destination)
+            for (stop, i) in served:
+                dest = str((view.nodes[stop].attributes.get("route_destinations") or [""] * (i + 1))[i])
+                spelled = max((spelled_alike(want, name_key(w)) for w in dest.replace("–", " ").split(" - ") if w),
+                              default=0.0)
+                match[(stop, i)] = max(spelled, scores.scores.get(f"{stop}\0{i}", 0.0))
+        best_of: dict[str, tuple[float, int]] = {}
+        for (stop, i), m in match.items():
+            if stop not in best_of or m > best_of[stop][0]:
+                best_of[stop] = (m, i)
+        ranked = sorted(((self.retriever._eta(view, s, m, location), m, i, s) for s, (m, i) in best_of.items()),
+                        key=lambda r: (-r[0], r[3]))
+        answer.hits = [self.retriever._hit(view, s, eta, m, [s], 1.0) for eta, m, _, s in ranked[:k]]
+        eta, m, i, stop = ranked[0]
+        routes = view.nodes[stop].attributes.get("routes") or []
+        answer.summary = f"{view.nodes[stop].label}, served by {routes[i] if i < len(routes) else 'line ' + wanted.ref}"
+
+    @staticmethod
+    def _route_words(view: GraphView, stop: str, i: int) -> str:
+        a = view.nodes[stop].attributes
+        words = a.get("routes") or []
+        return str(words[i]) if i < len(words) else str((a.get("route_refs") or [""])[i])
+
+    # --- words ----------------------------------------------------------------------------
+    @staticmethod
+    def _name(view: GraphView, node_id: str) -> str:
+        """A node's label, with its name in the map's own language when that differs:
+        "Town Hall (Raatihuone)"."""
+        node = view.nodes[node_id]
+        names = [str(n) for n in node.attributes.get("names") or []]
+        tags = [str(t) for t in node.attributes.get("name_tags") or []]
+        local = names[tags.index("name")] if "name" in tags and tags.index("name") < len(names) else (
+            names[0] if names else None)
+        return f"{node.label} ({local})" if local and local != node.label else node.label
+
+    @staticmethod
+    def _trace(answer: Answer, asked: str, ids: list[str], top: list[str], scores, view: GraphView) -> None:
+        from services.retrieval.core import LevelTrace
+
+        answer.levels.append(LevelTrace(
+            depth=len(answer.levels), candidates=len(ids),
+            top=[{"id": n, "label": view.nodes[n].label, "relevance": round(scores.scores.get(n, 0.0), 4)} for n in top],
+            opened=[], backend=scores.backend, degraded=scores.degraded, reason=scores.reason or asked))
+
+
+def _target_index(view: GraphView) -> tuple[list[str], np.ndarray]:
+    index = getattr(view, "_targets", None)
+    if index is None:
+        ids = sorted(n.id for n in view.nodes.values() if n.kind in TARGET_KINDS)
+        index = (ids, np.array([view.position(i) for i in ids], float).reshape(-1, 2))
+        view._targets = index
+    return index
+
+
+def _same_mode(have: str, want: str) -> bool:
+    aliases = {"metro": "subway", "underground": "subway", "tube": "subway", "light rail": "light_rail"}
+    return aliases.get(have, have) == aliases.get(want, want)
+
+
+def _compass(angle: float) -> str:
+    names = ["east", "north-east", "north", "north-west", "west", "south-west", "south", "south-east"]
+    return names[int(round(math.degrees(angle) / 45.0)) % 8]

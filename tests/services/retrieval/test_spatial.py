@@ -1,0 +1,119 @@
+"""Spatial phrases resolved on a small town where each has one right answer: corners, streets,
+across the street, in front of and behind, between, inside, near, and transit routes with
+their direction; the answer says which anchors and relations it used."""
+
+from __future__ import annotations
+
+import pytest
+
+from services.retrieval.core import GraphView, Retriever
+from shared.llm import EmbeddedModel
+from shared.llm_chat import ChatModel, LLMSettings
+from tests.shared.openai_stub import running_stub
+from tests.town import town_graph
+
+ROBOT = (0.0, -20.0)  # on Fifth Avenue, south of Main Street
+
+
+@pytest.fixture(scope="module")
+def view(tmp_path_factory):
+    nodes, edges = town_graph(tmp_path_factory.mktemp("town"))
+    return GraphView(nodes, edges)
+
+
+@pytest.fixture(scope="module")
+def embedded():
+    return EmbeddedModel()
+
+
+@pytest.mark.parametrize(("query", "expected", "words"), [
+    ("take me to the post box at the corner of Main Street and Fifth Avenue", "object/1",
+     "from the corner of Main Street and Fifth Avenue"),
+    ("the post box on Fifth Avenue", "object/1", "on Fifth Avenue"),
+    ("the bin across the street from the Town Hall", "object/7", "across Main Street from Town Hall (Raatihuone)"),
+    ("the bench in front of the Town Hall", "object/4", "in front of Town Hall (Raatihuone)"),
+    ("the bench behind the Town Hall", "object/5", "behind Town Hall (Raatihuone)"),
+    ("the bench between the Art Museum and the Town Hall", "object/6", "between Art Museum (Taidemuseo) and Town Hall"),
+    ("the vending machine inside the library", "object/9", "inside Library"),
+    ("the bench near the Harbour Office", "object/11", "from Harbour Office"),
+    ("the bench next to Raatihuone", "object/4", "next to Town Hall (Raatihuone)"),
+])
+async def test_each_relation_picks_the_one_right_object_and_says_how(view, embedded, query, expected, words):
+    answer = await Retriever().query(view, query, embedded, k=3, location=ROBOT)
+    assert answer.hits and answer.hits[0].node_id == expected, [(h.node_id, h.score) for h in answer.hits]
+    assert words in answer.summary, answer.summary
+    assert answer.spatial["relations"] and answer.spatial["anchors"]
+
+
+async def test_the_post_box_far_along_the_street_is_not_at_the_corner(view, embedded):
+    answer = await Retriever().query(view, "the post box at the corner of Main Street and Fifth Avenue", embedded, k=3)
+    ranked = [h.node_id for h in answer.hits]
+    assert ranked[0] == "object/1" and "object/2" not in ranked[:1]
+
+
+async def test_a_street_is_found_by_its_name_in_another_language(view, embedded):
+    answer = await Retriever().query(view, "the post box on Pääkatu", embedded, k=3)
+    assert answer.spatial["anchors"][0]["node_id"] == "street/main_street"
+    assert answer.hits[0].node_id in ("object/1", "object/2")
+
+
+async def test_the_corner_itself_is_the_goal_when_nothing_else_is_asked(view, embedded):
+    answer = await Retriever().query(view, "go to the corner of Main Street and Harbour Road", embedded, k=3)
+    assert answer.hits[0].node_id == "intersection/harbour_road+main_street"
+    assert answer.hits[0].kind == "intersection"
+
+
+@pytest.mark.parametrize(("query", "stop", "route"), [
+    ("the stop where I catch the 4 to the harbour", "place/node/200", "bus 4 to Harbour"),
+    ("take me to the stop for the 4 to the Airport", "place/node/201", "bus 4 to Airport"),
+    ("the stop for the 7", "place/node/202", "line 7"),
+])
+async def test_a_stop_is_found_by_the_line_and_the_direction_that_serve_it(view, embedded, query, stop, route):
+    answer = await Retriever().query(view, query, embedded, k=3, location=ROBOT)
+    assert answer.hits[0].node_id == stop
+    assert route in answer.summary or answer.summary.endswith("7"), answer.summary
+
+
+async def test_a_line_no_stop_serves_says_so(view, embedded):
+    answer = await Retriever().query(view, "the stop for the 99", embedded, k=3)
+    assert not answer.hits and "no stop on the map is served by line 99" in answer.reasons
+
+
+async def test_an_anchor_that_is_not_a_street_where_a_street_is_needed_still_resolves_to_a_street(view, embedded):
+    answer = await Retriever().query(view, "the post box on the Town Hall", embedded, k=3)
+    assert answer.spatial["anchors"][0]["node_id"].startswith("street/")
+
+
+async def test_places_and_names_in_every_language_are_found_without_a_relation(view, embedded):
+    for query, expected in (("the cafe", "place/node/100"), ("Taidemuseo", None), ("the art museum", None),
+                            ("Raatikellari", "place/node/101")):
+        answer = await Retriever().query(view, query, embedded, k=3)
+        label = view.nodes[answer.hits[0].node_id].label
+        assert answer.hits[0].node_id == expected if expected else label == "Art Museum", (query, label)
+
+
+async def test_a_chat_model_reads_the_phrase_in_one_structured_call(view, embedded):
+    settings = LLMSettings(backend="llamacpp", model="stub", base_url="")
+    with running_stub("ok") as stub:
+        model = ChatModel(settings.model_copy(update={"base_url": stub.base_url}), embedded)
+        try:
+            answer = await Retriever().query(view, "the bin across the street from the Town Hall", model, k=3)
+        finally:
+            await model.aclose()
+        (parse,) = stub.bodies_of("spatial_query")
+    assert '"instruction"' in parse["messages"][-1]["content"] and not answer.degraded
+    assert answer.spatial["relations"][0]["kind"] == "across"
+    assert answer.calls == len(stub.bodies())
+
+
+async def test_a_chat_model_that_answers_out_of_the_schema_falls_back_to_the_rules(view, embedded):
+    settings = LLMSettings(backend="llamacpp", model="stub", base_url="")
+    with running_stub("content") as stub:
+        stub.content = '{"target": "bin", "relations": [{"kind": "between", "anchors": ["Town Hall"], "bearing": null}], "route": null}'
+        model = ChatModel(settings.model_copy(update={"base_url": stub.base_url}), embedded)
+        try:
+            answer = await Retriever().query(view, "the bin across the street from the Town Hall", model, k=3)
+        finally:
+            await model.aclose()
+    assert answer.degraded and any("read by rules" in r and "between needs 2 anchors" in r for r in answer.reasons)
+    assert answer.spatial["relations"][0]["kind"] == "across"  # the rules' reading
