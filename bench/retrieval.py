@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 import shapely
 
+from bench.spatial_queries import spatial_queries
 from services.graph.config import GraphCoreConfig
 from services.graph.core import EmbodiedGraph, buildings_from_world
 from services.graph.hierarchy import HierarchyConfig
@@ -60,6 +61,7 @@ from shared.messages import (
     Vec3,
 )
 from shared.world import load_world
+from shared.world.knowledge import load_knowledge
 from shared.world.labels import CATEGORIES
 
 TARGET_LATENCY_MS = 100.0
@@ -96,11 +98,11 @@ class Query:
     targets: tuple[tuple[float, float], ...] = ()  # every instance that answers it (default: target_xy)
 
 
-def build_graph(world, objects, alpha: float, seed: int) -> EmbodiedGraph:
+def build_graph(world, objects, alpha: float, seed: int, knowledge=None) -> EmbodiedGraph:
     rng = np.random.default_rng(seed)
     config = GraphCoreConfig(temporal_window=False, dynamic_filter="none", max_range_m=1e9,
                              hierarchy=HierarchyConfig(alpha=alpha))
-    graph = EmbodiedGraph(config, default_embedder(), world.frame, buildings_from_world(world))
+    graph = EmbodiedGraph(config, default_embedder(), world.frame, buildings_from_world(world), knowledge)
     track = 0
     for rep in range(3):
         for start in range(0, len(objects), 50):
@@ -204,6 +206,43 @@ async def evaluate(view: GraphView, queries: list[Query], config: RetrievalConfi
             "accuracy_by_kind": {k: round(float(np.mean(v)), 3) for k, v in sorted(by_kind.items())}}
 
 
+def right_spatial(view: GraphView, hit, query) -> bool:
+    """Within 10 m of an answer, and (for an object) an object of its category; a place
+    query is also answered by the building the place is in."""
+    near = any(math.hypot(hit.x - x, hit.y - y) <= SUCCESS_M for x, y in query.targets)
+    if query.category is None:
+        if hit.kind == "building" and not near:
+            outline = view.nodes[hit.node_id]
+            return any(math.hypot(outline.position.x - x, outline.position.y - y) <= view.extent_m(hit.node_id)
+                       for x, y in query.targets)
+        return near
+    if hit.kind != "object":
+        return False
+    names = {n.casefold() for n in CATEGORIES[query.category].names}
+    labels = {str(label).casefold() for label in view.nodes[hit.node_id].attributes.get("labels") or [hit.label]}
+    return near and bool(names & labels)
+
+
+async def evaluate_spatial(view: GraphView, queries: list, config: RetrievalConfig) -> dict[str, Any]:
+    retriever = Retriever(config)
+    model = EmbeddedModel()
+    by_kind: dict[str, list[bool]] = {}
+    misses = []
+    for q in queries:
+        answer = await retriever.query(view, q.text, model, k=3, location=q.location)
+        ok = bool(answer.hits) and right_spatial(view, answer.hits[0], q)
+        by_kind.setdefault(q.kind, []).append(ok)
+        if not ok:
+            got = answer.hits[0] if answer.hits else None
+            off = min(math.hypot(got.x - x, got.y - y) for x, y in q.targets) if got else None
+            misses.append(f"{q.text!r} -> {got.label if got else 'nothing'}"
+                          + (f", {off:.0f} m off" if off is not None else "") + f" ({answer.summary or '; '.join(answer.reasons)})")
+    flat = [v for vs in by_kind.values() for v in vs]
+    return {"accuracy": round(float(np.mean(flat)), 3) if flat else None,
+            "by_kind": {k: round(float(np.mean(v)), 3) for k, v in sorted(by_kind.items())},
+            "counts": {k: len(v) for k, v in sorted(by_kind.items())}, "misses": misses}
+
+
 def depth(view: GraphView) -> int:
     def down(node_id: str) -> int:
         kids = view.children.get(node_id, [])
@@ -218,6 +257,8 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
     small = [small_world.objects[int(i)] for i in sorted(rng.permutation(len(small_world.objects))[:1000])]
     print(f"world: {len(small_world.buildings)} buildings; 1k objects sampled from {len(small_world.objects)} "
           f"({time.perf_counter() - t:.1f} s)", flush=True)
+    knowledge = load_knowledge(None, small_world.frame)
+    print(f"map knowledge: {knowledge.counts()}", flush=True)
     queries = make_queries(small_world, small, args.queries, args.seed)
     print(f"{len(queries)} queries: " + ", ".join(f"{k} {sum(q.kind == k for q in queries)}"
                                                   for k in ("building", "object_by_building", "nearest")), flush=True)
@@ -228,7 +269,7 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
     ablation: dict[str, dict[str, Any]] = {}
     views: dict[float, GraphView] = {}
     for alpha in (0.0, 0.3, 0.7, 1.0):
-        graph = build_graph(small_world, small, alpha, args.seed)
+        graph = build_graph(small_world, small, alpha, args.seed, knowledge)
         views[alpha] = GraphView(graph.nodes, graph.edges)
         r = await evaluate(views[alpha], queries, defaults)
         ablation[f"alpha={alpha}"] = r
@@ -245,6 +286,15 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
         print(f"  γ={gamma}: accuracy {r['accuracy']}, recall@3 {r['recall_at_3']}, {r['calls_per_query']} calls", flush=True)
     results["ablation"] = {k: {"accuracy": v["accuracy"], "recall_at_3": v["recall_at_3"]} for k, v in ablation.items()}
 
+    spatial = spatial_queries(small_world, knowledge, small, args.seed, per_kind=4 if args.quick else 8)
+    print(f"spatial queries at 1k: {len(spatial)} (" + ", ".join(
+        f"{k} {sum(q.kind == k for q in spatial)}" for k in dict.fromkeys(q.kind for q in spatial)) + ")", flush=True)
+    s = await evaluate_spatial(view, spatial, defaults)
+    print(f"  spatial accuracy {s['accuracy']} {s['by_kind']}", flush=True)
+    for miss in s["misses"]:
+        print(f"    missed {miss}", flush=True)
+    results.update(spatial_accuracy=s["accuracy"], spatial_accuracy_by_kind=s["by_kind"], spatial_queries=s["counts"])
+
     print("hierarchical vs flat", flush=True)
     hier_1k = ablation["alpha=0.3"]
     flat_1k = await evaluate(view, queries, defaults, flat=True)
@@ -253,7 +303,7 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
         t = time.perf_counter()
         big_world = load_world(seed=args.seed, synthetic_density=10.8)
         big = list(big_world.objects[:10_000])
-        graph = build_graph(big_world, big, 0.3, args.seed)
+        graph = build_graph(big_world, big, 0.3, args.seed, knowledge)
         big_view = GraphView(graph.nodes, graph.edges)
         print(f"  10k: {len(big)} objects, {len(big_view.nodes)} nodes built in {time.perf_counter() - t:.0f} s", flush=True)
         big_queries = make_queries(big_world, big, args.queries, args.seed)

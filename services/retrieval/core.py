@@ -47,11 +47,13 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from shared.llm import Candidate, LanguageModel, Scores
 from shared.messages import GraphEdge, GraphNode, NodeKind
-from shared.spatial_phrases import SpatialQuery, parse_spatial
+from shared.spatial_phrases import SpatialQuery, clean, parse_spatial
 
 CHILD_EDGES = ("cluster_child", "building_child", "building_place")
 SEARCHABLE = (NodeKind.BUILDING, NodeKind.CLUSTER, NodeKind.OBJECT, NodeKind.PLACE)
 NAMED = (NodeKind.BUILDING, NodeKind.PLACE, NodeKind.STREET, NodeKind.INTERSECTION)  # scored by their names too
+# a building scored by a place inside it: enough to be opened, never above the place itself
+PLACE_IN_BUILDING = 0.95
 
 
 class RetrievalConfig(BaseModel):
@@ -170,6 +172,17 @@ class GraphView:
         self._texts[key] = text
         return text
 
+    def is_name(self, text: str) -> bool:
+        """Whether a building, place or street of the graph has exactly this name."""
+        if not hasattr(self, "_name_keys"):
+            self._name_keys = {name_key(str(v)) for n in self.nodes.values() if n.kind in NAMED
+                               for v in [n.label, *(n.attributes.get("names") or [])]}
+        return name_key(text) in self._name_keys
+
+    def places_in(self, node_id: str) -> list[str]:
+        """The map's places inside a building (its `building_place` children)."""
+        return [c for c in self.children.get(node_id, []) if self.nodes[c].kind == NodeKind.PLACE]
+
     def position(self, node_id: str) -> tuple[float, float]:
         p = self.nodes[node_id].position
         return p.x, p.y
@@ -232,7 +245,9 @@ def spelled_alike(query: str, name: str) -> float:
     if query == name:
         return 1.0
     if len(name) >= 4 and f" {name} " in f" {query.replace(',', ' ')} ":
-        return 0.97  # the name within a longer phrase: "the national library, kansalliskirjasto"
+        # the name within a longer phrase ("the national library, kansalliskirjasto"), the
+        # more of the phrase it is the better: "Erottaja" in "Synsam Erottaja" is not it
+        return 0.9 + 0.07 * min(1.0, len(name) / max(len(query), 1))
     matcher = difflib.SequenceMatcher(None, query, name)
     if matcher.real_quick_ratio() < 0.5 or matcher.quick_ratio() < 0.5:
         return 0.0  # not even the letters agree (cheap bounds first: hundreds of names a query)
@@ -260,7 +275,7 @@ class Retriever:
         answer = Answer(query=text, hits=[], backend=model.name)
         # "the bin across the road from the town hall": anchors and geometry (`spatial`)
         parsed = await self.parse(text, model, answer)
-        if parsed.spatial:
+        if parsed.spatial and not view.is_name(clean(text)):  # "Austrian embassy in Finland" is a name
             return await self.spatial.answer(view, parsed, model, k, location, answer, started)
         head = text
         relevance: dict[str, float] = {}
@@ -363,11 +378,18 @@ class Retriever:
                 if node.kind in NAMED:
                     names = dict.fromkeys(str(v) for v in node.attributes.get("names") or [])
                     candidates += [Candidate(f"{n}\0{k}", name) for k, name in enumerate(names) if name != node.label]
+                if node.kind == NodeKind.BUILDING:
+                    # the places in it speak for it too: "the Consulate of Haiti" opens the
+                    # building it is in, and the next level finds the consulate
+                    for place in view.places_in(n):
+                        candidates.append(Candidate(f"{n}\0{place}", view.text(place, False)))
+                        names = dict.fromkeys(str(v) for v in view.nodes[place].attributes.get("names") or [])
+                        candidates += [Candidate(f"{n}\0{place}\0{k}", name) for k, name in enumerate(names)]
         scores = await model.score(query, candidates)
         folded: dict[str, float] = {}
         for key, value in scores.scores.items():
             node_id = key.split("\0", 1)[0]
-            folded[node_id] = max(folded.get(node_id, 0.0), value)
+            folded[node_id] = max(folded.get(node_id, 0.0), value * (PLACE_IN_BUILDING if "\0place/" in key else 1.0))
         if not model.is_llm:
             # a sentence embedding knows words, not proper names ("Kasvimuseo" scores like any
             # Finnish word): a building whose name is spelled in the query scores by spelling
@@ -375,8 +397,11 @@ class Retriever:
             for c in candidates:
                 node_id = c.id.split("\0", 1)[0]
                 if view.nodes[node_id].kind in NAMED:
-                    name = name_key(c.text.split(",")[0] if "\0" not in c.id else c.text)
-                    folded[node_id] = max(folded.get(node_id, 0.0), spelled_alike(wanted, name))
+                    via_place = "\0place/" in c.id
+                    name = name_key(c.text.split(",")[0] if "\0" not in c.id or via_place and c.id.count("\0") == 1
+                                    else c.text)
+                    spelled = spelled_alike(wanted, name) * (PLACE_IN_BUILDING if via_place else 1.0)
+                    folded[node_id] = max(folded.get(node_id, 0.0), spelled)
         scores.scores = folded
         return scores
 

@@ -11,17 +11,20 @@ the rest), with every name the map has spelled out (`Retriever._score`). The can
 the target are the objects and places within reach of the anchors, scored in one more call.
 A candidate's score is its relevance times the relation's geometry g ∈ (0, 1]:
 
-    near X, by X        g = 0.9 + 0.1 · exp(−d / R)        d: to X's outline, R = relation_radius_m
+    near X, by X        g = f(d; 20 m, R)                  d: to X's outline, R = relation_radius_m
     next to X           g = exp(−d / 10 m)
     side (north of X)   near, times 0.75 + 0.25 · max(0, cos(bearing seen from X − the side's))
-    corner of A and B   g = exp(−d / 15 m)                  d: to the intersection of A and B
-    on S                g = exp(−d / 10 m), none beyond street_reach_m
-    across from X       on the other side of X's street: exp(−|Δs| / 25 m) · exp(−d_S / 15 m)
+    corner of A and B   g = f(d; 10 m, 15 m)               d: to the corner
+    on S                g = f(d; 8 m, 10 m), none beyond 25 m
+    across from X       on the other side of X's street: f(|Δs|; 15 m, 20 m) · f(d_S; 8 m, 10 m)
                         (Δs: how far apart along the street, d_S: from the street)
     in front of X       towards X's street from X: exp(−d / 10 m) · cos, cos > 0
     behind X            away from it: exp(−d / 10 m) · (−cos), cos < 0
     between X and Y     near the segment X–Y and not beyond either: exp(−d_seg / max(8 m, |XY| / 4))
     inside X            in X's footprint: 1 (within 2 m of its wall: 0.5)
+
+where f(d; a, s) = 1 for d ≤ a, else ½ + ½ · exp(−(d − a) / s): anything close enough is "at"
+it, and a wrong kind of thing nearer never outweighs the right kind a little farther.
 
 "The stop for the 4 to the harbour": stops whose routes include line 4, scored by how well
 the route's destination matches (spelled alike, else the model's relevance), nearest first
@@ -116,11 +119,19 @@ def shapes_of(view: GraphView) -> Shapes:
     return shapes
 
 
-def side_of(line, point: Point) -> tuple[float, float, float]:
-    """(side, along, distance): which side of `line` the point lies on (+1 left, −1 right of
-    its direction), how far along the line its foot is, and how far from it."""
+def part_near(line, point: Point):
+    """The part of a street nearest a point: sides and distances along are measured on one
+    part (a street's parts run in their own directions, each from its own start)."""
     if isinstance(line, MultiLineString):
-        line = min(line.geoms, key=lambda g: g.distance(point))
+        return min(line.geoms, key=lambda g: g.distance(point))
+    return line
+
+
+def side_of(line, point: Point) -> tuple[float, float, float]:
+    """(side, along, distance): which side of `line` (one LineString, see `part_near`) the
+    point lies on (+1 left, −1 right of its direction), how far along the line its foot is,
+    and how far from it."""
+    line = part_near(line, point)
     s = line.project(point)
     foot = line.interpolate(s)
     ahead = line.interpolate(min(s + 1.0, line.length))
@@ -268,7 +279,7 @@ class SpatialResolver:
         d = float(region.distance(p))
         kind = relation.kind
         if kind in ("near", "side"):
-            g = 0.9 + 0.1 * math.exp(-d / c.relation_radius_m)
+            g = _falloff(d, 20.0, c.relation_radius_m)
             how = f"{d:.0f} m from {name}"
             if kind == "side" and relation.bearing is not None:
                 centre = region.centroid
@@ -282,9 +293,9 @@ class SpatialResolver:
             return math.exp(-d / 10.0), f"next to {name} ({d:.0f} m)"
         if kind == "corner":
             b = self._name(view, anchors[1].node_id)
-            return math.exp(-d / 15.0), f"{d:.0f} m from the corner of {name} and {b}"
+            return _falloff(d, 10.0, 15.0), f"{d:.0f} m from the corner of {name} and {b}"
         if kind == "on_street":
-            return (math.exp(-d / 10.0) if d <= STREET_REACH_M else 0.0), f"on {name}, {d:.0f} m from it"
+            return (_falloff(d, 8.0, 10.0) if d <= STREET_REACH_M else 0.0), f"on {name}, {d:.0f} m from it"
         if kind == "inside":
             if region.geom_type not in ("Polygon", "MultiPolygon"):
                 return (math.exp(-d / 15.0) if d <= 15.0 else 0.0), f"at {name}"
@@ -301,14 +312,14 @@ class SpatialResolver:
                 f"between {name} and {self._name(view, anchors[1].node_id)}"
         if street is None:
             return 0.0, ""
-        line = shapes.of(street)
+        line = part_near(shapes.of(street), region.centroid)
         street_name = self._name(view, street)
         if kind == "across":
             side_x, along_x, _ = side_of(line, region.centroid)
             side_c, along_c, d_street = side_of(line, p)
             if side_c == side_x or d_street > STREET_REACH_M:
                 return 0.0, ""
-            return (math.exp(-abs(along_c - along_x) / 25.0) * math.exp(-d_street / 15.0),
+            return (_falloff(abs(along_c - along_x), 15.0, 20.0) * _falloff(d_street, 8.0, 10.0),
                     f"across {street_name} from {name}")
         # front / behind: the building's street side is its front; what is inside it is neither
         if region.geom_type in ("Polygon", "MultiPolygon") and region.contains(p):
@@ -398,6 +409,12 @@ class SpatialResolver:
             depth=len(answer.levels), candidates=len(ids),
             top=[{"id": n, "label": view.nodes[n].label, "relevance": round(scores.scores.get(n, 0.0), 4)} for n in top],
             opened=[], backend=scores.backend, degraded=scores.degraded, reason=scores.reason or asked))
+
+
+def _falloff(d: float, flat_m: float, scale_m: float) -> float:
+    """1 within `flat_m` (anything there is "at" it), then down to one half: a wrong kind
+    of thing nearer never outweighs the right kind a little farther."""
+    return 1.0 if d <= flat_m else 0.5 + 0.5 * math.exp(-(d - flat_m) / scale_m)
 
 
 def _target_index(view: GraphView) -> tuple[list[str], np.ndarray]:
