@@ -90,6 +90,9 @@ VARIANTS = {v.name: v for v in (
     Variant("velocity-filter", "velocity threshold, no corridors", "table1",
             graph_env={"CAUSALNAV_GRAPH__CORE__DYNAMIC_FILTER": "velocity"}),
     Variant("flat", "flat retrieval", "table1", mode="flat"),
+    # the map's small objects as prior nodes: an option, never the default, reported apart
+    Variant("map-priors", "with the map's objects as priors", "table1",
+            graph_env={"CAUSALNAV_GRAPH__CORE__MAP_LAYER__OBJECT_PRIORS": "true"}),
     Variant("changed", "a day later, online updates", "table3", env={"CAUSALNAV_SIM__DAY": "1"}),
     Variant("changed-frozen", "a day later, no online updates", "table3",
             env={"CAUSALNAV_SIM__DAY": "1", "CAUSALNAV_GRAPH__ONLINE_UPDATES": "false"}),
@@ -637,7 +640,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--trials", type=int, help="trials per variant (default 2; 1 with --quick)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--variants", type=lambda s: [v.strip() for v in s.split(",") if v.strip()],
-                        help=f"comma-separated, of {', '.join(VARIANTS)} (default: all; causalnav with --quick)")
+                        help=f"comma-separated, of {', '.join(VARIANTS)} (default: {', '.join(DEFAULT_VARIANTS)}; "
+                             "causalnav with --quick)")
     parser.add_argument("--quick", action="store_true", help="2 tasks a range, 1 trial, CausalNav only")
     parser.add_argument("--no-ablation", dest="ablation", action="store_false",
                         help="skip the α / β / γ ablation of the goals (it runs no episodes: seconds)")

@@ -47,8 +47,9 @@ import shapely
 
 from bench.spatial_queries import spatial_queries
 from services.graph.config import GraphCoreConfig
-from services.graph.core import EmbodiedGraph, buildings_from_world
+from services.graph.core import EmbodiedGraph, buildings_from_world, object_priors_from_world
 from services.graph.hierarchy import HierarchyConfig
+from services.graph.map_layer import MapLayerConfig
 from services.retrieval.core import GraphView, RetrievalConfig, Retriever
 from shared.embedding import default_embedder
 from shared.llm import Candidate, ClusterBrief, EmbeddedModel, LanguageModel, Scores
@@ -294,6 +295,17 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
     for miss in s["misses"]:
         print(f"    missed {miss}", flush=True)
     results.update(spatial_accuracy=s["accuracy"], spatial_accuracy_by_kind=s["by_kind"], spatial_queries=s["counts"])
+    # the map's own small objects as priors, and no perception: what the map alone answers
+    # (an option of the graph, never the default; its objects are the map's, not the synthetic ones)
+    priors = object_priors_from_world(small_world)
+    prior_graph = EmbodiedGraph(GraphCoreConfig(temporal_window=False, map_layer=MapLayerConfig(object_priors=True)),
+                                default_embedder(), small_world.frame, buildings_from_world(small_world), knowledge, priors)
+    prior_graph.cycle(0.0)
+    p = await evaluate_spatial(GraphView(prior_graph.nodes, prior_graph.edges), spatial, defaults)
+    print(f"  with map priors only ({len(priors)} objects, no perception): spatial accuracy {p['accuracy']} "
+          f"{p['by_kind']}", flush=True)
+    results["map_priors_only"] = {"objects": len(priors), "spatial_accuracy": p["accuracy"],
+                                  "spatial_accuracy_by_kind": p["by_kind"]}
 
     print("hierarchical vs flat", flush=True)
     hier_1k = ablation["alpha=0.3"]

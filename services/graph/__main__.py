@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from services.graph.config import GraphSettings
-from services.graph.core import EmbodiedGraph, buildings_from_world
+from services.graph.core import EmbodiedGraph, buildings_from_world, object_priors_from_world
 from services.graph.store import GraphStore
 from shared.embedding import default_embedder
 from shared.graph_replica import snapshot_pages
@@ -59,17 +59,19 @@ async def main(ctx: ServiceContext) -> None:
     layer = options.core.map_layer
     knowledge = (await asyncio.to_thread(load_knowledge, options.map, frame)
                  if layer.streets or layer.places else None)
+    priors = object_priors_from_world(world) if layer.object_priors else []
     embedder = default_embedder()
     if store is not None and store.seq > 0:
         snapshot = await asyncio.to_thread(store.load)
         core = await asyncio.to_thread(EmbodiedGraph.restore, snapshot, options.core, embedder, frame, buildings,
-                                       knowledge)
+                                       knowledge, priors)
         ctx.log.info("restored %d nodes, %d edges at seq %d from %s", len(snapshot.nodes), len(snapshot.edges),
                      snapshot.seq, store.path)
     else:
-        core = await asyncio.to_thread(EmbodiedGraph, options.core, embedder, frame, buildings, knowledge)
+        core = await asyncio.to_thread(EmbodiedGraph, options.core, embedder, frame, buildings, knowledge, priors)
     ctx.log.info("map %s: %d buildings, %s (ready in %.1f s)", world.source or "default", len(buildings),
-                 knowledge.counts() if knowledge is not None else "no streets or places", time.perf_counter() - t)
+                 {**(knowledge.counts() if knowledge is not None else {}), "object_priors": len(priors)},
+                 time.perf_counter() - t)
 
     deltas = bus.publisher(keys.graph_deltas, GraphDelta)
 

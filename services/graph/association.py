@@ -49,6 +49,8 @@ class ObjectNode:
     labels: Counter = field(default_factory=Counter)
     lat: float | None = None
     lon: float | None = None
+    source: str = "perception"  # or "map": a prior from the offline map, until perception sees it
+    map_id: str | None = None  # the map's id of a prior ("node/123")
 
 
 class ObjectAssociator:
@@ -149,9 +151,22 @@ class ObjectAssociator:
         self._grid.add(node_id, *node.position[:2])
         return node
 
+    def seed(self, label: str, position: np.ndarray, box: Box3D, map_id: str) -> ObjectNode:
+        """A prior from the map: a node perception has not seen yet. Its position counts as
+        one sighting; what is seen of it refines it as of any node."""
+        node_id = f"object/{self._next}"
+        self._next += 1
+        node = ObjectNode(id=node_id, label=label, position=np.asarray(position, float), box=box,
+                          embedding=self._embedding(Counter({label: 1})), first_seen=0.0, last_seen=0.0,
+                          observations=0, labels=Counter({label: 1}), source="map", map_id=map_id)
+        self.nodes[node_id] = node
+        self._grid.add(node_id, *node.position[:2])
+        return node
+
     def _update(self, node: ObjectNode, obs: ObjectObservation, stamp: float) -> None:
         old = (float(node.position[0]), float(node.position[1]))
-        n = min(node.observations, self.config.position_window)
+        # a map prior's own position is one sighting more
+        n = min(node.observations + (node.source == "map"), self.config.position_window)
         node.position = (node.position * n + np.array([obs.position.x, obs.position.y, obs.position.z])) / (n + 1)
         node.observations += 1
         node.last_seen = stamp

@@ -84,6 +84,23 @@ class MapBuilding:
         return "a building" if self.kind in ("", "yes", "building") else f"a {self.kind} building"
 
 
+@dataclass(frozen=True)
+class MapObjectPrior:
+    """A small object of the offline map (a bench, a post box), for `object_priors`."""
+
+    map_id: str
+    label: str
+    position: tuple[float, float, float]
+    size: tuple[float, float, float]
+    yaw: float = 0.0
+
+
+def object_priors_from_world(world) -> list[MapObjectPrior]:
+    """The map's own small objects of a `shared.world.World` (not the synthetic ones, not indoors)."""
+    return [MapObjectPrior(o.id, o.label, tuple(o.position), tuple(o.size), o.yaw)
+            for o in world.objects if o.source == "map" and not o.indoor]
+
+
 def buildings_from_world(world) -> list[MapBuilding]:
     """The buildings of a `shared.world.World`, each shown by its English name where the map
     has one (every name stays searchable)."""
@@ -93,7 +110,8 @@ def buildings_from_world(world) -> list[MapBuilding]:
 
 class EmbodiedGraph:
     def __init__(self, config: GraphCoreConfig, embedder: Embedder, frame: EnuFrame,
-                 buildings: Sequence[MapBuilding] = (), knowledge: MapKnowledge | None = None) -> None:
+                 buildings: Sequence[MapBuilding] = (), knowledge: MapKnowledge | None = None,
+                 priors: Sequence[MapObjectPrior] = ()) -> None:
         self.config = config
         self.embedder = embedder
         self.frame = frame
@@ -131,6 +149,23 @@ class EmbodiedGraph:
         self._edges_added: dict[EdgeKey, GraphEdge] = {}
         self._edges_removed: set[EdgeKey] = set()
         self._publish_buildings()
+        self.seed_priors(priors)
+
+    def seed_priors(self, priors: Sequence[MapObjectPrior]) -> None:
+        """The map's small objects as nodes (with `map_layer.object_priors`), each once: a
+        prior already in the graph (restored) is not seeded again."""
+        if not self.config.map_layer.object_priors:
+            return
+        have = {n.map_id for n in self.associator.nodes.values() if n.map_id}
+        for p in priors:
+            if p.map_id in have:
+                continue
+            x, y, z = p.position
+            box = Box3D(center=Vec3(x=x, y=y, z=z + p.size[2] / 2), size=Vec3(x=p.size[0], y=p.size[1], z=p.size[2]),
+                        yaw=p.yaw)
+            node = self.associator.seed(p.label, np.array([x, y, z + p.size[2] / 2]), box, p.map_id)
+            self._touch_object(node)
+            self.counts["object_priors"] += 1
 
     # --- inputs ---------------------------------------------------------------------------
     def on_camera_info(self, info: CameraInfo, T_base_lidar: np.ndarray) -> None:
@@ -408,15 +443,18 @@ class EmbodiedGraph:
         x, y, z = (float(v) for v in node.position)
         labels = node.labels.most_common()
         box = node.box
+        attributes = {
+            "labels": [label for label, _ in labels], "label_counts": [n for _, n in labels],
+            "box_center": [box.center.x, box.center.y, box.center.z],
+            "box_size": [box.size.x, box.size.y, box.size.z], "box_yaw": box.yaw,
+        }
+        if node.source == "map":
+            attributes.update(source="map", map_id=node.map_id or "")
+        seen = node.observations > 0
         return GraphNode(
             id=node.id, kind=NodeKind.OBJECT, label=node.label, level=0, position=Vec3(x=x, y=y, z=z),
-            first_seen=node.first_seen, last_seen=node.last_seen, observations=node.observations,
-            motion_state=self._motion_state(x, y),
-            attributes={
-                "labels": [label for label, _ in labels], "label_counts": [n for _, n in labels],
-                "box_center": [box.center.x, box.center.y, box.center.z],
-                "box_size": [box.size.x, box.size.y, box.size.z], "box_yaw": box.yaw,
-            },
+            first_seen=node.first_seen if seen else None, last_seen=node.last_seen if seen else None,
+            observations=node.observations, motion_state=self._motion_state(x, y), attributes=attributes,
         )
 
     def _motion_state(self, x: float, y: float) -> MotionState:
@@ -468,7 +506,8 @@ class EmbodiedGraph:
     # --- restart --------------------------------------------------------------------------
     @classmethod
     def restore(cls, snapshot: GraphSnapshot, config: GraphCoreConfig, embedder: Embedder, frame: EnuFrame,
-                buildings: Sequence[MapBuilding] = (), knowledge: MapKnowledge | None = None) -> EmbodiedGraph:
+                buildings: Sequence[MapBuilding] = (), knowledge: MapKnowledge | None = None,
+                priors: Sequence[MapObjectPrior] = ()) -> EmbodiedGraph:
         """The core as it was when `snapshot` was taken (the graph, its ids and its clusters)."""
         graph = cls(config, embedder, frame, buildings, knowledge)
         graph.seq = snapshot.seq
@@ -519,6 +558,7 @@ class EmbodiedGraph:
         # hierarchy's settings did: a graph restored with another α is clustered by it)
         graph.hierarchy.invalidate()
         graph.counts["restored_nodes"] = len(snapshot.nodes)
+        graph.seed_priors(priors)  # priors the store lacks (the flag was off then)
         return graph
 
     def set_summary(self, cluster_id: str, text: str, source: str) -> bool:
@@ -543,4 +583,5 @@ def _object_from_message(node: GraphNode) -> ObjectNode:
         id=node.id, label=node.label, position=np.array([node.position.x, node.position.y, node.position.z]),
         box=box, embedding=np.zeros(0, np.float32), first_seen=node.first_seen or 0.0,
         last_seen=node.last_seen or 0.0, observations=node.observations, labels=labels, lat=node.lat, lon=node.lon,
+        source=str(a.get("source") or "perception"), map_id=str(a["map_id"]) if a.get("map_id") else None,
     )

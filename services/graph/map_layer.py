@@ -54,6 +54,9 @@ class MapLayerConfig(BaseModel):
     place_match_m: float = Field(3.0, gt=0, description="an observation this near a place of its kind confirms it")
     place_match_similarity: float = Field(0.6, ge=0, le=1, description="... when its label and the place's kind "
                                                                        "are this alike (cosine of embeddings)")
+    object_priors: bool = Field(False, description="also the map's small unnamed objects (benches, post boxes, "
+                                                   "hydrants, bins) as object nodes before perception sees them "
+                                                   "(source: map); off: objects come from perception only")
 
 
 def _names(names: dict[str, str]) -> tuple[list[str], list[str]]:

@@ -102,6 +102,7 @@ def answer_json(answer: Answer) -> dict[str, Any]:
         "reasons": answer.reasons, "calls": answer.calls, "prompt_tokens": answer.prompt_tokens,
         "latency_ms": answer.latency_ms, "hits": [asdict(h) for h in answer.hits],
         "explanation": [asdict(level) for level in answer.levels],
+        "summary": answer.summary, "spatial": answer.spatial,
     }
 
 
@@ -194,6 +195,7 @@ def create_app(backend: RetrievalBackend) -> FastAPI:
                               tolerance_m=request.tolerance_m or backend.tolerance_m)
         backend.send_goal(record.sent)
         return {**goal_json(record), "alternatives": body["hits"][1:], "explanation": body["explanation"],
+                "summary": answer.summary, "spatial": answer.spatial,
                 "backend": answer.backend, "degraded": answer.degraded, "reasons": answer.reasons}
 
     @app.get("/v1/goals/{goal_id}")

@@ -66,7 +66,8 @@ class LiveState:
         if record is not None:
             t = record.target
             goal = {"goal_id": record.goal_id, "instruction": record.instruction, "label": t.get("label"),
-                    "x": _r(t["x"]), "y": _r(t["y"]), "explanation": explain(record.answer.get("explanation") or []),
+                    "x": _r(t["x"]), "y": _r(t["y"]),
+                    "explanation": record.answer.get("summary") or explain(record.answer.get("explanation") or []),
                     "alternatives": [{"label": h.get("label"), "x": _r(h["x"]), "y": _r(h["y"])}
                                      for h in (record.answer.get("hits") or [])[1:]
                                      if h.get("x") is not None and h.get("y") is not None],

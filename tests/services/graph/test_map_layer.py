@@ -123,3 +123,30 @@ def test_the_map_layer_can_be_left_out(town_map):
     graph = make(town_map, map_layer={"streets": False, "places": False})
     graph.cycle(0.0)
     assert {n.kind for n in graph.nodes.values()} == {NodeKind.BUILDING}
+
+
+def test_the_maps_small_objects_are_priors_only_with_the_flag_and_perception_refines_them(town_map):
+    from services.graph.core import MapObjectPrior
+
+    buildings, knowledge = town_map
+    priors = [MapObjectPrior("node/900", "bench", (30.0, 8.0, 0.0), (1.8, 0.6, 0.9))]
+    off = EmbodiedGraph(GraphCoreConfig(temporal_window=False), default_embedder(), TOWN, buildings, knowledge, priors)
+    off.cycle(0.0)
+    assert not [n for n in off.nodes.values() if n.kind == NodeKind.OBJECT]  # perception only, by default
+    graph = make(town_map, map_layer={"object_priors": True})
+    graph.seed_priors(priors)
+    graph.cycle(0.0)
+    (prior,) = [n for n in graph.nodes.values() if n.kind == NodeKind.OBJECT]
+    assert prior.attributes["source"] == "map" and prior.attributes["map_id"] == "node/900"
+    assert prior.observations == 0 and prior.last_seen is None
+    # seen a metre off: the same bench, refined (the map's position counts as one sighting)
+    graph.on_ego(EgoState(stamp=1.0, pose=Pose(x=30.0, y=-3.0), velocity=Vec3()))
+    graph.on_objects(ObjectObservations(stamp=1.0, observations=[obs("bench", 31.0, 8.0, 1)]))
+    graph.cycle(1.0)
+    (seen,) = [n for n in graph.nodes.values() if n.kind == NodeKind.OBJECT]
+    assert seen.id == prior.id and seen.observations == 1 and seen.position.x == pytest.approx(30.5)
+    # restored, the prior is not seeded a second time
+    restored = EmbodiedGraph.restore(graph.snapshot(), graph.config, default_embedder(), TOWN, buildings, knowledge,
+                                     priors)
+    assert restored.cycle(2.0) is None
+    assert len([n for n in restored.nodes.values() if n.kind == NodeKind.OBJECT]) == 1

@@ -165,6 +165,9 @@ async def test_an_empty_graph_refuses_goals(view):
 async def test_queries_the_graph_and_the_llm_setting(client, backend):
     answer = (await client.post("/v1/query", json={"text": "the bench near the library", "k": 2})).json()
     assert len(answer["hits"]) == 2 and answer["hits"][0]["label"] == "bench" and answer["explanation"]
+    # the relation and its anchor, in words and as found
+    assert answer["summary"].startswith("bench, ") and "Library" in answer["summary"]
+    assert answer["spatial"]["relations"][0]["kind"] == "near" and answer["spatial"]["anchors"][0]["label"] == "Library"
     flat = (await client.post("/v1/query", json={"text": "the mailbox", "mode": "flat"})).json()
     assert flat["calls"] == 1 and flat["hits"][0]["label"] == "post box"
     assert (await client.get("/readyz")).json()["ready"] is True
