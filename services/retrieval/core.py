@@ -237,21 +237,37 @@ def name_key(text: str) -> str:
     return key
 
 
+class Speller:
+    """How alike a query is spelled to names: 1 for the name itself, near 1 for a typo of it,
+    low for anything else (difflib's ratio, squared so that a few shared letters do not
+    count). One per query: difflib analyses its second sequence once, so the query is that
+    one and the thousands of names of a level are the first."""
+
+    def __init__(self, query: str) -> None:
+        self.query = query
+        self._padded = f" {query.replace(',', ' ')} "
+        self._matcher = difflib.SequenceMatcher(None, "", query, autojunk=False)
+
+    def __call__(self, name: str) -> float:
+        query = self.query
+        if not query or not name:
+            return 0.0
+        if query == name:
+            return 1.0
+        if len(name) >= 4 and f" {name} " in self._padded:
+            # the name within a longer phrase ("the national library, kansalliskirjasto"), the
+            # more of the phrase it is the better: "Erottaja" in "Synsam Erottaja" is not it
+            return 0.9 + 0.07 * min(1.0, len(name) / max(len(query), 1))
+        m = self._matcher
+        m.set_seq1(name)
+        if m.real_quick_ratio() < 0.5 or m.quick_ratio() < 0.5:
+            return 0.0  # not even the letters agree (cheap bounds first)
+        return m.ratio() ** 2
+
+
 def spelled_alike(query: str, name: str) -> float:
-    """1 for the name itself, near 1 for a typo of it, low for anything else (difflib's ratio,
-    squared so that a few shared letters do not count)."""
-    if not query or not name:
-        return 0.0
-    if query == name:
-        return 1.0
-    if len(name) >= 4 and f" {name} " in f" {query.replace(',', ' ')} ":
-        # the name within a longer phrase ("the national library, kansalliskirjasto"), the
-        # more of the phrase it is the better: "Erottaja" in "Synsam Erottaja" is not it
-        return 0.9 + 0.07 * min(1.0, len(name) / max(len(query), 1))
-    matcher = difflib.SequenceMatcher(None, query, name)
-    if matcher.real_quick_ratio() < 0.5 or matcher.quick_ratio() < 0.5:
-        return 0.0  # not even the letters agree (cheap bounds first: hundreds of names a query)
-    return matcher.ratio() ** 2
+    """`Speller(query)(name)`, for one name."""
+    return Speller(query)(name)
 
 
 def softmax(values: np.ndarray, gamma: float) -> np.ndarray:
@@ -393,14 +409,14 @@ class Retriever:
         if not model.is_llm:
             # a sentence embedding knows words, not proper names ("Kasvimuseo" scores like any
             # Finnish word): a building whose name is spelled in the query scores by spelling
-            wanted = name_key(query)
+            speller = Speller(name_key(query))
             for c in candidates:
                 node_id = c.id.split("\0", 1)[0]
                 if view.nodes[node_id].kind in NAMED:
                     via_place = "\0place/" in c.id
                     name = name_key(c.text.split(",")[0] if "\0" not in c.id or via_place and c.id.count("\0") == 1
                                     else c.text)
-                    spelled = spelled_alike(wanted, name) * (PLACE_IN_BUILDING if via_place else 1.0)
+                    spelled = speller(name) * (PLACE_IN_BUILDING if via_place else 1.0)
                     folded[node_id] = max(folded.get(node_id, 0.0), spelled)
         scores.scores = folded
         return scores
