@@ -150,3 +150,18 @@ def test_the_maps_small_objects_are_priors_only_with_the_flag_and_perception_ref
                                      priors)
     assert restored.cycle(2.0) is None
     assert len([n for n in restored.nodes.values() if n.kind == NodeKind.OBJECT]) == 1
+
+
+def test_a_graph_restored_on_a_changed_map_drops_what_the_map_no_longer_has(town_map):
+    from shared.world.knowledge import MapKnowledge
+
+    graph = make(town_map)
+    graph.cycle(0.0)
+    buildings, knowledge = town_map
+    fewer = MapKnowledge(streets=[s for s in knowledge.streets if s.label != "Harbour Road"],
+                         intersections=[c for c in knowledge.intersections if "harbour_road" not in c.id],
+                         places=knowledge.places, routes=knowledge.routes)
+    restored = EmbodiedGraph.restore(graph.snapshot(), graph.config, default_embedder(), TOWN, buildings, fewer)
+    delta = restored.cycle(1.0)
+    assert "street/harbour_road" in delta.removed_nodes and "intersection/harbour_road+main_street" in delta.removed_nodes
+    assert not any(k[1] == "street/harbour_road" for k in restored.edges)

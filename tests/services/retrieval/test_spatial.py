@@ -37,6 +37,7 @@ def embedded():
     ("the vending machine inside the library", "object/9", "inside Library"),
     ("the bench near the Harbour Office", "object/11", "from Harbour Office"),
     ("the bench next to Raatihuone", "object/4", "next to Town Hall (Raatihuone)"),
+    ("the bench on the north side of the Town Hall", "object/5", "north of Town Hall (Raatihuone)"),
 ])
 async def test_each_relation_picks_the_one_right_object_and_says_how(view, embedded, query, expected, words):
     answer = await Retriever().query(view, query, embedded, k=3, location=ROBOT)
