@@ -48,6 +48,7 @@ def candidates_from_world(world: World, max_starts: int = 400, seed: int = 0,
     outdoor = [o for o in world.objects if not o.indoor]
     where = np.array([o.position[:2] for o in outdoor]) if outdoor else np.zeros((0, 2))
     categories = np.array([o.category for o in outdoor])
+    in_area = np.array([inside(*xy) for xy in where], bool) if len(where) else np.zeros(0, bool)
     for o in outdoor:
         x, y = o.position[0], o.position[1]
         if not inside(x, y) or walk.snap(x, y)[1] > 8.0:  # out of the area, or of reach from the paths
@@ -65,6 +66,10 @@ def candidates_from_world(world: World, max_starts: int = 400, seed: int = 0,
             if outline and (best := min(outline))[0] <= NEAR_M:
                 b = named[best[1]]
                 near, near_xy = b.names.get("name:en", b.name), tuple(centroids[best[1]])
+        if near is None and np.any((categories == o.category) & (gap > AMBIGUOUS_M[0]) & in_area):
+            # "go to the hydrant" with another hydrant in the area: the robot rightly takes the
+            # nearer one, and a task that counts only this one would call that a failure
+            continue
         lat, lon, _ = world.frame.to_wgs84(x, y, 0.0)
         targets.append(TargetCandidate(id=o.id, label=o.label, kind="object", category=o.category, xy=(x, y),
                                        lat=float(lat), lon=float(lon), near=near, near_xy=near_xy))
