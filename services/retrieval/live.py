@@ -95,8 +95,9 @@ def explain(levels: list[dict[str, Any]]) -> str:
 
 
 def graph_json(view: GraphView) -> dict[str, Any]:
-    """The graph as the map draws it: objects, clusters (with their summaries and levels) and
-    buildings as points with their parents; the ego trail as one line, oldest first."""
+    """The graph as the map draws it: objects, clusters (with their summaries and levels),
+    places (with their kind and routes) and buildings as points with their parents; the ego
+    trail as one line, oldest first."""
     nodes = []
     trail = []
     for node in view.nodes.values():
@@ -110,6 +111,12 @@ def graph_json(view: GraphView) -> dict[str, Any]:
             entry["motion"] = node.motion_state.value if node.motion_state is not None else None
         if node.kind == NodeKind.CLUSTER:
             entry["members"] = len(view.children.get(node.id, []))
+        if node.kind == NodeKind.PLACE:
+            entry["place_kind"] = node.attributes.get("place_kind")
+            if node.attributes.get("routes"):
+                entry["routes"] = list(node.attributes["routes"])[:6]
+        if node.kind in (NodeKind.STREET, NodeKind.INTERSECTION):
+            continue  # the footpaths of /v1/map draw the streets; their names are for words
         nodes.append(entry)
     trail.sort()
     return {"nodes": sorted(nodes, key=lambda n: n["id"]), "trail": [[_r(x), _r(y)] for _, _, x, y in trail]}

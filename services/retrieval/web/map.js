@@ -23,7 +23,7 @@ const state = {
 const view = { cx: 0, cy: 0, scale: 2, fitted: false };
 
 const LAYERS = [
-  ["buildings", "buildings", true], ["paths", "footpaths", true], ["objects", "graph objects", true],
+  ["buildings", "buildings", true], ["paths", "footpaths", true], ["objects", "graph objects", true], ["places", "map places", false],
   ["clusters1", "clusters, level 1", true], ["clusters2", "clusters, level 2", false], ["clusters3", "clusters, level 3+", false],
   ["trail", "ego trail", true], ["movers", "movers", true], ["plan", "global plan", true], ["trajectory", "local trajectory", true],
 ];
@@ -140,6 +140,7 @@ function draw() {
     for (const n of g.nodes) {
       if (n.kind === "cluster" && shown[clusterLayer(n.level)]) dot(n.x, n.y, 4 + 2 * Math.min(n.level, 3), "rgba(134,46,156,0.25)", "#862e9c");
     }
+    if (shown.places) for (const n of g.nodes) if (n.kind === "place") dot(n.x, n.y, 2.5, "#f76707", "#fff");
     if (shown.objects) for (const n of g.nodes) if (n.kind === "object") dot(n.x, n.y, 3, "#1c7ed6", "#fff");
   }
   const live = state.live;
@@ -180,10 +181,13 @@ function hover(u, v) {
   const consider = (d, text) => { if (d < bestD) { bestD = d; best = text; } };
   if (state.graph) {
     for (const n of state.graph.nodes) {
-      const visible = n.kind === "object" ? shown.objects : n.kind === "cluster" ? shown[clusterLayer(n.level)] : false;
+      const visible = n.kind === "object" ? shown.objects : n.kind === "cluster" ? shown[clusterLayer(n.level)]
+        : n.kind === "place" ? shown.places : false;
       if (!visible) continue;
       const [a, b] = px(n.x, n.y);
-      const what = n.kind === "cluster" ? `cluster (level ${n.level}, ${n.members} members): ${n.label}` : `${n.label} (${n.observations} observations)`;
+      const what = n.kind === "cluster" ? `cluster (level ${n.level}, ${n.members} members): ${n.label}`
+        : n.kind === "place" ? `${n.label} (${n.place_kind}${n.routes ? "; " + n.routes.join(", ") : ""})`
+        : `${n.label} (${n.observations} observations)`;
       consider(Math.hypot(a - u, b - v), what);
     }
   }

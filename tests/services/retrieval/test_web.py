@@ -112,3 +112,14 @@ async def test_frames_stream_as_server_sent_events(web):
         assert json.loads(data.removeprefix("data: "))["robot"]["x"] == 3.0
     too_fast = await client.get("/v1/live", params={"period": 0.01})
     assert too_fast.status_code == 422
+
+
+def test_the_live_graph_carries_places_with_their_kind_and_routes_and_leaves_streets_to_the_map(tmp_path):
+    from services.retrieval.core import GraphView
+    from services.retrieval.live import graph_json
+    from tests.town import town_graph
+
+    nodes, edges = town_graph(tmp_path)
+    drawn = {n["id"]: n for n in graph_json(GraphView(nodes, edges))["nodes"]}
+    assert drawn["place/node/200"]["place_kind"] == "bus stop" and drawn["place/node/200"]["routes"] == ["bus 4 to Harbour"]
+    assert not any(i.startswith(("street/", "intersection/")) for i in drawn)
