@@ -21,6 +21,15 @@ and synthetic ones, `synthetic_density` 10.8 per 100 m of path).
   10 m of the instance nearest to the robot.
 Accuracy is the top answer's, recall@3 any of the top three's.
 
+**Spatial queries** (`bench.spatial_queries`, made from the map's geometry alone, each kept
+only where its answer is unique): the object at the corner of two streets, on a street,
+across the street from a building, near a building by its Finnish name; places by their
+English and by their Finnish names; the stop for a line in a direction with the robot
+somewhere in the area. `spatial_accuracy` (and by kind; every miss is printed) over the 1k
+graph, which holds the map's streets, corners and places as the graph service builds it;
+`map_priors_only` the same over a graph of the map's own small objects as priors and no
+perception (an option of the graph, reported apart).
+
 **Ablation**: α (the hierarchy's weight of meaning against place, rebuilt per value), β (of
 nearness in the final ranking), γ (the softmax's sharpness), one at a time around the
 defaults, at 1k. **Hierarchical vs flat** at 1k and 10k: model calls per query, the prompt
