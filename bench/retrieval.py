@@ -93,7 +93,9 @@ class Counting(LanguageModel):
 
     async def score(self, query: str, candidates: Sequence[Candidate]) -> Scores:
         self.calls += 1
-        self.tokens += (len(query) + sum(len(c.id) + len(c.text) + 24 for c in candidates)) // 4
+        # a chat model is sent one description a node; the other names and the places in a
+        # building ("<id>\0...") are extra candidates of the embedded scorer's own
+        self.tokens += (len(query) + sum(len(c.id) + len(c.text) + 24 for c in candidates if "\0" not in c.id)) // 4
         return await self.inner.score(query, candidates)
 
 
