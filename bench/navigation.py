@@ -84,6 +84,10 @@ class Variant:
     mode: str = "hierarchical"  # how goals are resolved
 
 
+# the changed world of Table III: what appeared by day 1, per 100 m of path (enough new things
+# in the task area for a table; the simulator's default day of change adds a sixth as many)
+NEW_PER_100M = 0.3
+
 VARIANTS = {v.name: v for v in (
     Variant("causalnav", "CausalNav", "table1"),
     Variant("no-cbf", "without barrier functions", "table1", env={"CAUSALNAV_CONTROL__CONTROLLER__BARRIERS": "false"}),
@@ -93,9 +97,11 @@ VARIANTS = {v.name: v for v in (
     # the map's small objects as prior nodes: an option, never the default, reported apart
     Variant("map-priors", "with the map's objects as priors", "table1",
             graph_env={"CAUSALNAV_GRAPH__CORE__MAP_LAYER__OBJECT_PRIORS": "true"}),
-    Variant("changed", "a day later, online updates", "table3", env={"CAUSALNAV_SIM__DAY": "1"}),
+    Variant("changed", "a day later, online updates", "table3",
+            env={"CAUSALNAV_SIM__DAY": "1", "CAUSALNAV_SIM__NEW_OBJECTS_PER_100M": str(NEW_PER_100M)}),
     Variant("changed-frozen", "a day later, no online updates", "table3",
-            env={"CAUSALNAV_SIM__DAY": "1", "CAUSALNAV_GRAPH__ONLINE_UPDATES": "false"}),
+            env={"CAUSALNAV_SIM__DAY": "1", "CAUSALNAV_SIM__NEW_OBJECTS_PER_100M": str(NEW_PER_100M),
+                 "CAUSALNAV_GRAPH__ONLINE_UPDATES": "false"}),
 )}
 DEFAULT_VARIANTS = ("causalnav", "no-cbf", "velocity-filter", "flat", "changed", "changed-frozen")
 QUICK_VARIANTS = ("causalnav",)
@@ -238,7 +244,7 @@ def make_tasks(map_file: Path | None, per_range: int, seed: int, out: Path, area
     if area_m is not None:
         argv += ["--area-m", str(area_m)]
     if new_on_day:
-        argv += ["--day", str(new_on_day), "--new-only"]
+        argv += ["--day", str(new_on_day), "--new-only", "--new-per-100m", str(NEW_PER_100M)]
     if map_file is not None:
         argv += ["--map", str(map_file)]
     maker.main(argv)

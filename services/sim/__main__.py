@@ -70,7 +70,7 @@ def build(options: Any) -> tuple[Any, Any, Any]:
     world_seed = options.seed if options.world_seed is None else options.world_seed
     world = load_world(options.map, seed=world_seed, synthetic_density=options.synthetic_density)
     if options.day:
-        world, _ = next_day(world, world_seed, options.day)
+        world, _ = next_day(world, world_seed, options.day, add_density_per_100m=options.new_objects_per_100m)
     config = SimulationConfig(
         dt=options.dt,
         camera_every=options.camera_every,

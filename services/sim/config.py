@@ -18,6 +18,9 @@ class SimOptions(BaseModel):
                                                      "change); default: seed. Trials of a benchmark vary seed, "
                                                      "not the world")
     day: int = Field(0, ge=0, description="long-term change: day n of the world (0 = as mapped)")
+    new_objects_per_100m: float = Field(0.05, ge=0, description="long-term change: objects that appear by day 1, "
+                                                                "per 100 m of path (a tenth are also moved, a tenth "
+                                                                "taken away)")
     lockstep: bool = Field(False, description="advance tick t only after control/cmd for t (or a timeout)")
     lockstep_on: list[Literal["control", "perception"]] = Field(
         ["control", "perception"], description="lockstep: what a tick waits for: control's command for it, and "

@@ -106,6 +106,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--area-m", type=float, help="targets and starts within this many metres of the map's "
                                                      "origin (default: anywhere)")
     parser.add_argument("--day", type=int, default=0, help="the world on this day of change (as the simulator's --day)")
+    parser.add_argument("--new-per-100m", type=float, default=0.05,
+                        help="with --day: objects new by day 1 per 100 m of path (as the simulator's "
+                             "sim.new_objects_per_100m)")
     parser.add_argument("--new-only", action="store_true",
                         help="with --day: only objects that appeared since day 0 are targets (a graph explored on "
                              "day 0 cannot know them: the changed-world table)")
@@ -114,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--new-only needs --day 1 or later")
     world = load_world(args.map, seed=args.seed)
     if args.day:
-        world, change = next_day(world, args.seed, args.day)
+        world, change = next_day(world, args.seed, args.day, add_density_per_100m=args.new_per_100m)
     walk = world.walk_network.largest_component()
     candidates = candidates_from_world(world, seed=args.seed, area_m=args.area_m)
     if args.new_only:
