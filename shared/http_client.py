@@ -31,7 +31,8 @@ async def post_goal(http_port: int, body: dict[str, Any], wait_s: float = 30.0) 
     deadline = loop.time() + wait_s
     while True:
         try:
-            return await asyncio.to_thread(post_json, url, body), ""
+            # a first goal on a fresh graph of a big map may take a few seconds to resolve
+            return await asyncio.to_thread(post_json, url, body, 30.0), ""
         except urllib.error.HTTPError as exc:
             why = f"{exc.code} {exc.read().decode(errors='replace')[:200]}"
             if exc.code not in (409, 503):

@@ -79,6 +79,22 @@ class Backend:
         self._map_why = "waiting for the map frame (map/info)"
         self._llm_pub = ctx.bus.publisher(ctx.keys.llm_setting, LLMSetting)
 
+    async def warm_embeddings(self, every_s: float = 1.0) -> None:
+        """The names of the map's buildings, places and streets embedded before anyone asks:
+        the first query on a fresh graph would otherwise embed thousands of them (seconds)."""
+        warmed: int | None = None
+        while True:
+            await asyncio.sleep(every_s)
+            view, seq, in_sync = self.graph()
+            if not in_sync or seq == warmed:
+                continue
+            texts = view.named_texts()
+            t = time.perf_counter()
+            await asyncio.to_thread(self.embedded.embedder.embed, texts)
+            if warmed is None:
+                self.ctx.log.info("embedded %d names of the graph in %.1f s", len(texts), time.perf_counter() - t)
+            warmed = seq
+
     def graph(self) -> tuple[GraphView, int, bool]:
         seq = self.replica.seq
         if self._view[0] != seq or seq is None:  # rebuilt once per delta, not per request
@@ -261,6 +277,7 @@ async def main(ctx: ServiceContext) -> None:
         ctx.health_extra.update({"graph_seq": replica.seq or 0, "graph_nodes": len(replica.nodes)})
 
     ctx.spawn(follow_graph(ctx.bus, keys.graph_deltas, keys.graph_snapshot, backend.replica, on_change), "graph replica")
+    ctx.spawn(backend.warm_embeddings(), "embeddings of the map's names")
     ctx.spawn(backend.follow_ego(), "ego")
     ctx.spawn(backend.follow_status(), "planner status")
     ctx.spawn(backend.follow_for_the_map(), "web map inputs")

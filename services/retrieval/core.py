@@ -179,6 +179,16 @@ class GraphView:
                                for v in [n.label, *(n.attributes.get("names") or [])]}
         return name_key(text) in self._name_keys
 
+    def named_texts(self) -> list[str]:
+        """Every text the embedded scorer gets for the named nodes (their descriptions, every
+        name, the places in each building): what warming its cache takes."""
+        texts: dict[str, None] = {}
+        for node in self.nodes.values():
+            if node.kind in NAMED:
+                texts[self.text(node.id, False)] = None
+                texts.update(dict.fromkeys(str(v) for v in node.attributes.get("names") or []))
+        return list(texts)
+
     def places_in(self, node_id: str) -> list[str]:
         """The map's places inside a building (its `building_place` children)."""
         return [c for c in self.children.get(node_id, []) if self.nodes[c].kind == NodeKind.PLACE]
