@@ -358,13 +358,24 @@ class EmbodiedGraph:
         return False
 
     def _remove_corridor(self, track_id: int) -> None:
-        """A track turned dynamic: the nodes in its corridor were it, standing still."""
-        for box in self.corridor.boxes(track_id)[::-1]:
-            reach = math.hypot(box.size.x, box.size.y) / 2 + self.config.corridor.margin_m
+        """A track turned dynamic: the nodes in its corridor were it, standing still, unless a
+        node was seen there well before the mover first covered it (it was there first)."""
+        c = self.config.corridor
+        covered_from: dict[str, float] = {}
+        for stamped in self.corridor.stamped_boxes(track_id):
+            box = stamped.box
+            reach = math.hypot(box.size.x, box.size.y) / 2 + c.margin_m
             for node in self.associator.around(box.center.x, box.center.y, reach):
-                if inside(box, node.position[0], node.position[1], self.config.corridor.margin_m) and (
-                        self.corridor.could_be(track_id, list(node.labels), node.box.size)):
-                    self._remove_object(node.id, "objects_dynamic")
+                if node.id not in covered_from and inside(box, node.position[0], node.position[1], c.margin_m):
+                    covered_from[node.id] = stamped.stamp
+        for node_id, since in covered_from.items():
+            node = self.associator.nodes.get(node_id)
+            if node is None or not self.corridor.could_be(track_id, list(node.labels), node.box.size):
+                continue
+            if node.observations > 0 and node.first_seen < since - c.before_s:
+                self.counts["objects_kept_before_mover"] += 1
+                continue
+            self._remove_object(node_id, "objects_dynamic")
 
     def _same_kind(self, labels, names) -> bool:
         """Whether any of a node's labels means what any of a mover's names means."""

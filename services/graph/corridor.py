@@ -54,6 +54,9 @@ class CorridorConfig:
     memory_s: float = 120.0  # corridors of tracks unseen this long are forgotten
     max_boxes: int = 600  # per corridor (a minute at 10 Hz)
     grid_m: float = 8.0  # cell of the box grid: a box's half-diagonal plus margin must fit in one
+    # a node seen this long before the mover's box first covered it stood there before the
+    # mover came (a parked bicycle a cyclist rode past): it is not the mover, standing still
+    before_s: float = 3.0
 
 
 @dataclass
@@ -147,6 +150,9 @@ class CorridorFilter:
 
     def boxes(self, track_id: int) -> list[Box3D]:
         return [b.box for b in self.corridors[track_id].boxes] if track_id in self.corridors else []
+
+    def stamped_boxes(self, track_id: int) -> list[StampedBox]:
+        return list(self.corridors[track_id].boxes) if track_id in self.corridors else []
 
 
 @dataclass

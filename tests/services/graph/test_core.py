@@ -135,6 +135,31 @@ def test_the_corridor_filter_takes_the_parked_car_out_and_keeps_the_bench():
     assert graph.counts["objects_dynamic"] == 1 and graph.counts["observations_dynamic"] > 0
 
 
+def test_a_parked_bicycle_a_cyclist_rides_past_stays_in_the_graph():
+    # the bicycle has stood at (10, 3) since t = 0; at t = 10 a cyclist (a track the camera
+    # names "bicycle") stops beside it for 4 s, then rides off east: the corridor of its stop
+    # covers the parked bicycle, which is of its kind, but it was there first
+    graph = make(dynamic_filter="corridor")
+    history: list[StampedBox] = []
+    for n in range(250):
+        t = n * 0.1
+        graph.on_ego(ego(t, 0.0))
+        seen = [obs("bicycle", 10.0, 3.0, 1, (1.7, 0.6, 1.0))]
+        if t >= 10.0:
+            x = 10.5 if t < 14.0 else 10.5 + 3.0 * (t - 14.0)
+            box = Box3D(center=Vec3(x=x, y=3.2, z=0.8), size=Vec3(x=1.8, y=0.7, z=1.7))
+            history = (history + [StampedBox(stamp=t, box=box)])[-20:]
+            moving = t >= 14.0
+            graph.on_movers(MoverTracks(stamp=t, tracks=[MoverTrack(
+                track_id=9, label="bicycle", box=box, velocity=Vec3(x=3.0 if moving else 0.0), history=list(history),
+                motion_state=MotionState.DYNAMIC if moving else MotionState.QUASI_STATIC)]))
+        graph.on_objects(ObjectObservations(stamp=t, observations=seen))
+        if n % 10 == 9:
+            graph.cycle(t)
+    assert object_labels(graph) == ["bicycle"]
+    assert graph.counts["objects_kept_before_mover"] >= 1
+
+
 def test_the_velocity_filter_keeps_the_car_it_saw_parked():
     graph = make(dynamic_filter="velocity")
     parked_then_leaving(graph)
