@@ -187,9 +187,10 @@ def build_knowledge(ways: Iterable[WayRecord], points: Iterable[PointRecord], ro
     streets, vertex_streets = _streets(ways)
     by_id = {s.id: s for s in streets}
     intersections = _intersections(vertex_streets, by_id, corner_merge_m)
-    route_list = [_route(r) for r in routes if r.tags.get("route") in TRANSIT_MODES]
+    transit = [r for r in routes if r.tags.get("route") in TRANSIT_MODES]
+    route_list = [_route(r) for r in transit]
     served: dict[str, list[TransitRoute]] = defaultdict(list)
-    for record, route in zip([r for r in routes if r.tags.get("route") in TRANSIT_MODES], route_list, strict=True):
+    for record, route in zip(transit, route_list, strict=True):
         for stop in record.stop_ids:
             served[stop].append(route)
     places = _places(points, served, stop_merge_m)
