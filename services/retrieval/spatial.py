@@ -43,6 +43,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import shapely
 from shapely.geometry import LineString, MultiLineString, Point, Polygon
+from shapely.ops import nearest_points
 
 from shared.llm import Candidate, LanguageModel
 from shared.messages import NodeKind
@@ -196,7 +197,7 @@ class SpatialResolver:
         sa, sb = shapes.of(a.node_id), shapes.of(b.node_id)
         if sa is None or sb is None or sa.distance(sb) > 15.0:
             return None, None
-        p, q = shapely.ops.nearest_points(sa, sb)
+        p, q = nearest_points(sa, sb)
         return Point((p.x + q.x) / 2, (p.y + q.y) / 2), None
 
     # --- relations ------------------------------------------------------------------------

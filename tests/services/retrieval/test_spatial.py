@@ -118,3 +118,23 @@ async def test_a_chat_model_that_answers_out_of_the_schema_falls_back_to_the_rul
             await model.aclose()
     assert answer.degraded and any("read by rules" in r and "between needs 2 anchors" in r for r in answer.reasons)
     assert answer.spatial["relations"][0]["kind"] == "across"  # the rules' reading
+
+
+async def test_streets_that_meet_without_a_corner_node_meet_where_their_lines_touch(embedded):
+    # the map drew the two streets without a shared vertex: the corner is where they come together
+    from shared.messages import GraphNode, NodeKind, Vec3
+
+    def street(node_id, label, xy):
+        return GraphNode(id=node_id, kind=NodeKind.STREET, label=label, position=Vec3(x=xy[0][0], y=xy[0][1]),
+                         attributes={"names": [label], "line_xy": [v for p in xy for v in p], "line_parts": [2]})
+
+    nodes = {n.id: n for n in (
+        street("street/a", "Alpha Street", [(-100.0, 0.0), (100.0, 0.0)]),
+        street("street/b", "Beta Street", [(0.0, 3.0), (0.0, 100.0)]),
+        GraphNode(id="object/1", kind=NodeKind.OBJECT, label="post box", position=Vec3(x=4.0, y=5.0),
+                  attributes={"labels": ["post box"]}),
+        GraphNode(id="object/2", kind=NodeKind.OBJECT, label="post box", position=Vec3(x=80.0, y=5.0),
+                  attributes={"labels": ["post box"]}))}
+    answer = await Retriever().query(GraphView(nodes, []), "the post box at the corner of Alpha Street and Beta Street",
+                                     embedded, k=2)
+    assert answer.hits[0].node_id == "object/1"
