@@ -73,7 +73,12 @@ class TemporalWindowConfig:
     # walking past a bench at 1.5 m/s has it in view and big enough for two or three seconds.
     window_s: float = 1.5
     min_misses: int = 15
-    min_range_m: float = 1.0
+    # nearer than 2 m nothing is expected: a robot at its goal stands beside its target for
+    # many frames, and there a detector sees too little of it (the simulator's never detects
+    # a bench nearer than 1.3 m, the image cuts off most of it) and the LiDAR's lowest ring
+    # passes over the foot of a bin; with 1 m, a potted plant the robot had just reached was
+    # removed under it and its goal sent elsewhere. Farther frames judge a gone object anyway
+    min_range_m: float = 2.0
     max_range_m: float = 15.0
     image_margin_px: float = 8.0  # the object's centre must project this far inside the image
     min_height_px: float = 12.0  # its projected height must be at least this (tiny things are missed by detectors)

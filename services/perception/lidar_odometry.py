@@ -91,10 +91,16 @@ class LidarOdometryConfig:
     # more accurate on the simulator
     min_range_m: float = 0.5
     max_range_m: float = 60.0
+    # kiss-icp's own defaults are 500 iterations and convergence 1e-4. With 20 and 1e-3 a scan
+    # registers in 0.7 of the time (28.5 -> 20.6 ms a scan on 2 cores, 150 m of the default
+    # map), with a smaller per-scan error (p95 39 -> 33 mm) and less drift (0.21 % -> 0.08 % at
+    # the route's end): at walking speed the constant-velocity guess is close and ICP
+    # converges in a few iterations. Fewer points a voxel is faster still (10: 16.9 ms) but
+    # noisier per scan (42 mm; 5: 53 mm) than the covariance below is calibrated for
     max_points_per_voxel: int = 20
     max_threads: int = 1  # 0 = all cores; kiss-icp's registration is parallel (TBB)
-    max_iterations: int = 500
-    convergence: float = 1e-4
+    max_iterations: int = 20
+    convergence: float = 1e-3
     initial_threshold_m: float = 2.0  # adaptive threshold before any motion is seen
     min_motion_m: float = 0.1  # model deviations below this do not feed the threshold
     deskew: bool = False  # the simulator casts a sweep at one instant; a real spinning LiDAR

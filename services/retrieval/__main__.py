@@ -248,7 +248,8 @@ class Backend:
                     continue
                 old = record.target.get("label")
                 record.target = {"node_id": hit.node_id, "kind": hit.kind, "label": hit.label, "x": hit.x, "y": hit.y,
-                                 "z": hit.z, "lat": hit.lat, "lon": hit.lon, "score": hit.score}
+                                 "z": hit.z, "lat": hit.lat, "lon": hit.lon, "score": hit.score,
+                                 "relevance": hit.relevance}
                 record.sent = record.sent.model_copy(update={
                     "stamp": self.now(), "target_node": hit.node_id, "target": Vec3(x=hit.x, y=hit.y, z=hit.z),
                     "lat": hit.lat, "lon": hit.lon})

@@ -186,7 +186,8 @@ def create_app(backend: RetrievalBackend) -> FastAPI:
             raise HTTPException(409, f"nothing in the graph answers {text!r}")
         best = answer.hits[0]
         target = {"node_id": best.node_id, "kind": best.kind, "label": best.label, "x": best.x, "y": best.y,
-                  "z": best.z, "lat": best.lat, "lon": best.lon, "score": best.score}
+                  "z": best.z, "lat": best.lat, "lon": best.lon, "score": best.score,
+                  "relevance": best.relevance}
         body = answer_json(answer)
         record = backend.goals.create(text, target, body, backend.now())
         record.origin = backend.location()

@@ -65,6 +65,8 @@ class RetrievalConfig(BaseModel):
     beam: int = Field(5, ge=1, description="candidates per level whose children are opened")
     max_depth: int = Field(6, ge=1, description="levels at most (the graph has buildings, up to 3 cluster levels, objects)")
     relation_radius_m: float = Field(40.0, gt=0, description='"X by Y": X within this of Y\'s outline')
+    spatial_relevance_power: float = Field(4.0, ge=0, description='"X by Y": X\'s relevance relative to the best '
+                                           "candidate's, to this power, times the relation's geometry (0: geometry alone)")
     local_radius_m: float = Field(80.0, gt=0, description="with the robot's position known, objects this near it are always candidates")
 
 

@@ -80,8 +80,11 @@ def better_target(record: GoalRecord, hits: list, margin: float, still_there: bo
     score it was chosen with, when it is no longer among the hits), so two near-equal
     candidates do not trade places every time the robot moves. A target that has left the
     graph (`still_there` False: the bench was seen gone, or it moved and was mapped anew)
-    gives way to the best hit, whatever its score. The same target wins again when the graph
-    has moved it by `moved_m` or more, so the goal goes where it is now."""
+    gives way to the best hit whatever its score, if that is the same kind of thing: its
+    relevance to the words within 2 × `margin` of the target's. Otherwise the goal stays where
+    the target was last seen: a tram platform near the start is no answer to "the potted
+    plant" that the robot, standing beside it, no longer sees. The same target wins again when
+    the graph has moved it by `moved_m` or more, so the goal goes where it is now."""
     if not hits:
         return None
     best = hits[0]
@@ -93,6 +96,9 @@ def better_target(record: GoalRecord, hits: list, margin: float, still_there: bo
             return None
         return best
     if not still_there:
+        relevance = record.target.get("relevance")
+        if relevance is not None and best.relevance < relevance - 2 * margin:
+            return None
         return best
     old = next((h.score for h in hits if h.node_id == current), record.target.get("score", 0.0))
     return best if best.score >= old + margin else None

@@ -9,10 +9,15 @@ Anchors: one call of the model per anchor over the nodes of the kinds that ancho
 (a street for "on S" and "the corner of A and B"; a building, place, street or object for
 the rest), with every name the map has spelled out (`Retriever._score`). The candidates for
 the target are the objects and places within reach of the anchors, scored in one more call.
-A candidate's score is its relevance times the relation's geometry g ∈ (0, 1]:
+A candidate's score is its relevance, relative to the best candidate's and sharpened,
+(r / r_max) ** `spatial_relevance_power`, times the relation's geometry g ∈ (0, 1]. The
+sharpening is there because an embedding's relevance is flat: a street lamp scores 0.57 for
+"parking meter", the parking meter 0.81, and a geometry factor alone would let the lamp
+nearer the kiosk win "the parking meter beside the kiosk"; to the power 4 the lamp is 0.25 of
+the meter, and the relation ranks among things of the asked kind.
 
     near X, by X        g = f(d; 20 m, R)                  d: to X's outline, R = relation_radius_m
-    next to X           g = exp(−d / 10 m)
+    next to X           g = f(d; 5 m, 10 m)
     side (north of X)   near, times 0.75 + 0.25 · max(0, cos(bearing seen from X − the side's))
     corner of A and B   g = f(d; 10 m, 15 m)               d: to the corner
     on S                g = f(d; 8 m, 10 m), none beyond 25 m
@@ -238,12 +243,15 @@ class SpatialResolver:
             if street is None:
                 answer.reasons.append(f"no street by {anchors[0].label}: {relation.kind} means nothing there")
         ranked = []
+        top = max((scores.scores.get(n, 0.0) for n in ids), default=0.0)
+        power = self.retriever.config.spatial_relevance_power
         for node_id in ids:
             own = scores.scores.get(node_id, 0.0)
             g, how = self._geometry(relation, view, shapes, node_id, region, anchors, street)
             if g <= 0.0:
                 continue
-            ranked.append((self.retriever._eta(view, node_id, own * g, location), own, g, how, node_id))
+            kind_match = (own / top) ** power if top > 0 else 0.0
+            ranked.append((self.retriever._eta(view, node_id, kind_match * g, location), own, g, how, node_id))
         ranked.sort(key=lambda r: (-r[0], r[4]))
         self._trace(answer, query.target or query.text, ids, [r[4] for r in ranked[:5]], scores, view)
         path = [a.node_id for a in anchors]
@@ -291,7 +299,10 @@ class SpatialResolver:
         if kind == "next_to":
             if region.geom_type in ("Polygon", "MultiPolygon") and region.contains(p):
                 return 0.0, ""  # inside it is not next to it
-            return math.exp(-d / 10.0), f"next to {name} ({d:.0f} m)"
+            # "beside" a kiosk is a loose word: the map's outline is not the kiosk's front, and
+            # a task's landmark can be 15 m off. A soft falloff, as for "near", with a tighter
+            # flat part: the parking meter 14 m from it beats a street lamp 6 m from it
+            return _falloff(d, 5.0, 10.0), f"next to {name} ({d:.0f} m)"
         if kind == "corner":
             b = self._name(view, anchors[1].node_id)
             return _falloff(d, 10.0, 15.0), f"{d:.0f} m from the corner of {name} and {b}"

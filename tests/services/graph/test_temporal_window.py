@@ -100,9 +100,10 @@ def test_an_object_the_detector_sees_now_and_then_is_never_removed():
         obj(30.0, 0.0, (2.0, 2.0, 4.0)),  # 30 m: beyond range (though 21 px tall)
         obj(14.0, 0.0, (0.5, 0.5, 0.3)),  # 0.3 m tall at 14 m: 3 px
         obj(0.6, 0.0, (0.3, 0.3, 0.3)),  # nearer than min range
+        obj(1.6, 0.0, (1.8, 0.6, 0.9)),  # a bench the robot stands at: more of it outside the image than in
         obj(10.0, 0.0, (0.1, 0.1, 3.0)),  # a thin pole: 48 px tall, 1.6 px wide
     ],
-    ids=["behind", "outside-fov", "too-far", "too-small", "too-near", "too-thin"],
+    ids=["behind", "outside-fov", "too-far", "too-small", "too-near", "at-the-bench", "too-thin"],
 )
 def test_objects_out_of_view_are_not_expected_and_never_removed(where):
     tw = window()

@@ -203,3 +203,30 @@ def test_ground_points_on_a_raised_base_are_not_obstacles() -> None:
     for _ in range(3):
         m.insert(sweep(ORIGIN, None) + lift, ORIGIN + lift, 3.0)
     assert wall_cells(m) == 41 and ghosts(m) == 0
+
+
+def test_each_sweep_clears_with_its_share_of_the_rays() -> None:
+    """ray_stride 2: a return alone in its sweep clears on every other sweep only (the other
+    share of that sweep's rays is empty), so a ghost takes twice the sweeps to clear."""
+    origin = np.array([0.0, 0.0, SENSOR_Z])
+    ghost = np.array([[3.1, 0.1, SENSOR_Z]])
+    beyond = np.array([[6.1, 0.1, SENSOR_Z]])  # one ray through the ghost
+
+    def sweeps_to_clear(stride: int) -> int:
+        m = HashedVoxelMap(VoxelMapConfig(ray_stride=stride))
+        for _ in range(5):  # to the top level, 5: (5 - 1.5) / 0.4 -> nine misses to clear
+            m.insert(ghost, origin, 0.0)
+        assert m.occupied_xy(3.1, 0.1)
+        for n in range(1, 40):
+            m.insert(beyond, origin, 0.0)
+            if not m.occupied_xy(3.1, 0.1):
+                return n
+        return -1
+
+    assert sweeps_to_clear(1) == 9
+    assert sweeps_to_clear(2) in (17, 18)
+
+
+def test_ray_stride_must_be_positive() -> None:
+    with pytest.raises(ValueError, match="ray_stride"):
+        HashedVoxelMap(VoxelMapConfig(ray_stride=0))

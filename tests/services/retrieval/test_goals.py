@@ -36,6 +36,24 @@ def test_a_target_that_left_the_graph_gives_way_to_the_best_hit():
     assert better_target(record(score=0.6), [hit("object/9", 0.5)], 0.05, still_there=True) is None
 
 
+def near_start(node_id: str, score: float, relevance: float) -> Hit:
+    """A hit that ranks by nearness to where the goal was given, not by its words."""
+    return Hit(node_id=node_id, kind="place", label=node_id, x=0.0, y=0.0, z=0.0, lat=None, lon=None,
+               score=score, relevance=relevance, path=[node_id], path_score=1.0)
+
+
+def test_a_target_that_left_the_graph_gives_way_only_to_the_same_kind_of_thing():
+    potted_plant = GoalRecord("g", "find the potted plant", 0.0,
+                              {"node_id": "object/29", "score": 0.7, "relevance": 0.9})
+    platform = near_start("place/platform-6", score=0.8, relevance=0.6)
+    assert better_target(potted_plant, [platform], 0.05, still_there=False) is None
+    another_plant = near_start("object/40", score=0.5, relevance=0.85)
+    assert better_target(potted_plant, [another_plant, platform], 0.05, still_there=False).node_id == "object/40"
+    # a goal recorded before relevance was kept: the best hit, as before
+    old = GoalRecord("g", "find the potted plant", 0.0, {"node_id": "object/29", "score": 0.7})
+    assert better_target(old, [platform], 0.05, still_there=False).node_id == "place/platform-6"
+
+
 def test_the_same_target_moved_by_the_graph_is_followed():
     moved = Hit(node_id="object/1", kind="object", label="bench", x=4.0, y=0.0, z=0.0, lat=None, lon=None,
                 score=0.6, relevance=0.6, path=["object/1"], path_score=1.0)
