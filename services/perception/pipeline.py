@@ -178,6 +178,7 @@ class Perception:
         self.T_base_lidar = np.asarray(self.T_base_lidar, np.float64)
         self.ego = EgoEstimator(self.frame, o.ego)
         self.odometry = OdometryRunner(o.odometry_runner, o.odometry, self.T_base_lidar, self.timer) if o.lidar_odometry else None
+        self._sweeps_seen = 0  # which sweeps kiss-icp registers (`odometry_every`)
         self.movers = MoverTracker(o.movers)
         self.image_tracker = ImageTracker(o.image_tracking)
         self._sweeps: deque[_Sweep] = deque(maxlen=4)
@@ -250,7 +251,10 @@ class Perception:
         # ego estimate from before this sweep's increment (a tenth of a second of IMU and wheel
         # prediction), so the two can run side by side, and the result is the same whether
         # they do or not.
-        registration = self.odometry.submit(cloud.stamp, points) if self.odometry is not None else None
+        registration = None
+        if self.odometry is not None and self._sweeps_seen % self.options.odometry_every == 0:
+            registration = self.odometry.submit(cloud.stamp, points)
+        self._sweeps_seen += 1
         T_map_lidar = self.T_map_lidar(cloud.stamp)
         tracks = None
         if T_map_lidar is None:

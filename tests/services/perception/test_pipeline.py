@@ -117,7 +117,7 @@ def test_odometry_in_a_process_or_a_thread_gives_the_same_result_as_inline(drive
         perception.on_camera_info(sim.camera.info())
         try:
             produced = [m.model_dump_json() for out in outs[:60] for m in feed(perception, out)]
-            assert perception.health()["lidar_odometry_used"] > 50
+            assert 25 <= perception.health()["lidar_odometry_used"] <= 30  # every second sweep of 60
             return produced
         finally:
             perception.close()
@@ -125,6 +125,15 @@ def test_odometry_in_a_process_or_a_thread_gives_the_same_result_as_inline(drive
     inline = run("inline")
     assert run("thread") == inline
     assert run("process") == inline
+
+
+def test_every_sweep_can_go_to_the_odometry(drive):
+    world, sim, outs = drive
+    perception = perception_for(world, sim, odometry_runner="inline", odometry_every=1)
+    perception.on_camera_info(sim.camera.info())
+    for out in outs[:60]:
+        feed(perception, out)
+    assert perception.health()["lidar_odometry_used"] > 50
 
 
 @pytest.mark.parametrize("runner", ["inline", "process"])
