@@ -358,6 +358,26 @@ async def episodes(variant: Variant, trial: int, graph: Path, map_file: Path | N
     return session
 
 
+def finished_run(out: Path, variant: Variant, trial: int, tasks: list[Task]) -> Session | None:
+    """The session an earlier run of this variant and trial left in `out`, if it scored every
+    one of `tasks` (`--resume`); its latencies come back as the health extras they were."""
+    path = out / "runs" / f"{variant.name}-{trial}" / "episodes.json"
+    try:
+        data = json.loads(path.read_text())
+        results = [EpisodeResult.model_validate(r) for r in data["results"]]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    if not data.get("finished") or sorted(r.task_id for r in results) != sorted(t.id for t in tasks):
+        return None
+    latency = data.get("latency_ms", {})
+    health = {service: [{key: v} for v in latency.get(name, [])]
+              for service, key, name in (("sim", "loop_ms", "loop_sensor_to_command"),
+                                         ("perception", "sweep_ms", "perception_sweep"),
+                                         ("planner", "cycle_ms", "planner_cycle"))}
+    return Session(results=results, goals=data.get("goals", []), solve_ms=list(latency.get("control_solve", [])),
+                   health=health, sim_s=float(data["sim_s"]), wall_s=float(data["wall_s"]), finished=True)
+
+
 def draw_episodes(session: Session, store: Path, map_file: Path | None, out: Path) -> list[Path]:
     """A PNG per scored episode (`shared.run_picture`): the robot's trail, the target, the goal
     the instruction resolved to, the contacts, the graph's objects as the run left them."""
@@ -609,7 +629,11 @@ async def bench(args: argparse.Namespace) -> dict[str, Any]:
             log("== ablation (goals over the explored graph): " + "; ".join(
                 f"{name} {row['accuracy']}% TL {row['TL']} m" for name, row in summary["ablation"].items()))
         for trial in range(trials):
-            session = await episodes(variant, trial, graph, args.map, v_file, v_tasks, args.seed, out, limit)
+            session = finished_run(out, variant, trial, v_tasks) if args.resume else None
+            if session is not None:
+                log(f"== {variant.name}, trial {trial + 1}: the finished run in {out / 'runs'} (--resume)")
+            else:
+                session = await episodes(variant, trial, graph, args.map, v_file, v_tasks, args.seed, out, limit)
             sessions.setdefault(variant.name, []).append(session)
             summary["unfinished_sessions"] += not session.finished
         results = [r.model_dump(mode="json") for s in sessions.get(variant.name, []) for r in s.results]
@@ -644,6 +668,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--map", type=Path, help="OSM PBF or GeoJSON (default: central Helsinki)")
     parser.add_argument("--tasks", type=Path, help="task file (default: made for the map)")
     parser.add_argument("--trials", type=int, help="trials per variant (default 2; 1 with --quick)")
+    parser.add_argument("--resume", action="store_true",
+                        help="reuse the runs in --out that scored every task (a benchmark cut short, or one "
+                             "more trial) instead of running them again")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--variants", type=lambda s: [v.strip() for v in s.split(",") if v.strip()],
                         help=f"comma-separated, of {', '.join(VARIANTS)} (default: {', '.join(DEFAULT_VARIANTS)}; "

@@ -4,15 +4,18 @@ options. (Its runs through the stack are the slow test in tests/integration/test
 from __future__ import annotations
 
 import csv
+import json
 import sqlite3
 
 import pytest
 
 from bench.navigation import (
+    VARIANTS,
     Session,
     cache_key,
     copy_store,
     draw_episodes,
+    finished_run,
     latency_samples,
     latency_table,
     main,
@@ -147,3 +150,32 @@ def test_the_summary_so_far_is_written_after_every_variant(tmp_path):
     written = json.loads((tmp_path / "summary.json").read_text())
     assert written["realtime_factor"] == 2.0 and written["table4"]["control_solve"]["samples"] == 2
     assert (tmp_path / "table1.md").exists() and (tmp_path / "latency.png").exists()
+
+
+def test_a_finished_run_is_taken_back_with_its_scores_and_latencies(tmp_path):
+    tasks = parse_tasks({"tasks": [
+        {"id": f"small-00{i}", "instruction": "go to the bench", "range": "small",
+         "target": {"lat": 60.0, "lon": 24.0}, "start": {"lat": 60.0001, "lon": 24.0}} for i in (1, 2)]})
+    variant = VARIANTS["causalnav"]
+    work = tmp_path / "runs" / "causalnav-1"
+    work.mkdir(parents=True)
+    scored = [{"stamp": 10.0, "index": i, "task_id": t.id, "range": "small", "success": True, "spl": 0.9,
+               "path_length_m": 30.0, "shortest_path_m": 27.0, "collisions": 0, "time_s": 25.0,
+               "final_distance_m": 1.0} for i, t in enumerate(tasks)]
+    latency = {"loop_sensor_to_command": [30.0, 40.0], "perception_sweep": [20.0], "planner_cycle": [15.0],
+               "control_solve": [2.0, 3.0, 4.0]}
+    episodes = {"results": scored, "goals": [], "sim_s": 50.0, "wall_s": 25.0, "latency_ms": latency,
+                "finished": True, "why": ""}
+    (work / "episodes.json").write_text(json.dumps(episodes))
+    session = finished_run(tmp_path, variant, 1, tasks)
+    assert session is not None and [r.task_id for r in session.results] == ["small-001", "small-002"]
+    assert session.sim_s == 50.0 and session.wall_s == 25.0
+    assert latency_samples([session]) == latency  # the tables pool it as a run of this session
+    # another trial, a run cut short, a run of other tasks or a broken file: run it again
+    assert finished_run(tmp_path, variant, 0, tasks) is None
+    (work / "episodes.json").write_text(json.dumps({**episodes, "results": scored[:1]}))
+    assert finished_run(tmp_path, variant, 1, tasks) is None
+    (work / "episodes.json").write_text(json.dumps({**episodes, "finished": False}))
+    assert finished_run(tmp_path, variant, 1, tasks) is None
+    (work / "episodes.json").write_text("{not json")
+    assert finished_run(tmp_path, variant, 1, tasks) is None
