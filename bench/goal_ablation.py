@@ -113,18 +113,22 @@ async def evaluate(view: GraphView, judge: Judge, config: RetrievalConfig, flat:
 async def ablation(store: Path, tasks: list[Task], map_file: Path | None) -> dict[str, dict[str, Any]]:
     """Every row of the ablation over the graph in `store`, for `tasks`."""
     from shared.world import load_world
+    from shared.world.knowledge import load_knowledge
 
     world = load_world(map_file, synthetic_density=0)
     with GraphStore(store) as db:
         snapshot = db.load()
     buildings, embedder = buildings_from_world(world), default_embedder()
+    # the streets, corners and places, as the graph service restores them: without them the
+    # restored graph drops the map's places (the bus stop a task asks for)
+    knowledge = load_knowledge(map_file, world.frame)
     judge = Judge(world, tasks)
     views: dict[float, GraphView] = {}
     rows: dict[str, dict[str, Any]] = {}
     for name, alpha, config in settings():
         if alpha not in views:
             core = GraphCoreConfig(hierarchy=HierarchyConfig(alpha=alpha))
-            graph = EmbodiedGraph.restore(snapshot, core, embedder, world.frame, buildings)
+            graph = EmbodiedGraph.restore(snapshot, core, embedder, world.frame, buildings, knowledge)
             graph.cycle(0.0)
             views[alpha] = GraphView(graph.nodes, graph.edges)
         rows[name] = await evaluate(views[alpha], judge, config)

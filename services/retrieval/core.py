@@ -19,7 +19,8 @@ building against an object inside it: it chooses the beam (with the robot's posi
 nearer candidates open first) and explains the answer. The answer ranks every node the search
 visited by its own relevance s(n), so "the library" is answered by the library and "the
 mailbox" by the mailbox wherever it stands; with the robot's position known, the objects
-around it (`local_radius_m`) are candidates too, in one more call. A query with a relation
+around it (`local_radius_m`, `embedded_local_radius_m` for the embedded scorer) are
+candidates too, in one more call. A query with a relation
 ("the bench near the library") is split (`split_relation`) for the embedded scorer: the
 anchor is found among the roots (one call), the head among the objects within
 `relation_radius_m` of the anchor's outline (one more call) — nearness in the world, not the
@@ -27,7 +28,10 @@ hierarchy's attachments, decides what is "by" a building. (A chat model gets the
 and reads the relation itself; its candidates carry the building they are by.) When the
 robot's position L is known, the ranking is
 
-    η(n) = β · exp(−d(n, L) / θ) + (1 − β) · score(n)
+    η(n) = β · exp(−d(n, L) / θ) + (1 − β) · score(n),   score(n) = (s(n) / max s) ** p
+
+with p = `relevance_power` (see `Retriever.sharpened`: an embedding's relevance is flat, and
+nearness would otherwise choose the wrong kind of thing nearby).
 
 `flat()` scores every node in one call: the baseline the hierarchy saves calls and prompt
 tokens against. Pure: a graph (nodes and edges, e.g. a `GraphReplica`) and a model in,
@@ -65,9 +69,13 @@ class RetrievalConfig(BaseModel):
     beam: int = Field(5, ge=1, description="candidates per level whose children are opened")
     max_depth: int = Field(6, ge=1, description="levels at most (the graph has buildings, up to 3 cluster levels, objects)")
     relation_radius_m: float = Field(40.0, gt=0, description='"X by Y": X within this of Y\'s outline')
-    spatial_relevance_power: float = Field(4.0, ge=0, description='"X by Y": X\'s relevance relative to the best '
-                                           "candidate's, to this power, times the relation's geometry (0: geometry alone)")
-    local_radius_m: float = Field(80.0, gt=0, description="with the robot's position known, objects this near it are always candidates")
+    relevance_power: float = Field(4.0, ge=0, description="the final ranking takes each hit's relevance relative to the "
+                                   "best hit's, to this power (0: relevance ignored)")
+    local_radius_m: float = Field(80.0, gt=0, description="with the robot's position known, objects this near it are always "
+                                  "candidates (a chat model: each costs prompt tokens)")
+    embedded_local_radius_m: float = Field(
+        200.0, gt=0, description="the same for the embedded scorer, whose candidates cost a dot product each: the "
+                                 "hierarchy's beam misses a fire extinguisher 150 m away among a building's objects")
 
 
 @dataclass
@@ -343,7 +351,8 @@ class Retriever:
         if location is not None:
             # the robot's surroundings are always candidates: "a bench" means a near one, and
             # the beam may have gone down other branches
-            local = [n for n, _ in view.objects_near(*location, c.local_radius_m) if n not in relevance]
+            radius = c.local_radius_m if model.is_llm else c.embedded_local_radius_m
+            local = [n for n, _ in view.objects_near(*location, radius) if n not in relevance]
             if local:
                 scores = await self._score(view, head, local, model)
                 self._account(answer, scores)
@@ -351,9 +360,10 @@ class Retriever:
                     relevance[node_id] = scores.scores.get(node_id, 0.0)
                     lam[node_id], paths[node_id] = 0.0, self._path(view, node_id)
         ranked = []
+        top = max(relevance.values(), default=0.0)
         for node_id in relevance:
             score = relevance[node_id]
-            ranked.append((self._eta(view, node_id, score, location), score, node_id))
+            ranked.append((self._eta(view, node_id, self.sharpened(score, top), location), score, node_id))
         ranked.sort(key=lambda r: (-r[0], r[2]))
         answer.hits = [self._hit(view, node_id, eta, relevance[node_id], paths[node_id], lam[node_id])
                        for eta, _, node_id in ranked[:k]]
@@ -388,7 +398,8 @@ class Retriever:
         ids = sorted(n.id for n in view.nodes.values() if n.kind in SEARCHABLE)
         scores = await self._score(view, text, ids, model)
         self._account(answer, scores)
-        ranked = sorted(((self._eta(view, n, scores.scores.get(n, 0.0), location), n) for n in ids),
+        top = max(scores.scores.values(), default=0.0)
+        ranked = sorted(((self._eta(view, n, self.sharpened(scores.scores.get(n, 0.0), top), location), n) for n in ids),
                         key=lambda r: (-r[0], r[1]))
         answer.hits = [self._hit(view, n, eta, scores.scores.get(n, 0.0), [n], 1.0) for eta, n in ranked[:k]]
         answer.latency_ms = round((time.perf_counter() - started) * 1e3, 3)
@@ -432,6 +443,17 @@ class Retriever:
                     folded[node_id] = max(folded.get(node_id, 0.0), spelled)
         scores.scores = folded
         return scores
+
+    def sharpened(self, relevance: float, top: float) -> float:
+        """A hit's relevance for the final ranking: relative to the best hit's, to the power
+        `relevance_power`. A sentence embedding's relevance is flat (a hydrant scores 0.89 for
+        "fire extinguisher", the extinguisher 1.0; a tram stop's name 0.65 for "potted plant",
+        the flower pot 0.76), so nearness, mixed in at β, would pick the wrong kind of thing
+        that is nearer; to the 4th power those are 0.61 and 0.53 of the best, and nearness
+        ranks things of the asked kind."""
+        if top <= 0.0:
+            return 0.0
+        return (max(relevance, 0.0) / top) ** self.config.relevance_power
 
     def _eta(self, view: GraphView, node_id: str, score: float, location: tuple[float, float] | None) -> float:
         if location is None:

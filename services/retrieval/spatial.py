@@ -10,7 +10,7 @@ Anchors: one call of the model per anchor over the nodes of the kinds that ancho
 the rest), with every name the map has spelled out (`Retriever._score`). The candidates for
 the target are the objects and places within reach of the anchors, scored in one more call.
 A candidate's score is its relevance, relative to the best candidate's and sharpened,
-(r / r_max) ** `spatial_relevance_power`, times the relation's geometry g ∈ (0, 1]. The
+(r / r_max) ** `relevance_power`, times the relation's geometry g ∈ (0, 1]. The
 sharpening is there because an embedding's relevance is flat: a street lamp scores 0.57 for
 "parking meter", the parking meter 0.81, and a geometry factor alone would let the lamp
 nearer the kiosk win "the parking meter beside the kiosk"; to the power 4 the lamp is 0.25 of
@@ -244,13 +244,12 @@ class SpatialResolver:
                 answer.reasons.append(f"no street by {anchors[0].label}: {relation.kind} means nothing there")
         ranked = []
         top = max((scores.scores.get(n, 0.0) for n in ids), default=0.0)
-        power = self.retriever.config.spatial_relevance_power
         for node_id in ids:
             own = scores.scores.get(node_id, 0.0)
             g, how = self._geometry(relation, view, shapes, node_id, region, anchors, street)
             if g <= 0.0:
                 continue
-            kind_match = (own / top) ** power if top > 0 else 0.0
+            kind_match = self.retriever.sharpened(own, top)
             ranked.append((self.retriever._eta(view, node_id, kind_match * g, location), own, g, how, node_id))
         ranked.sort(key=lambda r: (-r[0], r[4]))
         self._trace(answer, query.target or query.text, ids, [r[4] for r in ranked[:5]], scores, view)
