@@ -69,7 +69,7 @@ class RetrievalConfig(BaseModel):
     beam: int = Field(5, ge=1, description="candidates per level whose children are opened")
     max_depth: int = Field(6, ge=1, description="levels at most (the graph has buildings, up to 3 cluster levels, objects)")
     relation_radius_m: float = Field(40.0, gt=0, description='"X by Y": X within this of Y\'s outline')
-    relevance_power: float = Field(4.0, ge=0, description="the final ranking takes each hit's relevance relative to the "
+    relevance_power: float = Field(2.0, ge=0, description="the final ranking takes each hit's relevance relative to the "
                                    "best hit's, to this power (0: relevance ignored)")
     local_radius_m: float = Field(80.0, gt=0, description="with the robot's position known, objects this near it are always "
                                   "candidates (a chat model: each costs prompt tokens)")
@@ -449,8 +449,12 @@ class Retriever:
         `relevance_power`. A sentence embedding's relevance is flat (a hydrant scores 0.89 for
         "fire extinguisher", the extinguisher 1.0; a tram stop's name 0.65 for "potted plant",
         the flower pot 0.76), so nearness, mixed in at β, would pick the wrong kind of thing
-        that is nearer; to the 4th power those are 0.61 and 0.53 of the best, and nearness
-        ranks things of the asked kind."""
+        that is nearer; squared, those are 0.78 and 0.73 of the best, and nearness ranks
+        things of the asked kind. Squared, not more: paraphrases of one kind score apart
+        too ("seat" against "bench" and "park bench"), and a higher power lets a farther
+        instance of the kind beat the nearest (`bench.retrieval`, 125 queries at 1k:
+        accuracy 0.942 at power 1, 0.904 at 2, 0.837 at 4; on the 65 tasks of the full
+        navigation run: 84.6 % of goals right at 1, 95.4 % at 2 and at 4)."""
         if top <= 0.0:
             return 0.0
         return (max(relevance, 0.0) / top) ** self.config.relevance_power

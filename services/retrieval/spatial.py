@@ -13,8 +13,8 @@ A candidate's score is its relevance, relative to the best candidate's and sharp
 (r / r_max) ** `relevance_power`, times the relation's geometry g ∈ (0, 1]. The
 sharpening is there because an embedding's relevance is flat: a street lamp scores 0.57 for
 "parking meter", the parking meter 0.81, and a geometry factor alone would let the lamp
-nearer the kiosk win "the parking meter beside the kiosk"; to the power 4 the lamp is 0.25 of
-the meter, and the relation ranks among things of the asked kind.
+nearer the kiosk win "the parking meter beside the kiosk"; squared (the default) the lamp is
+0.5 of the meter, and the relation ranks among things of the asked kind.
 
     near X, by X        g = f(d; 20 m, R)                  d: to X's outline, R = relation_radius_m
     next to X           g = f(d; 5 m, 10 m)

@@ -52,6 +52,19 @@ async def test_nearness_to_the_robot_ranks_alike_candidates(view, model):
     assert near_hall.x < -20 < 0 < near_library.x
 
 
+@pytest.mark.parametrize(("text", "robot"), [("the fire hydrant", (-30.0, -13.0)), ("the traffic cone", (-30.0, -13.0)),
+                                           ("the bicycle rack", (10.0, -3.0)), ("a hydrant", (10.0, -3.0))])
+async def test_nearness_never_turns_the_answer_into_another_kind_of_thing(view, model, text, robot):
+    """The embedding's relevance is flat (a bicycle rack 0.62 for "fire hydrant", the hydrant
+    0.98): mixed in as it is, nearness sends the robot to the rack beside it. Relative to the
+    best hit and squared (the default), the kind asked for wins wherever it stands."""
+    campus = RetrievalConfig(theta_m=20.0)
+    wanted = text.split()[-1]
+    assert wanted in best(await ask(view, model, text, campus, location=robot)).label
+    unsharpened = campus.model_copy(update={"relevance_power": 1.0})
+    assert wanted not in best(await ask(view, model, text, unsharpened, location=robot)).label
+
+
 async def test_one_model_call_per_level_and_an_explanation(view, model):
     answer = await ask(view, model, "the mailbox")
     assert answer.calls == len(answer.levels) and answer.calls <= 6 and not answer.degraded
