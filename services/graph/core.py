@@ -146,6 +146,10 @@ class EmbodiedGraph:
         # changes since the last cycle
         self._touched: set[str] = set()
         self._removed: set[str] = set()
+        # objects that came back from the store: there before any mover of this run, whatever
+        # their stamps say (a simulator starts its clock at 0 again; the stored stamps are
+        # from the run that mapped them)
+        self._restored_objects: set[str] = set()
         self._edges_added: dict[EdgeKey, GraphEdge] = {}
         self._edges_removed: set[EdgeKey] = set()
         self._publish_buildings()
@@ -334,6 +338,7 @@ class EmbodiedGraph:
         self.counts[reason] += 1
         self.hierarchy.remove_object(node_id)
         self.window.forget(node_id)
+        self._restored_objects.discard(node_id)
         self._seen_from.pop(node_id, None)
         self._object_links.pop(node_id, None)
         self._touched.discard(node_id)
@@ -372,7 +377,8 @@ class EmbodiedGraph:
             node = self.associator.nodes.get(node_id)
             if node is None or not self.corridor.could_be(track_id, list(node.labels), node.box.size):
                 continue
-            if node.observations > 0 and node.first_seen < since - c.before_s:
+            there_first = node_id in self._restored_objects or node.first_seen < since - c.before_s
+            if node.observations > 0 and there_first:
                 self.counts["objects_kept_before_mover"] += 1
                 continue
             self._remove_object(node_id, "objects_dynamic")
@@ -552,6 +558,7 @@ class EmbodiedGraph:
         for node in by_kind.get(NodeKind.OBJECT, []):
             obj = _object_from_message(node)
             graph.associator.restore(obj)
+            graph._restored_objects.add(obj.id)
             graph._object_links[obj.id] = ((float(obj.position[0]), float(obj.position[1])), map_links.get(obj.id, set()))
             graph.hierarchy.set_object(obj.id, float(obj.position[0]), float(obj.position[1]), obj.embedding, obj.label)
         egos = [EgoNode(n.id, n.position.x, n.position.y, *(n.attributes.get("velocity") or [0.0, 0.0]),

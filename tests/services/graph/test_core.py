@@ -160,6 +160,34 @@ def test_a_parked_bicycle_a_cyclist_rides_past_stays_in_the_graph():
     assert graph.counts["objects_kept_before_mover"] >= 1
 
 
+def test_a_restored_object_was_there_before_any_mover_whatever_the_clock_says():
+    """The bench run restores the explored graph and starts its clock at 0 again: a sign post
+    first seen at t = 700 in the exploration is covered at t = 10 by a pedestrian's corridor.
+    It was there first; with the stamps alone it would look 690 s newer than the mover."""
+    mapped = make(dynamic_filter="corridor")
+    for n in range(20):
+        t = 700.0 + n * 0.1
+        mapped.on_ego(ego(t, 0.0))
+        mapped.on_objects(ObjectObservations(stamp=t, observations=[obs("sign post", 10.0, 3.0, 1, (0.3, 0.3, 2.5))]))
+    mapped.cycle(702.0)
+    graph = EmbodiedGraph.restore(mapped.snapshot(), mapped.config, default_embedder(), FRAME, [LIBRARY])
+    history: list[StampedBox] = []
+    for n in range(120):
+        t = n * 0.1
+        graph.on_ego(ego(t, 0.0))
+        x = 10.2 if t < 6.0 else 10.2 + 1.4 * (t - 6.0)  # stands by the sign, then walks off
+        box = Box3D(center=Vec3(x=x, y=3.1, z=0.85), size=Vec3(x=0.6, y=0.6, z=1.7))
+        history = (history + [StampedBox(stamp=t, box=box)])[-20:]
+        moving = t >= 6.0
+        graph.on_movers(MoverTracks(stamp=t, tracks=[MoverTrack(
+            track_id=3, label="", box=box, velocity=Vec3(x=1.4 if moving else 0.0), history=list(history),
+            motion_state=MotionState.DYNAMIC if moving else MotionState.QUASI_STATIC)]))
+        if n % 10 == 9:
+            graph.cycle(t)
+    assert object_labels(graph) == ["sign post"]
+    assert graph.counts["objects_kept_before_mover"] >= 1
+
+
 def test_the_velocity_filter_keeps_the_car_it_saw_parked():
     graph = make(dynamic_filter="velocity")
     parked_then_leaving(graph)
