@@ -102,6 +102,17 @@ def test_the_graph_has_buildings_objects_ego_and_clusters_with_their_edges():
     assert any(k[2] == BUILDING_CHILD and k[0] == building.id for k in graph.edges)
 
 
+def mover_step(graph: EmbodiedGraph, t: float, history: list[StampedBox], track_id: int, label: str, box: Box3D,
+               speed: float, moving: bool) -> list[StampedBox]:
+    """One sweep's track of a mover that stood still (quasi-static) until `moving`, then off
+    east at `speed`; its last 20 boxes are its history. Returns the history so far."""
+    history = (history + [StampedBox(stamp=t, box=box)])[-20:]
+    graph.on_movers(MoverTracks(stamp=t, tracks=[MoverTrack(
+        track_id=track_id, label=label, box=box, velocity=Vec3(x=speed if moving else 0.0), history=list(history),
+        motion_state=MotionState.DYNAMIC if moving else MotionState.QUASI_STATIC)]))
+    return history
+
+
 def parked_then_leaving(graph: EmbodiedGraph) -> None:
     """A car stands at (10, 3) for 15 s while the camera sees it, then drives off east; the robot
     is parked at the origin, a bench stands at (6, 3)."""
@@ -111,11 +122,7 @@ def parked_then_leaving(graph: EmbodiedGraph) -> None:
         graph.on_ego(ego(t, 0.0))
         x = 10.0 if t < 15.0 else 10.0 + 4.0 * (t - 15.0)
         box = Box3D(center=Vec3(x=x, y=3.0, z=0.75), size=Vec3(x=4.2, y=1.8, z=1.5))
-        history = (history + [StampedBox(stamp=t, box=box)])[-20:]
-        moving = t >= 15.0
-        graph.on_movers(MoverTracks(stamp=t, tracks=[MoverTrack(
-            track_id=7, label="car", box=box, velocity=Vec3(x=4.0 if moving else 0.0), history=list(history),
-            motion_state=MotionState.DYNAMIC if moving else MotionState.QUASI_STATIC)]))
+        history = mover_step(graph, t, history, 7, "car", box, 4.0, moving=t >= 15.0)
         seen = [obs("bench", 6.0, 3.0, 1, (1.8, 0.6, 0.9))]
         if x < 25.0:
             seen.append(obs("car", x, 3.0, 2, (4.2, 1.8, 1.5)))
@@ -148,11 +155,7 @@ def test_a_parked_bicycle_a_cyclist_rides_past_stays_in_the_graph():
         if t >= 10.0:
             x = 10.5 if t < 14.0 else 10.5 + 3.0 * (t - 14.0)
             box = Box3D(center=Vec3(x=x, y=3.2, z=0.8), size=Vec3(x=1.8, y=0.7, z=1.7))
-            history = (history + [StampedBox(stamp=t, box=box)])[-20:]
-            moving = t >= 14.0
-            graph.on_movers(MoverTracks(stamp=t, tracks=[MoverTrack(
-                track_id=9, label="bicycle", box=box, velocity=Vec3(x=3.0 if moving else 0.0), history=list(history),
-                motion_state=MotionState.DYNAMIC if moving else MotionState.QUASI_STATIC)]))
+            history = mover_step(graph, t, history, 9, "bicycle", box, 3.0, moving=t >= 14.0)
         graph.on_objects(ObjectObservations(stamp=t, observations=seen))
         if n % 10 == 9:
             graph.cycle(t)
@@ -177,11 +180,7 @@ def test_a_restored_object_was_there_before_any_mover_whatever_the_clock_says():
         graph.on_ego(ego(t, 0.0))
         x = 10.2 if t < 6.0 else 10.2 + 1.4 * (t - 6.0)  # stands by the sign, then walks off
         box = Box3D(center=Vec3(x=x, y=3.1, z=0.85), size=Vec3(x=0.6, y=0.6, z=1.7))
-        history = (history + [StampedBox(stamp=t, box=box)])[-20:]
-        moving = t >= 6.0
-        graph.on_movers(MoverTracks(stamp=t, tracks=[MoverTrack(
-            track_id=3, label="", box=box, velocity=Vec3(x=1.4 if moving else 0.0), history=list(history),
-            motion_state=MotionState.DYNAMIC if moving else MotionState.QUASI_STATIC)]))
+        history = mover_step(graph, t, history, 3, "", box, 1.4, moving=t >= 6.0)
         if n % 10 == 9:
             graph.cycle(t)
     assert object_labels(graph) == ["sign post"]
