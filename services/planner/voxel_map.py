@@ -16,8 +16,8 @@ Each voxel holds an occupancy level in [0, `max_level`]: a return adds `hit`, a 
 through subtracts `miss` (once per sweep per voxel; a voxel hit in the sweep is not also
 missed), and a voxel at or above `occupied_threshold` is occupied. Rays run from the sensor
 origin to every `ray_stride`-th return (a different share each sweep), truncated at
-`max_range_m`, sampled every `voxel_m * ray_step` and stopping `end_margin_m` short of the return so a wall seen at a grazing angle does not erode
-itself; returns sharing an end voxel share one ray, and the samples are deduplicated in a
+`max_range_m`, sampled every `voxel_m * ray_step` and stopping `end_margin_m` short of the
+return so a wall seen at a grazing angle does not erode itself; returns sharing an end voxel share one ray, and the samples are deduplicated in a
 dense block around the sensor, which is then applied region by region as block operations,
 so a sweep costs O(samples), with no sort of them.
 
