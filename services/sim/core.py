@@ -143,6 +143,11 @@ class Simulation:
         self.lidar = Lidar(config.lidar)
         self.camera = Camera(config.camera, config.lidar.T_base_lidar)
         self.detector = Detector(catalog, config.detector, self.camera)
+        # the camera casts only what the detector can report (the catalogued objects, and the
+        # movers) unless the images themselves are wanted
+        self._camera_subjects = None if config.camera_images else [
+            iid for iid in catalog if not self.scene.instance(iid).dynamic
+        ]
         self.gnss = GnssModel(config.gnss, lambda x, y, z: tuple(float(v) for v in world.frame.to_wgs84(x, y, z)))
         self.imu = ImuModel(config.imu)
         self.odometry = OdometryModel.for_robot(config.odometry, self.rng_nav)
@@ -211,7 +216,7 @@ class Simulation:
         timings["lidar_ms"] = (time.perf_counter() - t) * 1e3
         if self.tick % c.camera_every == 0:
             t = time.perf_counter()
-            frame = self.camera.render(self.scene, pose)
+            frame = self.camera.render(self.scene, pose, only=self._camera_subjects)
             detected = self.detector.detect(frame, self.scene, self.rng_camera, stamp)
             messages["camera_detections"] = detected.message
             detection_truth = detected.truth

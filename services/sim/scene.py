@@ -48,6 +48,9 @@ from shapely.geometry import MultiPolygon, Polygon
 GROUND_ID = 0
 NO_HIT = -1
 GROUND_TILE_M = 50.0
+# corner k of a box takes x, y, z from its high corner where bits 2, 1, 0 of k are set: the
+# corners that differ in one bit share an edge
+_CORNER_BITS = np.array([[k >> 2 & 1, k >> 1 & 1, k & 1] for k in range(8)], bool)
 
 
 # --------------------------------------------------------------------------------------------
@@ -284,6 +287,8 @@ class Scene:
         if ground:
             self._instances[GROUND_ID] = Instance(GROUND_ID, "ground", None)
         self._static: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._static_corners: dict[int, np.ndarray] = {}  # id → (8, 3) box corners, as needed
+        self._corner_stack: tuple[tuple[int, ...], np.ndarray] | None = None  # the last asked for
         self._movers: dict[int, _Mover] = {}
         self._next_id = 1
         self._static_scene: o3d.t.geometry.RaycastingScene | None = None
@@ -343,6 +348,7 @@ class Scene:
         iid = self._allocate(instance_id)
         self._instances[iid] = Instance(iid, kind, key)
         self._static[iid] = (vertices, triangles)
+        self._corner_stack = None
         self._static_dirty = True
         return iid
 
@@ -407,6 +413,8 @@ class Scene:
         del self._instances[iid]
         if iid in self._static:
             del self._static[iid]
+            self._static_corners.pop(iid, None)
+            self._corner_stack = None
             self._static_dirty = True
         else:
             del self._movers[iid]
@@ -640,14 +648,34 @@ class Scene:
         lo = np.array([m.lo for m in posed])
         hi = np.array([m.hi for m in posed])
         pose = np.array([m.pose for m in posed])  # x, y, z, yaw
-        pick = np.array([[i >> 2 & 1, i >> 1 & 1, i & 1] for i in range(8)], bool)  # (8, 3)
-        local = np.where(pick[None], hi[:, None, :], lo[:, None, :])  # (M, 8, 3)
+        local = np.where(_CORNER_BITS[None], hi[:, None, :], lo[:, None, :])  # (M, 8, 3)
         c, s_ = np.cos(pose[:, 3])[:, None], np.sin(pose[:, 3])[:, None]
         corners = np.empty_like(local)
         corners[..., 0] = c * local[..., 0] - s_ * local[..., 1] + pose[:, None, 0]
         corners[..., 1] = s_ * local[..., 0] + c * local[..., 1] + pose[:, None, 1]
         corners[..., 2] = local[..., 2] + pose[:, None, 2]
         return corners
+
+    def static_corners(self, instance_ids: Iterable[int]) -> np.ndarray:
+        """(K, 8, 3) corners of the axis-aligned boxes around those static instances that are
+        still in the scene (the others are left out), for sensors that cull rays."""
+        ids = tuple(instance_ids)
+        if self._corner_stack is not None and self._corner_stack[0] == ids:
+            return self._corner_stack[1]  # a sensor asks for the same ones every frame
+        boxes = []
+        for iid in ids:
+            corners = self._static_corners.get(iid)
+            if corners is None:
+                if iid not in self._static:
+                    continue
+                v = self._static[iid][0]
+                lo, hi = v.min(axis=0), v.max(axis=0)
+                corners = np.where(_CORNER_BITS, hi[None, :], lo[None, :])
+                self._static_corners[iid] = corners
+            boxes.append(corners)
+        stack = np.array(boxes).reshape(-1, 8, 3)
+        self._corner_stack = (ids, stack)
+        return stack
 
     def cast_with_normals(
         self, origins: np.ndarray, directions: np.ndarray, mover_rays: np.ndarray | None = None

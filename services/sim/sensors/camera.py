@@ -107,6 +107,16 @@ class CameraFrame:
     T_map_camera: np.ndarray
 
 
+# the 12 edges of a box: pairs of corners (numbered as in `Scene.mover_corners`) one bit apart
+_BOX_EDGES = np.array([(i, i | bit) for i in range(8) for bit in (1, 2, 4) if not i & bit])
+
+
+def _rect(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(4, M) int pixel bounds u0, u1, v0, v1 of each row's points (NaN: no point)."""
+    return np.array([np.floor(np.nanmin(u, axis=1)), np.ceil(np.nanmax(u, axis=1)),
+                     np.floor(np.nanmin(v, axis=1)), np.ceil(np.nanmax(v, axis=1))]).reshape(4, -1).astype(int)
+
+
 class Camera:
     def __init__(self, config: CameraConfig | None = None, T_base_lidar: np.ndarray | None = None):
         self.config = config = config or CameraConfig()
@@ -141,38 +151,77 @@ class Camera:
         """T_map_camera for a robot pose (see `scene.pose_to_matrix`)."""
         return pose_to_matrix(robot_pose) @ self.T_base_camera
 
-    def render(self, scene: Scene, robot_pose: Any) -> CameraFrame:
+    def render(self, scene: Scene, robot_pose: Any, only: Sequence[int] | None = None) -> CameraFrame:
+        """Cast every pixel; or, with `only` (static instance ids), just the pixels that can
+        show one of those instances or a mover, the rest read `NO_HIT` and inf. A detector
+        that reports nothing else sees exactly the same frame, for a fraction of the rays."""
         T = self.pose_in_map(robot_pose)
         # (H, W, 3) @ (3, 3) on purpose: the flat (N, 3) product goes to multithreaded BLAS,
         # whose spinning threads then slow the next ray cast by a third (measured)
         directions = self._directions32 @ T[:3, :3].T.astype(np.float32)
-        t, ids = scene.cast(T[:3, 3], directions, mover_rays=self._mover_pixels(scene, T))
+        movers = self.box_pixels(scene.mover_corners(), T)
+        if only is None:
+            t, ids = scene.cast(T[:3, 3], directions, mover_rays=np.flatnonzero(movers))
+        else:
+            wanted = movers | self.box_pixels(scene.static_corners(only), T)
+            pixels = np.flatnonzero(wanted)
+            t = np.full(wanted.size, np.inf, np.float32)
+            ids = np.full(wanted.size, NO_HIT, np.int32)
+            t[pixels], ids[pixels] = scene.cast(
+                T[:3, 3], directions.reshape(-1, 3)[pixels], mover_rays=np.flatnonzero(movers.ravel()[pixels])
+            )
+            t, ids = t.reshape(wanted.shape), ids.reshape(wanted.shape)
         beyond = ~(t <= self.config.max_range)
         ids = np.where(beyond, NO_HIT, ids).astype(np.int32)
         depth = np.where(beyond, np.float32(np.inf), t * self._z_of_ray).astype(np.float32)
         return CameraFrame(ids=ids, depth=depth, T_map_camera=T)
 
-    def _mover_pixels(self, scene: Scene, T: np.ndarray) -> np.ndarray | None:
-        """Flat indices of the pixels whose rays can reach a mover: the union of the movers'
-        projected bounding boxes (a conservative cull that saves most of the second cast).
-        None (cast them all) when a mover's box straddles the camera plane."""
+    def box_pixels(self, corners: np.ndarray, T: np.ndarray) -> np.ndarray:
+        """(H, W) mask of the pixels whose rays can meet one of the (M, 8, 3) boxes (corners
+        ordered as `Scene.mover_corners`) within `max_range`: each box's projection, cut at
+        the near plane where it reaches behind the camera, bounded by a rectangle."""
         c = self.config
-        corners = scene.mover_corners()
-        if len(corners) == 0:
-            return np.zeros(0, np.int64)
-        uv, z = self.project(corners.reshape(-1, 3), T)
-        uv, z = uv.reshape(-1, 8, 2), z.reshape(-1, 8)
-        in_front = (z > c.near).all(axis=1)
-        if ((z > c.near).any(axis=1) & ~in_front).any():
-            return None
-        near_enough = z.min(axis=1) <= c.max_range
-        keep = in_front & near_enough
         mask = np.zeros((c.height, c.width), bool)
-        for (u0, v0), (u1, v1) in zip(np.floor(uv[keep].min(axis=1)).astype(int), np.ceil(uv[keep].max(axis=1)).astype(int), strict=True):
-            if u1 < 0 or v1 < 0 or u0 >= c.width or v0 >= c.height:
-                continue
-            mask[max(v0, 0) : min(v1, c.height - 1) + 1, max(u0, 0) : min(u1, c.width - 1) + 1] = True
-        return np.flatnonzero(mask)
+        if len(corners) == 0:
+            return mask
+        # first by each box's bounding sphere (corners 0 and 7 are opposite): most of a
+        # town's boxes are out of range or behind
+        centre = (corners[:, 0] + corners[:, 7]) / 2 - T[:3, 3]
+        radius = np.linalg.norm(corners[:, 7] - corners[:, 0], axis=1) / 2
+        near = (np.linalg.norm(centre, axis=1) - radius <= c.max_range) & (centre @ T[:3, 2] + radius > c.near)
+        corners = corners[near]
+        p = ((corners.reshape(-1, 3) - T[:3, 3]) @ T[:3, :3]).reshape(-1, 8, 3)
+        z = p[..., 2]
+        # z-depth is at most the distance: a box whose every corner is deeper than the range,
+        # or behind the near plane, shows nowhere
+        z_min, z_max = z.min(axis=1), z.max(axis=1)
+        keep = (z_max > c.near) & (z_min <= c.max_range)
+        whole = keep & (z_min > c.near)
+        cut = keep & ~whole
+        rects = [_rect(*self._uv(p[whole]))]
+        if cut.any():
+            # the part of a box in front of the near plane is the hull of its corners in front
+            # and of the points where its edges cross the plane
+            q, zq = p[cut], z[cut]
+            a, b = _BOX_EDGES[:, 0], _BOX_EDGES[:, 1]
+            za, zb = zq[:, a], zq[:, b]
+            crosses = (za - c.near) * (zb - c.near) < 0
+            with np.errstate(divide="ignore", invalid="ignore"):
+                s = np.where(crosses, (c.near - za) / (zb - za), 0.0)
+            crossing = q[:, a] + s[..., None] * (q[:, b] - q[:, a])
+            crossing[..., 2] = c.near
+            points = np.concatenate([q, crossing], axis=1)  # (M, 20, 3)
+            points[~np.concatenate([zq > c.near, crosses], axis=1)] = np.nan
+            rects.append(_rect(*self._uv(points)))
+        u0, u1, v0, v1 = np.concatenate(rects, axis=1)
+        seen = (u1 >= 0) & (v1 >= 0) & (u0 < c.width) & (v0 < c.height)
+        for x0, x1, y0, y1 in zip(u0[seen].tolist(), u1[seen].tolist(), v0[seen].tolist(), v1[seen].tolist(), strict=True):
+            mask[max(y0, 0) : min(y1, c.height - 1) + 1, max(x0, 0) : min(x1, c.width - 1) + 1] = True
+        return mask
+
+    def _uv(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixel coordinates of camera-frame points (..., 3) in front of it."""
+        return self.K[0, 0] * p[..., 0] / p[..., 2] + self.K[0, 2], self.K[1, 1] * p[..., 1] / p[..., 2] + self.K[1, 2]
 
     def project(
         self, points_map: np.ndarray, T_map_camera: np.ndarray
