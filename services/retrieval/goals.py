@@ -40,7 +40,12 @@ class GoalBook:
         self.goals: OrderedDict[str, GoalRecord] = OrderedDict()
 
     def create(self, instruction: str, target: dict, answer: dict, now: float) -> GoalRecord:
+        """A new goal. The robot follows one goal at a time: the planner drops the one it had
+        for this one, so the goals still under way are over here too (else asking them again
+        would send the robot back to one of them)."""
         record = GoalRecord(uuid.uuid4().hex[:12], instruction, now, target, answer=answer, updated=now)
+        for old in self.active():
+            old.state, old.reason, old.updated = NavState.CANCELLED, f"replaced by goal {record.goal_id}", now
         self.goals[record.goal_id] = record
         finished = [g for g, r in self.goals.items() if r.state in FINAL]
         for goal_id in finished[: max(0, len(self.goals) - self.keep)]:

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from services.retrieval.core import Hit
-from services.retrieval.goals import GoalRecord, better_target
+from services.retrieval.goals import GoalBook, GoalRecord, better_target
+from shared.messages import NavState, NavStatus
 
 
 def hit(node_id: str, score: float) -> Hit:
@@ -61,3 +62,16 @@ def test_the_same_target_moved_by_the_graph_is_followed():
     assert better_target(GoalRecord("g", "the bench", 0.0, here), [moved], 0.05).x == 4.0
     near = {"node_id": "object/1", "score": 0.6, "x": 3.5, "y": 0.0}
     assert better_target(GoalRecord("g", "the bench", 0.0, near), [moved], 0.05) is None
+
+
+def test_a_new_goal_replaces_the_one_under_way():
+    """The planner follows one goal: the one it was following is over, and is never asked
+    again (a goal left under way once sent the robot back to it in the middle of the next)."""
+    book = GoalBook()
+    first = book.create("the mailbox", {"node_id": "object/1"}, {}, 10.0)
+    book.on_status(NavStatus(stamp=11.0, goal_id=first.goal_id, state=NavState.NAVIGATING))
+    second = book.create("the bench", {"node_id": "object/2"}, {}, 12.0)
+    assert book.active() == [second]
+    assert first.state == NavState.CANCELLED and first.reason == f"replaced by goal {second.goal_id}"
+    book.on_status(NavStatus(stamp=13.0, goal_id=first.goal_id, state=NavState.NAVIGATING))  # a late word
+    assert book.active() == [second]
