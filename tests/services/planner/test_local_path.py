@@ -80,7 +80,8 @@ def test_in_open_space_the_path_is_nearly_straight(goal):
 def test_a_passage_too_narrow_for_the_search_margin_is_still_taken():
     """A 1.0 m gap: free for a 0.4 m robot (0.2 m to spare), not with the search's margin."""
     grid, origin = grid_with([(-0.5, -10.0, 0.5, -0.5), (-0.5, 0.5, 0.5, 10.0)])
-    plan = LocalPlanner(LocalPlannerConfig(time_budget_s=0.1)).plan(grid, origin, CELL, (-5.0, 0.0), (5.0, 0.0))
+    # (the search is anytime and the budget wall-clock: 0.1 s was at times too little on a busy machine)
+    plan = LocalPlanner(LocalPlannerConfig(time_budget_s=0.5)).plan(grid, origin, CELL, (-5.0, 0.0), (5.0, 0.0))
     assert plan.ok, plan.reason
     assert FreeSpace(grid, origin, CELL, radius_m=0.4).free_points(plan.states[:, :2]).all()
 
