@@ -359,6 +359,8 @@ class GraphSnapshot(Message):
 class NavGoal(Message):
     """A resolved goal: where to go, and the instruction it came from."""
 
+    SCHEMA_VERSION: ClassVar[int] = 2  # 2: look_around
+
     frame: str = "map"
     goal_id: str
     instruction: str = ""
@@ -368,6 +370,9 @@ class NavGoal(Message):
     lon: float | None = None
     tolerance_m: float = 2.0
     cancel: bool = False
+    # on arrival, turn once on the spot before reporting it reached: the target is a thing that
+    # may have moved or be new, and what the camera sees then may be a better match
+    look_around: bool = False
 
 
 class LLMSetting(Message):

@@ -61,6 +61,10 @@ class NavigatorConfig:
     near_goal_m: float = 8.0
     stall_s: float = 8.0
     stall_progress_m: float = 0.3
+    # a goal that asks to look around (`NavGoal.look_around`): on arrival the robot turns once
+    # on the spot at this rate before it reports the goal reached, so that the camera sees
+    # what stands around it (and the retrieval service can send a better match it saw)
+    look_around_rad_s: float = 0.4  # 16 s a turn: the retrieval service asks again every 5 s
     voxel: VoxelMapConfig = field(default_factory=VoxelMapConfig)
     local: LocalPlannerConfig = field(default_factory=LocalPlannerConfig)
 
@@ -120,6 +124,9 @@ class Navigator:
         self._local: LocalPlan | None = None  # the local path being followed, and when it was searched
         self._target: tuple[tuple[float, float], bool] | None = None  # where to stop for the goal, once worked out
         self._local_stamp = -math.inf
+        self._looking: tuple[float, float, tuple[float, float]] | None = None  # since, from yaw, where
+        self._looked: set[str] = set()  # the goals it has looked around at (once a goal)
+        self._arrival: tuple[float, str] = (0.0, "")  # how far from the goal it stopped, and why
         self.last_map_ms = 0.0  # the last sweep's map update, wall clock (for the health report and the bench)
         self.counts: dict[str, int] = {"local_plans": 0, "local_resumed": 0, "local_failures": 0, "replans": 0}
 
@@ -131,7 +138,7 @@ class Navigator:
             return
         self.goal, self.route, self._planner, self._local, self._target = goal, None, None, None, None
         self.state, self.reason, self._failures, self._replans = NavState.PLANNING, "", 0, 0
-        self._nearest = None
+        self._nearest, self._looking = None, None
 
     def on_ego(self, ego: EgoState) -> None:
         self._ego = ego
@@ -165,14 +172,15 @@ class Navigator:
             self._target = self.approach(goal_xy, toward=here if building else None)
         target, moved = self._target
         to_target = math.hypot(here[0] - target[0], here[1] - target[1])
+        if self._looking is not None:
+            return self._look_around(stamp)
         if to_target <= self.goal.tolerance_m:
             away = math.hypot(here[0] - goal_xy[0], here[1] - goal_xy[1])
-            self._finish(NavState.REACHED, f"at the nearest point outside the building, {away:.0f} m from the target"
-                         if moved else "")
-            return Step(self._status(stamp, remaining=0.0))
+            return self._arrive(stamp, ego, 0.0, f"at the nearest point outside the building, {away:.0f} m from "
+                                                 "the target" if moved else "")
         if self._stalled_near_goal(stamp, to_target):
-            self._finish(NavState.REACHED, f"stopped {to_target:.1f} m from the goal: the last metres are blocked")
-            return Step(self._status(stamp, remaining=to_target))
+            return self._arrive(stamp, ego, to_target,
+                                f"stopped {to_target:.1f} m from the goal: the last metres are blocked")
         plan_message = None
         if self.route is None:
             if self._planner is None:
@@ -225,6 +233,35 @@ class Navigator:
         self._failures = 0
         trajectory = LocalTrajectory(stamp=stamp, goal_id=self.goal.goal_id, states=local.states, times=local.times)
         return Step(self._status(stamp, remaining), plan_message, trajectory)
+
+    def _arrive(self, stamp: float, ego: EgoState, remaining: float, reason: str) -> Step:
+        """At the goal: reached, or first a turn on the spot if the goal asks for one."""
+        if self.goal.look_around and self.goal.goal_id not in self._looked:
+            self._looked.add(self.goal.goal_id)
+            self._looking = (stamp, ego.pose.yaw, (ego.pose.x, ego.pose.y))
+            self._arrival = (remaining, reason)
+            return self._look_around(stamp)
+        self._finish(NavState.REACHED, reason)
+        return Step(self._status(stamp, remaining=remaining))
+
+    def _look_around(self, stamp: float) -> Step:
+        """One turn on the spot where the robot arrived, as a reference trajectory for the
+        controller (heading growing at `look_around_rad_s`); reached when it is done."""
+        since, yaw, (x, y) = self._looking
+        rate = self.config.look_around_rad_s
+        turned = rate * (stamp - since)
+        remaining, reason = self._arrival
+        if turned >= 2 * math.pi - 1e-9:
+            self._looking = None
+            self._finish(NavState.REACHED, f"{reason}; looked around" if reason else "looked around")
+            return Step(self._status(stamp, remaining=remaining))
+        self.state = NavState.NAVIGATING
+        times = np.linspace(0.0, (2 * math.pi - turned) / rate, 16)
+        heading = yaw + turned + rate * times
+        states = np.stack([np.full_like(times, x), np.full_like(times, y),
+                           np.full_like(times, self._ego.pose.z), heading], axis=1)
+        trajectory = LocalTrajectory(stamp=stamp, goal_id=self.goal.goal_id, states=states, times=times)
+        return Step(self._status(stamp, remaining, reason="looking around at the goal"), None, trajectory)
 
     def _resume(self, stamp: float, grid: np.ndarray, origin: tuple[float, float], here: tuple[float, float],
                 z: float) -> LocalPlan | None:

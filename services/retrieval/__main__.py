@@ -64,6 +64,7 @@ class Backend:
         self.token = options.api_token.get_secret_value() if options.api_token else None
         self.default_k = options.default_k
         self.tolerance_m = options.goal_tolerance_m
+        self.look_around = options.look_around
         self.max_text_chars = options.max_text_chars
         self.replica = GraphReplica()
         self.embedded = EmbeddedModel()

@@ -49,6 +49,7 @@ class RetrievalBackend(Protocol):
     token: str | None
     default_k: int
     tolerance_m: float
+    look_around: bool
     max_text_chars: int
 
     def graph(self) -> tuple[GraphView, int, bool]: ...  # the view, its seq, whether in sync
@@ -90,10 +91,19 @@ class GoalRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
     instruction: str = Field(..., min_length=1, description='the goal in words, e.g. "the mailbox by the library"')
     tolerance_m: float | None = Field(None, gt=0)
+    look_around: bool | None = Field(None, description="turn once on the spot on arrival before it counts as "
+                                                         "reached (default: the service's setting, for things)")
     llm: LLMSettings | None = None
     mode: Literal["hierarchical", "flat"] = Field(
         "hierarchical", description="how the target is found: down the hierarchy, or every node scored at once "
                                     "(the baseline the benchmark compares)")
+
+
+def asks_for_a_thing(answer: Answer) -> bool:
+    """Whether the goal is a thing (an object, or whatever was asked for by where it stands)
+    rather than a named building, place or street: a thing may have moved or be new since the
+    graph saw it, and is worth a look around on arrival."""
+    return bool((answer.spatial or {}).get("target")) or answer.hits[0].kind in ("object", "cluster")
 
 
 def answer_json(answer: Answer) -> dict[str, Any]:
@@ -193,7 +203,9 @@ def create_app(backend: RetrievalBackend) -> FastAPI:
         record.origin = backend.location()
         record.sent = NavGoal(stamp=backend.now(), goal_id=record.goal_id, instruction=text, target_node=best.node_id,
                               target=Vec3(x=best.x, y=best.y, z=best.z), lat=best.lat, lon=best.lon,
-                              tolerance_m=request.tolerance_m or backend.tolerance_m)
+                              tolerance_m=request.tolerance_m or backend.tolerance_m,
+                              look_around=(backend.look_around and asks_for_a_thing(answer)
+                                           if request.look_around is None else request.look_around))
         backend.send_goal(record.sent)
         return {**goal_json(record), "alternatives": body["hits"][1:], "explanation": body["explanation"],
                 "summary": answer.summary, "spatial": answer.spatial,

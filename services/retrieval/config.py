@@ -30,6 +30,9 @@ class RetrievalOptions(BaseModel):
     search: RetrievalConfig = Field(default_factory=RetrievalConfig)
     default_k: int = Field(3, ge=1, le=50, description="answers per query unless the request asks for more")
     goal_tolerance_m: float = Field(2.0, gt=0, description="how close the robot must come to a goal")
+    look_around: bool = Field(True, description="a goal at a thing (an object, or what was asked for by where it "
+                                                "stands): on arrival the robot turns once on the spot, and a better "
+                                                "match it sees meanwhile takes over (a goal can say otherwise)")
     max_text_chars: int = Field(500, ge=1, description="longer goals and queries are refused (422)")
     reground_s: float = Field(5.0, ge=0, description="an active goal is asked again this often (service clock) "
                                                      "when the graph has changed, and follows a clearly better "

@@ -91,6 +91,28 @@ def test_a_curved_reference_is_tracked_closely(controller):
     assert np.mean(errors[20:]) < 0.08
 
 
+def test_a_turn_on_the_spot_is_turned_on_the_spot(controller):
+    """The planner's look around at a goal: a reference that stays put while its heading makes a
+    full turn. The robot turns with it and does not wander off."""
+    ctl = fresh(controller)
+    body = Unicycle()
+    state = RobotState(x=3.0, y=-2.0, yaw=0.5)
+    times = np.linspace(0.0, 2 * math.pi / 0.4, 16)
+    states = np.stack([np.full(16, 3.0), np.full(16, -2.0), np.zeros(16), 0.5 + 0.4 * times], axis=1)
+    turn = LocalTrajectory(stamp=0.0, goal_id="g", states=states, times=times)
+    turned = 0.0
+    for n in range(int(times[-1] / DT)):
+        now = n * DT
+        ctl.on_trajectory(resent(turn, now))
+        ctl.on_ego(ego(state, now))
+        out = ctl.step(now)
+        before = state.yaw
+        state = body.step(state, out.command.linear, out.command.angular, DT)
+        turned += math.remainder(state.yaw - before, 2 * math.pi)
+        assert math.hypot(state.x - 3.0, state.y + 2.0) < 0.1 and abs(state.v) < 0.1
+    assert turned == pytest.approx(2 * math.pi, abs=0.3)
+
+
 def test_crossing_pedestrians_never_get_inside_the_barrier(controller):
     ctl = fresh(controller)
     config = ctl.config

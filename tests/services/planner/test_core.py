@@ -183,3 +183,38 @@ def test_a_goal_whose_last_metres_are_blocked_is_reached_as_near_as_it_can_be(ne
     assert statuses[-1].state == NavState.REACHED, statuses[-1]
     assert "blocked" in statuses[-1].reason
     assert 1.0 < np.hypot(end[0] + 25.0, end[1] + 20.0) <= 8.0
+
+
+def test_a_goal_that_asks_to_look_around_is_reached_after_one_turn_on_the_spot(network):
+    """On arrival: a reference that turns the robot once where it stands (the camera sees what
+    is around the target), then reached; once a goal, so the same goal sent again (a better
+    match seen meanwhile) is not looked for twice."""
+    nav = navigator(network)
+    rate = nav.config.look_around_rad_s
+    nav.on_goal(NavGoal(goal_id="g1", target=Vec3(x=38.0, y=25.0), tolerance_m=2.0, look_around=True))
+    statuses, _, end = follow(nav, (-55.0, -20.0))
+    looking = [s for s in statuses if s.reason == "looking around at the goal"]
+    assert len(looking) == int(np.ceil(2 * np.pi / rate))  # a cycle a second, for one turn
+    assert all(s.state == NavState.NAVIGATING and s.distance_remaining_m == 0.0 for s in looking)
+    assert statuses[-1].state == NavState.REACHED and statuses[-1].reason == "looked around"
+    assert np.hypot(end[0] - 38.0, end[1] - 25.0) <= 2.0
+    # the same goal sent again (a better match, a metre on): looked around there already
+    nav.on_goal(NavGoal(goal_id="g1", target=Vec3(x=end[0] + 0.5, y=end[1]), tolerance_m=2.0, look_around=True))
+    nav.on_ego(EgoState(stamp=500.0, pose=Pose(x=end[0], y=end[1])))
+    assert nav.step(500.0).status.state == NavState.REACHED
+    # a new goal here: the turn, as a trajectory on the spot from the robot's heading
+    nav.on_goal(NavGoal(goal_id="g2", target=Vec3(x=end[0], y=end[1]), tolerance_m=2.0, look_around=True))
+    nav.on_ego(EgoState(stamp=600.0, pose=Pose(x=end[0], y=end[1], yaw=0.3)))
+    turn = nav.step(600.0).trajectory.states
+    assert np.allclose(turn[:, :2], end) and turn[0, 3] == pytest.approx(0.3)
+    assert np.all(np.diff(turn[:, 3]) > 0) and turn[-1, 3] - turn[0, 3] == pytest.approx(2 * np.pi)
+    half = nav.step(600.0 + np.pi / rate).trajectory.states  # half way round: half a turn left
+    assert half[0, 3] == pytest.approx(0.3 + np.pi) and half[-1, 3] == pytest.approx(0.3 + 2 * np.pi)
+    assert nav.step(600.0 + 2 * np.pi / rate).status.state == NavState.REACHED
+
+
+def test_a_goal_without_look_around_is_reached_on_arrival(network):
+    nav = navigator(network)
+    nav.on_goal(NavGoal(goal_id="g1", target=Vec3(x=38.0, y=25.0), tolerance_m=2.0))
+    statuses, _, _ = follow(nav, (-55.0, -20.0))
+    assert statuses[-1].state == NavState.REACHED and statuses[-1].reason == ""

@@ -29,6 +29,7 @@ class FakeBackend:
         self.token = token
         self.default_k = 3
         self.tolerance_m = 2.0
+        self.look_around = True
         self.max_text_chars = 200
         self.embedded = EmbeddedModel()
         self.sent: list = []
@@ -201,3 +202,17 @@ async def test_with_the_graph_service_down_queries_and_goals_get_a_503_with_the_
     assert ready.status_code == 503 and "not running" in ready.json()["reason"]
     backend.down = None
     assert (await client.post("/v1/query", json={"text": "a bench"})).status_code == 200
+
+
+async def test_a_goal_at_a_thing_asks_the_robot_to_look_around_on_arrival(client, backend):
+    """An object (or what was asked for by where it stands) may have moved or be new: the robot
+    turns once on arrival. A named building does not move. The request can say otherwise."""
+    for instruction, look in (("the mailbox", True), ("the bench near the library", True), ("the Library", False)):
+        reply = await client.post("/v1/goals", json={"instruction": instruction}, headers=AUTH)
+        assert reply.status_code == 201, reply.text
+        assert backend.sent[-1].look_around is look, (instruction, reply.json()["target"])
+    await client.post("/v1/goals", json={"instruction": "the mailbox", "look_around": False}, headers=AUTH)
+    assert backend.sent[-1].look_around is False
+    backend.look_around = False  # the service's setting
+    await client.post("/v1/goals", json={"instruction": "the mailbox"}, headers=AUTH)
+    assert backend.sent[-1].look_around is False
