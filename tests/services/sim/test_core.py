@@ -57,6 +57,20 @@ def test_same_seed_same_run(campus):
     assert fingerprint(a) != fingerprint(c)
 
 
+def test_the_camera_casts_less_but_the_detections_are_those_of_a_full_frame(campus):
+    """Without images, the camera casts only the pixels that can show a catalogued object or a
+    mover; the detections are exactly those of the frames cast whole (images on)."""
+    culled = run(Simulation(campus, config(), seed=6, start=START), 30, 1.0, 0.3)
+    whole = run(Simulation(campus, SimulationConfig(crowd=config().crowd, camera_images=True), seed=6, start=START),
+                30, 1.0, 0.3)
+
+    def detections(outs):
+        return [[(d.label, d.score, d.box) for d in o.messages["camera_detections"].detections] for o in outs]
+    assert detections(culled) == detections(whole)
+    assert sum(map(len, detections(culled))) > 5  # the test does see things
+    assert [len(o.detection_truth) for o in culled] == [len(o.detection_truth) for o in whole]
+
+
 def test_the_robot_obeys_the_command_within_its_limits(campus):
     sim = Simulation(campus, config(), seed=2, start=RobotState(-60.0, -20.0, 0.0, 0.0, 0.0))
     run(sim, 30, v=5.0)  # asked for more than v_max
