@@ -88,7 +88,10 @@ def better_target(record: GoalRecord, hits: list, margin: float, still_there: bo
     gives way to the best hit whatever its score, if that is the same kind of thing: its
     relevance to the words within 2 × `margin` of the target's. Otherwise the goal stays where
     the target was last seen: a tram platform near the start is no answer to "the potted
-    plant" that the robot, standing beside it, no longer sees. The same target wins again when
+    plant" that the robot, standing beside it, no longer sees. A target still there gives way
+    only to a hit at least as relevant to the words (within `margin`): a newspaper box newly
+    seen by the anchor is no better answer to "the planter box beside Topelia" than the plant
+    pot the goal went to, however well it stands. The same target wins again when
     the graph has moved it by `moved_m` or more, so the goal goes where it is now."""
     if not hits:
         return None
@@ -105,5 +108,9 @@ def better_target(record: GoalRecord, hits: list, margin: float, still_there: bo
         if relevance is not None and best.relevance < relevance - 2 * margin:
             return None
         return best
-    old = next((h.score for h in hits if h.node_id == current), record.target.get("score", 0.0))
+    held = next((h for h in hits if h.node_id == current), None)
+    old = held.score if held is not None else record.target.get("score", 0.0)
+    relevance = held.relevance if held is not None else record.target.get("relevance")
+    if relevance is not None and best.relevance < relevance - margin:
+        return None  # nearer, or where the words put it, but less the thing asked for
     return best if best.score >= old + margin else None

@@ -75,3 +75,17 @@ def test_a_new_goal_replaces_the_one_under_way():
     assert first.state == NavState.CANCELLED and first.reason == f"replaced by goal {second.goal_id}"
     book.on_status(NavStatus(stamp=13.0, goal_id=first.goal_id, state=NavState.NAVIGATING))  # a late word
     assert book.active() == [second]
+
+
+def test_a_better_placed_hit_of_another_kind_does_not_take_over():
+    """Scores mix the words with where things stand: a thing newly seen by the anchor may
+    outscore the target while being less what was asked for. It takes over only if it is as
+    relevant to the words (within the margin)."""
+    planter = GoalRecord("g", "the planter box beside Topelia", 0.0,
+                         {"node_id": "object/3", "score": 0.5, "relevance": 0.8})
+    newspaper_box = near_start("object/9", score=0.9, relevance=0.7)
+    plant_pot = near_start("object/3", score=0.5, relevance=0.8)
+    assert better_target(planter, [newspaper_box, plant_pot], 0.05) is None
+    assert better_target(planter, [newspaper_box], 0.05) is None  # the target's own, as it was chosen
+    planter_box = near_start("object/12", score=0.9, relevance=0.97)
+    assert better_target(planter, [planter_box, newspaper_box, plant_pot], 0.05).node_id == "object/12"
