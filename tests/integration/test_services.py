@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 import subprocess
 import sys
 import time
+import urllib.error
 import urllib.request
 
 import pytest
@@ -33,8 +35,17 @@ async def test_service_process_joins_the_bus_and_stops_cleanly(service, hub_env,
             second = (await clock.recv(timeout=5)).message
             assert second.tick > first.tick and second.stamp > first.stamp
         if service == "retrieval":
-            with urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz", timeout=5) as reply:
-                assert json.loads(reply.read())["status"] == "ok"
+            # its first health report can precede the HTTP server's socket (on a busy machine)
+            deadline = time.monotonic() + 20
+            while True:
+                try:
+                    with urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz", timeout=5) as reply:
+                        assert json.loads(reply.read())["status"] == "ok"
+                    break
+                except urllib.error.URLError:
+                    if time.monotonic() > deadline:
+                        raise
+                    await asyncio.sleep(0.2)
     finally:
         code = stop(process)
     output = process.stdout.read()
