@@ -467,6 +467,10 @@ class EmbodiedGraph:
         }
         if node.source == "map":
             attributes.update(source="map", map_id=node.map_id or "")
+        seen_when_expected, missed_when_expected = self.window.history(node.id)
+        if seen_when_expected or missed_when_expected:
+            # how hard it is to see goes into the store with it (temporal_window's doc)
+            attributes.update(seen_when_expected=seen_when_expected, missed_when_expected=missed_when_expected)
         seen = node.observations > 0
         return GraphNode(
             id=node.id, kind=NodeKind.OBJECT, label=node.label, level=0, position=Vec3(x=x, y=y, z=z),
@@ -558,6 +562,8 @@ class EmbodiedGraph:
         for node in by_kind.get(NodeKind.OBJECT, []):
             obj = _object_from_message(node)
             graph.associator.restore(obj)
+            graph.window.seed(obj.id, int(node.attributes.get("seen_when_expected") or 0),
+                              int(node.attributes.get("missed_when_expected") or 0))
             graph._restored_objects.add(obj.id)
             graph._object_links[obj.id] = ((float(obj.position[0]), float(obj.position[1])), map_links.get(obj.id, set()))
             graph.hierarchy.set_object(obj.id, float(obj.position[0]), float(obj.position[1]), obj.embedding, obj.label)

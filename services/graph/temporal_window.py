@@ -23,16 +23,31 @@ one, while failing to expect a gone one only delays its removal to a later pass.
 * a node's projected width uses its smaller horizontal side.
 
 **The window.** A node expected but not observed records a miss: the stamp of its first miss
-and how many. Once the misses span `window_s` of camera time *and* number `min_misses` it is
-removed (returned, and its record dropped): the count keeps a low frame rate from deciding on
-a handful of frames, the span keeps a high one from deciding in a blink. Observing the node,
-expected or not, clears its record. A frame in which the node is not expected leaves its
-record alone, but a record whose last miss is more than `window_s` old is dropped: the misses
-must come from one episode of looking. Two glimpses of 3 s a minute apart do not add up to a
+and how many. Once the misses span `window_s` of camera time, number `min_misses`, *and* are
+unlikely for a node that is still there (below), it is removed (returned, and its record
+dropped): the count keeps a low frame rate from deciding on a handful of frames, the span
+keeps a high one from deciding in a blink. Observing the node, expected or not, clears its
+record. A frame in which the node is not expected leaves its record alone, but a record
+whose last miss is more than `window_s` old is dropped: the misses must come from one episode
+of looking. Two glimpses of 3 s a minute apart do not add up to a
 5 s window (the world may have changed in between, and neither glimpse alone is long enough
 to trust), while a pedestrian crossing the view or a short look away does not break an
 episode, and the time it lasts counts toward the window. Stamps that go back (a replayed log,
 a restarted simulation) drop every record.
+
+**How often the detector sees it.** Some things the detector finds in most frames it should,
+others (a security camera on a pole, a bike dock seen edge-on) once in twenty; fifteen misses
+in a row say a bin is gone and say nothing of those. Each node keeps a detection history: the
+frames it was expected and observed in (`seen`), and the misses that a later sighting proved
+to be the detector's (`missed`: a record cleared by an observation; a record that lapses
+proves nothing either way and is not counted). With a Beta(`prior_seen`, `prior_missed`)
+prior on its detection rate p, the chance of k misses in a row while it is still there is
+E[(1 - p)^k] = B(a, b + k) / B(a, b) with a = prior_seen + seen and b = prior_missed + missed;
+the node goes only once that is below `max_miss_chance`. The optimistic prior keeps a node
+with no history (new, or restored from a graph stored before the history was kept) to the
+counts above, while one seen once in forty expected frames needs about sixty misses. The
+history travels with the node (`seen_when_expected`, `missed_when_expected` in its
+attributes), so a graph restored tomorrow still knows which of its objects are hard to see.
 
 Pure: a camera, poses, candidates and what was observed in; node ids to remove out. All
 candidates of a frame are judged at once (numpy for the projection and the angular spans, one
@@ -87,10 +102,16 @@ class TemporalWindowConfig:
     # 150 px object about one frame in three; it has to miss 15 in a row here)
     min_area_px: float = 150.0
     occluder_margin_m: float = 0.2
+    # the detection-rate prior, Beta(seen, missed): mean 0.8, worth five frames of history
+    prior_seen: float = 4.0
+    prior_missed: float = 1.0
+    max_miss_chance: float = 0.01  # 1.0: the counts alone decide
 
     def __post_init__(self) -> None:
         if self.window_s < 0 or self.min_misses < 1:
             raise ValueError("need window_s >= 0 and min_misses >= 1")
+        if self.prior_seen <= 0 or self.prior_missed <= 0 or not 0.0 < self.max_miss_chance <= 1.0:
+            raise ValueError("need prior_seen, prior_missed > 0 and 0 < max_miss_chance <= 1")
         if not 0.0 < self.min_range_m < self.max_range_m:
             raise ValueError("need 0 < min_range_m < max_range_m")
         if min(self.image_margin_px, self.min_height_px, self.min_area_px, self.occluder_margin_m) < 0:
@@ -135,6 +156,7 @@ class TemporalWindow:
         self.view: CameraView | None = None
         self._tree = shapely.STRtree(list(buildings)) if len(buildings) else None
         self._records: dict[str, _Record] = {}
+        self._history: dict[str, list[int]] = {}  # node id -> [seen, missed] (the module's doc)
         self._last_stamp = -math.inf
 
     def set_camera(self, info: CameraInfo, T_base_lidar: np.ndarray) -> None:
@@ -147,6 +169,28 @@ class TemporalWindow:
 
     def forget(self, node_id: str) -> None:
         self._records.pop(node_id, None)
+        self._history.pop(node_id, None)
+
+    def history(self, node_id: str) -> tuple[int, int]:
+        """(seen, missed): frames it was expected and observed in, and proven detector misses."""
+        seen, missed = self._history.get(node_id, (0, 0))
+        return seen, missed
+
+    def seed(self, node_id: str, seen: int, missed: int) -> None:
+        """A restored node's detection history."""
+        if seen < 0 or missed < 0:
+            raise ValueError("a detection history counts frames: seen and missed cannot be negative")
+        if seen or missed:
+            self._history[node_id] = [int(seen), int(missed)]
+
+    def miss_chance(self, node_id: str, misses: int) -> float:
+        """The chance that a node still there goes `misses` frames in a row unseen, given its
+        history: B(a, b + k) / B(a, b) (the module's doc)."""
+        c = self.config
+        seen, missed = self.history(node_id)
+        a, b = c.prior_seen + seen, c.prior_missed + missed
+        log = math.lgamma(b + misses) - math.lgamma(a + b + misses) - math.lgamma(b) + math.lgamma(a + b)
+        return math.exp(log)
 
     # ---- the window -------------------------------------------------------------------------
 
@@ -167,9 +211,15 @@ class TemporalWindow:
         if stamp < self._last_stamp:
             self._records.clear()
         self._last_stamp = stamp
-        for node_id in observed:
-            self._records.pop(node_id, None)
         expected = self.expected(pose, candidates, occluders)
+        for node_id in observed:
+            record = self._records.pop(node_id, None)
+            in_view = node_id in expected
+            if record is not None or in_view:
+                # it is there: the record's misses were the detector's
+                history = self._history.setdefault(node_id, [0, 0])
+                history[0] += in_view
+                history[1] += record.misses if record is not None else 0
         removed = []
         for node_id in candidates:
             if node_id not in expected or node_id in observed:
@@ -179,9 +229,14 @@ class TemporalWindow:
                 record = self._records[node_id] = _Record(stamp, 0, stamp)
             record.misses += 1
             record.last = stamp
-            if stamp - record.first >= c.window_s and record.misses >= c.min_misses:
+            if (
+                stamp - record.first >= c.window_s
+                and record.misses >= c.min_misses
+                and self.miss_chance(node_id, record.misses) <= c.max_miss_chance
+            ):
                 removed.append(node_id)
                 del self._records[node_id]
+                self._history.pop(node_id, None)
         for node_id in [k for k, r in self._records.items() if stamp - r.last > c.window_s]:
             del self._records[node_id]
         return removed

@@ -282,3 +282,26 @@ def test_a_restore_refreshes_buildings_the_store_holds_otherwise():
     again = EmbodiedGraph.restore(snapshot, graph.config, default_embedder(), FRAME, [LIBRARY])
     delta = again.cycle(30.0)
     assert [n.label for n in delta.upserted_nodes if n.kind == NodeKind.BUILDING] == ["Kaisa-talo"]
+
+
+def test_how_hard_an_object_is_to_see_is_stored_with_it_and_restored():
+    """The temporal window's detection history rides in the node's attributes: a graph restored
+    tomorrow still needs more misses to remove a bin its detector sees one frame in four."""
+    from services.sim.sensors.camera import Camera
+    from services.sim.sensors.lidar import default_T_base_lidar
+
+    graph = EmbodiedGraph(GraphCoreConfig(), default_embedder(), FRAME, [])
+    graph.on_camera_info(Camera().info(), default_T_base_lidar())
+    for n in range(40):
+        t = n * 0.1
+        graph.on_ego(EgoState(stamp=t, pose=Pose()))
+        graph.on_objects(ObjectObservations(stamp=t, observations=[obs("trash can", 8.0, 0.0, 1)] if n % 4 == 0 else []))
+    graph.cycle(4.0)
+    (bin_id,) = [k for k, n in graph.nodes.items() if n.kind == NodeKind.OBJECT]
+    seen, missed = graph.window.history(bin_id)
+    assert seen == 10 and missed == 27  # the 3 misses after the last sighting are still open
+    attributes = graph.nodes[bin_id].attributes
+    assert (attributes["seen_when_expected"], attributes["missed_when_expected"]) == (10, 27)
+    again = EmbodiedGraph.restore(graph.snapshot(), graph.config, default_embedder(), FRAME, [])
+    assert again.window.history(bin_id) == (10, 27)
+    assert again.cycle(5.0) is None  # nothing changed by the restore

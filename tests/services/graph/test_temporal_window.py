@@ -270,3 +270,68 @@ def test_empty_frames():
     assert tw.expected(ORIGIN, {}) == set()
     assert tw.frame(0.0, ORIGIN, {}, set()) == []
     assert tw.frame(0.1, ORIGIN, {}, {"unknown"}) == []
+
+
+# ---- the detection history ---------------------------------------------------------------
+
+DEFAULTS = TemporalWindowConfig()
+
+
+def first_removal(tw: TemporalWindow, node_id: str) -> int:
+    """The miss count at which a node with its present history would go (the rule alone)."""
+    c = tw.config
+    return next(k for k in range(c.min_misses, 10_000) if tw.miss_chance(node_id, k) <= c.max_miss_chance)
+
+
+def test_the_history_counts_sightings_in_view_and_misses_a_sighting_proves():
+    tw = window(DEFAULTS)
+    candidates = {"bin": obj(8.0, 0.0)}
+    away = Pose(yaw=math.pi)
+    tw.frame(0.0, ORIGIN, candidates, {"bin"})
+    assert tw.history("bin") == (1, 0)
+    tw.frame(0.1, away, candidates, {"bin"})  # seen while not expected: it is there, but no rate
+    assert tw.history("bin") == (1, 0)
+    run(tw, [0.2 + k * DT for k in range(7)], candidates)  # 7 misses, then seen: the detector's
+    tw.frame(1.0, ORIGIN, candidates, {"bin"})
+    assert tw.history("bin") == (2, 7)
+    run(tw, [1.1 + k * DT for k in range(5)], candidates)  # 5 misses that lapse: proof of nothing
+    run(tw, [k * DT for k in range(20, 60)], candidates, pose=away)
+    assert tw.pending == {} and tw.history("bin") == (2, 7)
+
+
+def test_a_node_the_detector_rarely_sees_needs_more_misses_to_go():
+    """Seen in one expected frame of ten for a minute, then taken away: fifteen misses (what
+    take a well-seen bin) are no evidence, forty-odd are."""
+    candidates = {"bin": obj(8.0, 0.0)}
+    stamps = [k * DT for k in range(600)]
+    rare = window(DEFAULTS)
+    assert run(rare, stamps, candidates, observed_at=lambda k: {"bin"} if k % 10 == 0 else set()) == {}
+    assert rare.history("bin") == (60, 59 * 9)
+    need = first_removal(rare, "bin")
+    assert 30 <= need <= 100
+    removed = run(rare, [60.0 + k * DT for k in range(400)], candidates)
+    # the record open since the last sighting at 59.0 s (9 misses) goes on into this one
+    assert removed == {"bin": pytest.approx(60.0 + (need - 10) * DT)}
+
+    often = window(DEFAULTS)
+    run(often, stamps, candidates, observed_at=lambda k: {"bin"} if k % 2 == 0 else set())
+    assert first_removal(often, "bin") == DEFAULTS.min_misses
+    # the window decides: 1.5 s from the miss at 59.9 s
+    assert run(often, [60.0 + k * DT for k in range(400)], candidates) == {"bin": pytest.approx(61.5)}
+    assert often.history("bin") == (0, 0)  # removed: its history goes with it
+
+
+def test_a_restored_history_and_no_history():
+    tw = window(DEFAULTS)
+    assert tw.history("new") == (0, 0)
+    assert first_removal(tw, "new") == DEFAULTS.min_misses  # the prior alone: the counts decide
+    tw.seed("hard", 1, 39)
+    assert tw.history("hard") == (1, 39)
+    assert first_removal(tw, "hard") > 50
+    assert tw.miss_chance("hard", 0) == pytest.approx(1.0)
+    tw.forget("hard")
+    assert tw.history("hard") == (0, 0)
+    with pytest.raises(ValueError, match="negative"):
+        tw.seed("x", -1, 0)
+    with pytest.raises(ValueError, match="max_miss_chance"):
+        TemporalWindowConfig(max_miss_chance=0.0)
