@@ -49,7 +49,14 @@ async def test_service_reports_health_holds_a_token_and_stops_cleanly(hub, make_
     assert report.extra == {"answer": 42}
     assert report.dropped == {f"causalnav/{robot}/test/in": 0}
     assert report.rates_hz[f"sub:causalnav/{robot}/test/in"] > 0
-    assert await observer.alive(f"causalnav/{robot}/alive/*") == [f"causalnav/{robot}/alive/echo"]
+    # a liveliness query answers within its timeout, and on a loaded machine the token's
+    # declaration may not have reached the router yet: ask until it has (or 10 s)
+    alive: list[str] = []
+    for _ in range(10):
+        alive = await observer.alive(f"causalnav/{robot}/alive/*")
+        if alive:
+            break
+    assert alive == [f"causalnav/{robot}/alive/echo"]
     os.kill(os.getpid(), __import__("signal").SIGTERM)  # the shell's own handler catches it
     assert await asyncio.wait_for(service, 10) == EXIT_OK
 
