@@ -64,6 +64,7 @@ from shared.world.knowledge import MapKnowledge
 EdgeKey = tuple[str, str, str]
 EGO_EGO = "ego_ego"
 SEEN_FROM = "seen_from"
+ELEVATED_M = 1.0  # an object box's bottom this far above the ground: it does not stand on it
 
 
 @dataclass(frozen=True)
@@ -348,8 +349,15 @@ class EmbodiedGraph:
     def _extent(node: ObjectNode, ground_z: float) -> tuple[np.ndarray, np.ndarray]:
         """Centre and size of what the camera sees of a node: from the ground (the robot stands
         on it) to the top of its box. LiDAR boxes start above the ground returns and miss tops
-        between beams, so they are lower than the things they fit."""
+        between beams, so they are lower than the things they fit. A box whose bottom is more
+        than `ELEVATED_M` up is a thing off the ground (a security camera on a wall, a sign on
+        a lamp post): it is what it is, and grown to the ground it would be a 3 m pole that the
+        camera should see from 7 m, when the detector finds a 0.3 m box 3 m up in a frame in
+        twenty there (and the temporal window removed it)."""
         size = node.box.size
+        bottom = float(node.position[2]) - size.z / 2
+        if bottom - ground_z > ELEVATED_M:
+            return np.asarray(node.position, float), np.array([size.x, size.y, size.z])
         top = float(node.position[2]) + size.z / 2
         height = max(size.z, top - ground_z)
         centre = np.array([node.position[0], node.position[1], ground_z + height / 2])

@@ -305,3 +305,32 @@ def test_how_hard_an_object_is_to_see_is_stored_with_it_and_restored():
     again = EmbodiedGraph.restore(graph.snapshot(), graph.config, default_embedder(), FRAME, [])
     assert again.window.history(bin_id) == (10, 27)
     assert again.cycle(5.0) is None  # nothing changed by the restore
+
+
+def test_an_object_off_the_ground_is_judged_by_its_own_box_not_grown_to_the_ground():
+    """A security camera (0.3 m, 3 m up) and a bin, both 7 m ahead, each seen once: the bin the
+    camera keeps missing goes; the security camera is too small to be expected from there (grown
+    to the ground it would have been a 3 m pole in plain view, and removed)."""
+    from services.sim.sensors.camera import Camera
+    from services.sim.sensors.lidar import default_T_base_lidar
+
+    graph = EmbodiedGraph(GraphCoreConfig(), default_embedder(), FRAME, [])
+    graph.on_camera_info(Camera().info(), default_T_base_lidar())
+    camera_box = Box3D(center=Vec3(x=7.0, y=-1.0, z=3.15), size=Vec3(x=0.3, y=0.3, z=0.3))
+    camera = ObjectObservation(track_id=1, label="security camera", labels=["security camera"], score=0.9,
+                               box=camera_box, position=camera_box.center, points=20)
+    graph.on_ego(EgoState(stamp=0.0, pose=Pose()))
+    graph.on_objects(ObjectObservations(stamp=0.0, observations=[camera, obs("trash can", 7.0, 1.0, 2)]))
+    graph.cycle(0.0)
+    ids = {n.label: k for k, n in graph.nodes.items() if n.kind == NodeKind.OBJECT}
+    for n in range(1, 60):
+        t = n * 0.1
+        graph.on_ego(EgoState(stamp=t, pose=Pose()))
+        graph.on_objects(ObjectObservations(stamp=t, observations=[]))
+    graph.cycle(6.0)
+    left = {n.label for n in graph.nodes.values() if n.kind == NodeKind.OBJECT}
+    assert left == {"security camera"} and graph.counts["objects_unseen"] == 1
+    assert ids["trash can"] not in graph.nodes
+    centre, size = EmbodiedGraph._extent(graph.associator.nodes[ids["security camera"]], 0.0)
+    np.testing.assert_allclose(centre, (7.0, -1.0, 3.15))
+    np.testing.assert_allclose(size, (0.3, 0.3, 0.3))
