@@ -26,6 +26,7 @@ from shared.messages import (
     LocalTrajectory,
     MoverTracks,
     NavGoal,
+    NavState,
     NavStatus,
     PointCloud,
 )
@@ -61,6 +62,9 @@ async def main(ctx: ServiceContext) -> None:
     statuses = bus.publisher(keys.nav_status, NavStatus)
     handlers = {"ego": nav.on_ego, "cloud": nav.on_cloud, "movers": nav.on_movers}
     period = 1.0 / options.rate_hz
+    # what the planner decided, in the log: each route (which router, how long), each replan
+    # around a blocked way and each goal's end; not every cycle's status
+    last_state, replans = None, 0
     ctx.mark_ready()
     while True:
         for goal in inbox.take_all("goal"):
@@ -75,6 +79,15 @@ async def main(ctx: ServiceContext) -> None:
                                  "voxel_regions": nav.map.regions, **nav.counts})
         if out.plan is not None:
             plans.put(out.plan)
+            ctx.log.info("goal %s: route of %.0f m over the %s", out.plan.goal_id, out.plan.length_m, out.plan.source)
+        if nav.counts["replans"] != replans:
+            replans = nav.counts["replans"]
+            ctx.log.info("goal %s: the way ahead is blocked (%s), planning around it", out.status.goal_id,
+                         out.status.reason)
+        if out.status.state != last_state:
+            last_state = out.status.state
+            if last_state in (NavState.REACHED, NavState.FAILED, NavState.CANCELLED):
+                ctx.log.info("goal %s %s: %s", out.status.goal_id, last_state.value, out.status.reason or "")
         if out.trajectory is not None:
             trajectories.put(out.trajectory)
         if nav.goal is not None:

@@ -13,7 +13,8 @@ projection on it; (4) the local path: the rest of the one being followed, stampe
 it is free, the robot on it, enough of it left and it is young; else a new one to the look-ahead
 point through the map's free space (`local_path`), smoothed and stamped; (5) the status: reached within the goal's tolerance, failed after
 `max_local_failures` cycles without a local path (the segment ahead is reported blocked and
-the route planned again, `max_replans` times), navigating otherwise.
+the route planned again, `max_replans` times; not within `near_goal_m` of the goal, where a
+route round leads away and the robot stops as near as the way allows), navigating otherwise.
 """
 
 from __future__ import annotations
@@ -206,12 +207,16 @@ class Navigator:
         local = self._resume(stamp, grid.T, origin, here, ego.pose.z)
         if local is None:
             # a look-ahead point on something (a parked car on the path, the target object
-            # itself at the route's end): nearer points along the route, then farther ones
+            # itself at the route's end): nearer points along the route, then farther ones.
+            # Near the goal also one that cannot be reached (people standing round the goal,
+            # a lane closed beyond the target): a nearer point brings the robot as close as
+            # the way allows, where the stall rule ends the goal
+            near_end = to_target <= self.config.near_goal_m + self.config.lookahead_m
             for scale in self.config.lookahead_scales:
                 ahead = look_ahead(scale)
                 local = self.local.plan(grid.T, origin, self.config.cell_m, here, (float(ahead[0]), float(ahead[1])),
                                         ego.pose.z)
-                if local.ok or local.reason != GOAL_BLOCKED:
+                if local.ok or (local.reason != GOAL_BLOCKED and not near_end):
                     break
             self._local, self._local_stamp = (local, stamp) if local.ok else (None, -math.inf)
             self.counts["local_plans"] += local.ok
@@ -221,7 +226,11 @@ class Navigator:
         if not local.ok:
             self._failures += 1
             self.counts["local_failures"] += 1
-            if self._failures >= self.config.max_local_failures:
+            # near the goal a blocked way is not planned around: the route round the block
+            # leads away (the traffic cone in a lane between two buildings: 370 m of detours
+            # for 110 m), and the stall rule stops the robot as near as it can get
+            near_goal = to_target <= self.config.near_goal_m
+            if self._failures >= self.config.max_local_failures and not near_goal:
                 if self._replans >= self.config.max_replans:
                     self._finish(NavState.FAILED, f"the way is blocked: {local.reason}")
                     return Step(self._status(stamp), plan_message)

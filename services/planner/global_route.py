@@ -2,7 +2,8 @@
 
 If the goal is connected to the robot through the ego-trajectory graph (the ego nodes and the
 `ego_ego` edges the graph service keeps: ground the robot has driven), the route is Dijkstra
-over it; otherwise it is a route over the offline map's footpath network. Each source is a
+over it, unless the footpaths are much shorter (`GlobalPlanner.max_detour`); otherwise it is a
+route over the offline map's footpath network. Each source is a
 `Router`, tried in order by `GlobalPlanner`; an external routing service (a web maps API)
 plugs in as one more `Router` through `ExternalRouting` without the planner depending on any.
 
@@ -173,16 +174,22 @@ class ExternalRouter(Router):
 
 
 class GlobalPlanner:
-    def __init__(self, routers: Sequence[Router]) -> None:
+    def __init__(self, routers: Sequence[Router], max_detour: float = 1.5, detour_slack_m: float = 20.0) -> None:
         self.routers = list(routers)
+        self.max_detour = max_detour
+        self.detour_slack_m = detour_slack_m
 
     def plan(self, start: XY, goal: XY, goal_node: str | None = None) -> Route | None:
-        """The first router's route that exists, in order (the trajectory graph first)."""
-        for router in self.routers:
-            route = router.route(start, goal, goal_node)
-            if route is not None:
-                return route
-        return None
+        """The first router's route that exists, in order (the trajectory graph first), unless
+        it is more than `max_detour` times the shortest of them (plus `detour_slack_m`): the
+        ground the robot drove is known to be passable, but its trail may join two places the
+        long way round (an exploration's loop), and a 280 m loop for a 100 m walk across a
+        square is not worth that."""
+        routes = [route for router in self.routers if (route := router.route(start, goal, goal_node)) is not None]
+        if not routes:
+            return None
+        shortest = min(route.length_m for route in routes)
+        return next(route for route in routes if route.length_m <= self.max_detour * shortest + self.detour_slack_m)
 
     def block(self, a: XY, b: XY) -> None:
         for router in self.routers:

@@ -218,3 +218,20 @@ def test_a_goal_without_look_around_is_reached_on_arrival(network):
     nav.on_goal(NavGoal(goal_id="g1", target=Vec3(x=38.0, y=25.0), tolerance_m=2.0))
     statuses, _, _ = follow(nav, (-55.0, -20.0))
     assert statuses[-1].state == NavState.REACHED and statuses[-1].reason == ""
+
+
+def test_near_the_goal_a_blocked_way_is_waited_out_not_planned_around(network):
+    """The same ring, 4 m round the goal, at 10 Hz: the local planner fails every cycle once the
+    robot is at the ring, ten failures in a second. Far from the goal that means the segment
+    is blocked and the route is planned around it; within `near_goal_m` a route round leads
+    away, so the robot stays and the stall rule ends the goal there."""
+    ring = ring_of_points(-25.0, -20.0, 4.0, 140, top=1.5)
+    nav = navigator(network)
+    nav.on_goal(NavGoal(goal_id="ring", target=Vec3(x=-25.0, y=-20.0), tolerance_m=1.0))
+    outs, end = drive(nav, (-45.0, -20.0), 600, cloud=seen_from(ring))
+    states = [o.status.state for o in outs]
+    assert NavState.REACHED in states, outs[-1].status
+    reached = outs[states.index(NavState.REACHED)].status
+    assert "blocked" in reached.reason
+    assert nav.counts["local_failures"] >= nav.config.max_local_failures and nav.counts["replans"] == 0
+    assert 3.0 < np.hypot(end[0] + 25.0, end[1] + 20.0) <= nav.config.near_goal_m

@@ -96,3 +96,19 @@ def test_a_target_inside_a_building_is_approached_from_outside():
     (x, y), moved = approach((20.0, 12.0), toward=(10.0, 50.0))
     assert moved and abs(x - 10.0) < 1e-6 and abs(y - 31.0) < 1e-6
     assert approach((-5.0, 5.0), toward=(10.0, 50.0)) == ((-5.0, 5.0), False)
+
+
+def test_a_trail_that_goes_the_long_way_round_gives_way_to_the_map(network):
+    """The robot drove up the west side, across and down again (205 m); the campus walk joins
+    the same two points in 85 m: the trail is passable, but not worth 2.4 times the walk."""
+    loop = ([(-54.0, y) for y in np.arange(-20.0, 40.0, 2.0)] + [(x, 40.0) for x in np.arange(-54.0, 30.0, 2.0)]
+            + [(30.0, y) for y in np.arange(40.0, -22.0, -2.0)])
+    nodes, edges = trail(loop)
+    trail_only = GlobalPlanner([TrajectoryRouter(nodes, edges)]).plan((-54.0, -19.0), (30.0, -21.0))
+    assert trail_only.source == "trajectory" and trail_only.length_m > 200.0
+    both = GlobalPlanner([TrajectoryRouter(nodes, edges), MapRouter(network)])
+    route = both.plan((-54.0, -19.0), (30.0, -21.0))
+    assert route.source == "road_network" and route.length_m < 100.0
+    # a trail a little longer than the walk is still the trail's
+    lenient = GlobalPlanner([TrajectoryRouter(nodes, edges), MapRouter(network)], max_detour=3.0)
+    assert lenient.plan((-54.0, -19.0), (30.0, -21.0)).source == "trajectory"
