@@ -58,6 +58,7 @@ SEARCHABLE = (NodeKind.BUILDING, NodeKind.CLUSTER, NodeKind.OBJECT, NodeKind.PLA
 NAMED = (NodeKind.BUILDING, NodeKind.PLACE, NodeKind.STREET, NodeKind.INTERSECTION)  # scored by their names too
 # a building scored by a place inside it: enough to be opened, never above the place itself
 PLACE_IN_BUILDING = 0.95
+WORDS_ASKED = 0.85  # an object labelled with the words asked for: at least this relevant (embedded scorer)
 
 
 class RetrievalConfig(BaseModel):
@@ -441,6 +442,21 @@ class Retriever:
                                     else c.text)
                     spelled = speller(name) * (PLACE_IN_BUILDING if via_place else 1.0)
                     folded[node_id] = max(folded.get(node_id, 0.0), spelled)
+            # and an object the detector called by the very words asked for ("traffic cone"
+            # among "safety cone, pylon, road cone", whose embedding scores 0.72 for it, less
+            # than a street sign's) is that thing, the more so the more often it was called so
+            asked = f" {name_key(query).replace(',', ' ')} "
+            for node_id in ids:
+                node = view.nodes[node_id]
+                if node.kind != NodeKind.OBJECT:
+                    continue
+                labels = [name_key(str(v)) for v in node.attributes.get("labels") or [node.label]]
+                counts = list(node.attributes.get("label_counts") or [1] * len(labels))
+                total = float(sum(counts[:len(labels)])) or 1.0
+                share = max((c / total for label, c in zip(labels, counts, strict=False)
+                             if len(label) >= 3 and f" {label} " in asked), default=None)
+                if share is not None:
+                    folded[node_id] = max(folded.get(node_id, 0.0), WORDS_ASKED + (1.0 - WORDS_ASKED) * share)
         scores.scores = folded
         return scores
 

@@ -53,11 +53,12 @@ async def test_nearness_to_the_robot_ranks_alike_candidates(view, model):
 
 
 @pytest.mark.parametrize(("text", "robot"), [("the fire hydrant", (-30.0, -13.0)), ("the traffic cone", (-30.0, -13.0)),
-                                           ("the bicycle rack", (10.0, -3.0)), ("a hydrant", (10.0, -3.0))])
+                                           ("the bike rack", (10.0, -3.0)), ("a hydrant", (10.0, -3.0))])
 async def test_nearness_never_turns_the_answer_into_another_kind_of_thing(view, model, text, robot):
     """The embedding's relevance is flat (a bicycle rack 0.62 for "fire hydrant", the hydrant
     0.98): mixed in as it is, nearness sends the robot to the rack beside it. Relative to the
-    best hit and squared (the default), the kind asked for wins wherever it stands."""
+    best hit and squared (the default), the kind asked for wins wherever it stands. (The words
+    of a label, "bicycle rack", would win either way: paraphrases show the embedding alone.)"""
     campus = RetrievalConfig(theta_m=20.0)
     wanted = text.split()[-1]
     assert wanted in best(await ask(view, model, text, campus, location=robot)).label

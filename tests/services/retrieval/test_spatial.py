@@ -138,3 +138,27 @@ async def test_streets_that_meet_without_a_corner_node_meet_where_their_lines_to
     answer = await Retriever().query(GraphView(nodes, []), "the post box at the corner of Alpha Street and Beta Street",
                                      embedded, k=2)
     assert answer.hits[0].node_id == "object/1"
+
+
+async def test_an_object_called_by_the_words_asked_for_is_that_thing_whatever_its_embedding(embedded):
+    """A cone the detector named "safety cone", "pylon", "road cone" and "traffic cone" (the
+    sentence embedding of those together scores below a street sign for "traffic cone"), the
+    sign nearer: the words asked for, among its labels, make the cone the answer."""
+    from shared.messages import GraphNode, NodeKind, Vec3
+
+    nodes = {n.id: n for n in (
+        GraphNode(id="street/a", kind=NodeKind.STREET, label="Alpha Street", position=Vec3(x=-100.0, y=0.0),
+                  attributes={"names": ["Alpha Street"], "line_xy": [-100.0, 0.0, 100.0, 0.0], "line_parts": [2]}),
+        GraphNode(id="object/1", kind=NodeKind.OBJECT, label="safety cone", position=Vec3(x=20.0, y=4.0),
+                  attributes={"labels": ["safety cone", "pylon", "road cone", "traffic cone"],
+                              "label_counts": [13, 12, 12, 10]}),
+        GraphNode(id="object/2", kind=NodeKind.OBJECT, label="street sign", position=Vec3(x=2.0, y=3.0),
+                  attributes={"labels": ["street sign", "sign post", "road sign"], "label_counts": [27, 16, 13]}))}
+    view = GraphView(nodes, [])
+    for text in ("the traffic cone on Alpha Street", "take me to the traffic cone"):
+        answer = await Retriever().query(view, text, embedded, k=2, location=(0.0, -2.0))
+        assert answer.hits[0].node_id == "object/1", (text, [(h.node_id, h.relevance) for h in answer.hits])
+        assert answer.hits[0].relevance >= 0.85
+    # not a word of it among the labels: the embedding alone, as before
+    answer = await Retriever().query(view, "the traffic sign on Alpha Street", embedded, k=2, location=(0.0, -2.0))
+    assert answer.hits[0].node_id == "object/2"
