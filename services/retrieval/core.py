@@ -275,7 +275,7 @@ class Speller:
             return 0.0
         if query == name:
             return 1.0
-        if len(name) >= 4 and f" {name} " in self._padded:
+        if self.mentions(name):
             # the name within a longer phrase ("the national library, kansalliskirjasto"), the
             # more of the phrase it is the better: "Erottaja" in "Synsam Erottaja" is not it
             return 0.9 + 0.07 * min(1.0, len(name) / max(len(query), 1))
@@ -284,6 +284,11 @@ class Speller:
         if m.real_quick_ratio() < 0.5 or m.quick_ratio() < 0.5:
             return 0.0  # not even the letters agree (cheap bounds first)
         return m.ratio() ** 2
+
+
+    def mentions(self, name: str, min_chars: int = 4) -> bool:
+        """Whether `name` stands in the query as whole words."""
+        return len(name) >= min_chars and f" {name} " in self._padded
 
 
 def spelled_alike(query: str, name: str) -> float:
@@ -445,7 +450,6 @@ class Retriever:
             # and an object the detector called by the very words asked for ("traffic cone"
             # among "safety cone, pylon, road cone", whose embedding scores 0.72 for it, less
             # than a street sign's) is that thing, the more so the more often it was called so
-            asked = f" {name_key(query).replace(',', ' ')} "
             for node_id in ids:
                 node = view.nodes[node_id]
                 if node.kind != NodeKind.OBJECT:
@@ -454,7 +458,7 @@ class Retriever:
                 counts = list(node.attributes.get("label_counts") or [1] * len(labels))
                 total = float(sum(counts[:len(labels)])) or 1.0
                 share = max((c / total for label, c in zip(labels, counts, strict=False)
-                             if len(label) >= 3 and f" {label} " in asked), default=None)
+                             if speller.mentions(label, min_chars=3)), default=None)
                 if share is not None:
                     folded[node_id] = max(folded.get(node_id, 0.0), WORDS_ASKED + (1.0 - WORDS_ASKED) * share)
         scores.scores = folded
