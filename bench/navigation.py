@@ -186,7 +186,7 @@ async def run_stack(env: dict[str, str], log_file: Path, wall_limit_s: float, mo
                         goal["planner"] = {"state": st.state.value, "reason": st.reason,
                                            "remaining_m": st.distance_remaining_m}
                     if progress is not None:
-                        progress(e.message, goal)
+                        progress(e.message, goal, session)
                 if phase is None:
                     continue
                 if first is None:
@@ -317,17 +317,27 @@ def _has_table(db: sqlite3.Connection, name: str) -> bool:
 
 
 async def episodes(variant: Variant, trial: int, graph: Path, map_file: Path | None, tasks_file: Path,
-                   tasks: list[Task], seed: int, out: Path, wall_limit_s: float) -> Session:
+                   tasks: list[Task], seed: int, out: Path, wall_limit_s: float, before: Session | None = None) -> Session:
+    """Run the episodes of one variant and trial: all of them, or with `before` (an earlier run
+    of them cut short, `--resume`) the ones it did not score, on the graph store as that run
+    left it; each episode keeps its index and so its seeds. After every scored episode the run
+    so far is written to its `episodes.json`, so that a run cut short loses nothing it scored."""
     work = out / "runs" / f"{variant.name}-{trial}"
-    shutil.rmtree(work, ignore_errors=True)
     store = work / "graph.sqlite"
-    copy_store(graph, store)
-    env = {**base_env(map_file, seed, trial), **variant.graph_env, **variant.env,
+    if before is not None and not before.results:
+        before = None  # nothing scored: start afresh
+    first = len(before.results) if before is not None else 0
+    if before is None:
+        shutil.rmtree(work, ignore_errors=True)
+    if before is None or not store.exists():
+        copy_store(graph, store)
+    log_file = work / ("services.log" if first == 0 else f"services-from-{first}.log")
+    env = {**base_env(map_file, seed, trial), **variant.graph_env, **variant.env, "CAUSALNAV_SIM__FIRST_TASK": str(first),
            "CAUSALNAV_SIM__TASKS": str(tasks_file.resolve()), "CAUSALNAV_GRAPH__STORE": str(store.resolve())}
-    done = [0]
+    done = [first]
     by_id = {t.id: t for t in tasks}
 
-    def progress(result: EpisodeResult, goal: dict[str, Any] | None) -> None:
+    def progress(result: EpisodeResult, goal: dict[str, Any] | None, now: Session) -> None:
         done[0] += 1
         verdict = "reached" if result.success else ("timed out" if result.timed_out else "missed")
         task = by_id.get(result.task_id)
@@ -343,39 +353,80 @@ async def episodes(variant: Variant, trial: int, graph: Path, map_file: Path | N
         log(f"   [{variant.name} trial {trial}] {done[0]}/{len(tasks)} {result.task_id} ({result.range}): {verdict}, "
             f"SPL {result.spl:.2f}, {result.path_length_m:.0f} m for {result.shortest_path_m:.0f} m, "
             f"{result.collisions} collisions, {result.time_s:.0f} s, {result.final_distance_m:.1f} m off; {resolved}")
+        write_run(joined(before, now), work / "episodes.json")
 
-    log(f"== {variant.name}, trial {trial + 1}: {len(tasks)} episodes (services' output in {work / 'services.log'})")
-    session = await run_stack(env, work / "services.log", wall_limit_s, mode=variant.mode, progress=progress)
+    if first:
+        log(f"== {variant.name}, trial {trial + 1}: {first} of {len(tasks)} episodes scored in {work} (--resume); "
+            f"the other {len(tasks) - first} (services' output in {log_file})")
+    else:
+        log(f"== {variant.name}, trial {trial + 1}: {len(tasks)} episodes (services' output in {log_file})")
+    session = joined(before, await run_stack(env, log_file, wall_limit_s, mode=variant.mode, progress=progress))
     if not session.finished:
         log(f"   [{variant.name} trial {trial}] unfinished: {session.why}; {len(session.results)} of {len(tasks)} scored")
-    # everything the tables take from this run, so that a benchmark cut short keeps it
-    (work / "episodes.json").write_text(json.dumps(
-        {"results": [r.model_dump(mode="json") for r in session.results], "goals": session.goals,
-         "sim_s": session.sim_s, "wall_s": session.wall_s, "latency_ms": latency_samples([session]),
-         "finished": session.finished, "why": session.why}, indent=1))
+    write_run(session, work / "episodes.json")
     for picture in draw_episodes(session, store, map_file, work / "episodes"):
         log(f"   [{variant.name} trial {trial}] wrote {picture}")
     return session
 
 
-def finished_run(out: Path, variant: Variant, trial: int, tasks: list[Task]) -> Session | None:
-    """The session an earlier run of this variant and trial left in `out`, if it scored every
-    one of `tasks` (`--resume`); its latencies come back as the health extras they were."""
-    path = out / "runs" / f"{variant.name}-{trial}" / "episodes.json"
+def joined(before: Session | None, after: Session) -> Session:
+    """A run cut short and its resumption as one session: scores, goals and latencies of both,
+    their simulated and wall time added; finished as the resumption is."""
+    if before is None:
+        return after
+    scored = {r.index for r in before.results}  # not the goal of the episode it was cut short in
+    health = {service: before.health.get(service, []) + after.health.get(service, [])
+              for service in {*before.health, *after.health}}
+    return Session(results=before.results + after.results,
+                   goals=[g for g in before.goals if g["index"] in scored] + after.goals,
+                   solve_ms=before.solve_ms + after.solve_ms, health=health, sim_s=before.sim_s + after.sim_s,
+                   wall_s=before.wall_s + after.wall_s, explored_m=after.explored_m, finished=after.finished,
+                   why=after.why)
+
+
+# the health extras that hold a cycle's latency: (service, extra, the name in the tables)
+LATENCY_EXTRAS = (("sim", "loop_ms", "loop_sensor_to_command"), ("perception", "sweep_ms", "perception_sweep"),
+                  ("planner", "cycle_ms", "planner_cycle"))
+
+
+def write_run(session: Session, path: Path) -> None:
+    """Everything the tables take from one run (`read_run` reads it back), replaced whole so
+    that a reader never sees half of it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_suffix(".partial")
+    partial.write_text(json.dumps(
+        {"results": [r.model_dump(mode="json") for r in session.results], "goals": session.goals,
+         "sim_s": session.sim_s, "wall_s": session.wall_s, "latency_ms": latency_samples([session]),
+         "finished": session.finished, "why": session.why}, indent=1))
+    os.replace(partial, path)
+
+
+def read_run(path: Path) -> Session | None:
+    """The run `write_run` wrote at `path` (its latencies come back as the health extras they
+    were); None if there is none or it cannot be read."""
     try:
         data = json.loads(path.read_text())
         results = [EpisodeResult.model_validate(r) for r in data["results"]]
+        latency = data.get("latency_ms", {})
+        health = {service: [{key: float(v)} for v in latency.get(name, [])] for service, key, name in LATENCY_EXTRAS}
+        return Session(results=results, goals=list(data.get("goals", [])), solve_ms=[float(v) for v in latency.get("control_solve", [])],
+                       health=health, sim_s=float(data["sim_s"]), wall_s=float(data["wall_s"]),
+                       finished=bool(data.get("finished")), why=str(data.get("why", "")))
     except (OSError, ValueError, KeyError, TypeError):
         return None
-    if not data.get("finished") or sorted(r.task_id for r in results) != sorted(t.id for t in tasks):
+
+
+def earlier_run(out: Path, variant: Variant, trial: int, tasks: list[Task]) -> Session | None:
+    """What an earlier run of this variant and trial left in `out` (`--resume`): a run that
+    scored every one of `tasks`, or one cut short that scored the first of them in order (the
+    rest can be run on from there); None if there is neither."""
+    session = read_run(out / "runs" / f"{variant.name}-{trial}" / "episodes.json")
+    if session is None:
         return None
-    latency = data.get("latency_ms", {})
-    health = {service: [{key: v} for v in latency.get(name, [])]
-              for service, key, name in (("sim", "loop_ms", "loop_sensor_to_command"),
-                                         ("perception", "sweep_ms", "perception_sweep"),
-                                         ("planner", "cycle_ms", "planner_cycle"))}
-    return Session(results=results, goals=data.get("goals", []), solve_ms=list(latency.get("control_solve", [])),
-                   health=health, sim_s=float(data["sim_s"]), wall_s=float(data["wall_s"]), finished=True)
+    scored, wanted = [r.task_id for r in session.results], [t.id for t in tasks]
+    if session.finished:
+        return session if sorted(scored) == sorted(wanted) else None
+    return session if scored == wanted[:len(scored)] else None
 
 
 def draw_episodes(session: Session, store: Path, map_file: Path | None, out: Path) -> list[Path]:
@@ -629,11 +680,11 @@ async def bench(args: argparse.Namespace) -> dict[str, Any]:
             log("== ablation (goals over the explored graph): " + "; ".join(
                 f"{name} {row['accuracy']}% TL {row['TL']} m" for name, row in summary["ablation"].items()))
         for trial in range(trials):
-            session = finished_run(out, variant, trial, v_tasks) if args.resume else None
-            if session is not None:
+            session = earlier_run(out, variant, trial, v_tasks) if args.resume else None
+            if session is not None and session.finished:
                 log(f"== {variant.name}, trial {trial + 1}: the finished run in {out / 'runs'} (--resume)")
             else:
-                session = await episodes(variant, trial, graph, args.map, v_file, v_tasks, args.seed, out, limit)
+                session = await episodes(variant, trial, graph, args.map, v_file, v_tasks, args.seed, out, limit, session)
             sessions.setdefault(variant.name, []).append(session)
             summary["unfinished_sessions"] += not session.finished
         results = [r.model_dump(mode="json") for s in sessions.get(variant.name, []) for r in s.results]
@@ -669,8 +720,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tasks", type=Path, help="task file (default: made for the map)")
     parser.add_argument("--trials", type=int, help="trials per variant (default 2; 1 with --quick)")
     parser.add_argument("--resume", action="store_true",
-                        help="reuse the runs in --out that scored every task (a benchmark cut short, or one "
-                             "more trial) instead of running them again")
+                        help="reuse the runs in --out that scored every task (one more trial) and run on those "
+                             "cut short from the first task they did not score, instead of running them again")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--variants", type=lambda s: [v.strip() for v in s.split(",") if v.strip()],
                         help=f"comma-separated, of {', '.join(VARIANTS)} (default: {', '.join(DEFAULT_VARIANTS)}; "

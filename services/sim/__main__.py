@@ -79,7 +79,8 @@ def build(options: Any) -> tuple[Any, Any, Any]:
     )
     sim = Simulation(world, config, seed=options.seed)
     policy = EpisodePolicy(give_up_s=options.give_up_s)
-    runner = EpisodeRunner(sim, place_tasks(load_tasks(options.tasks), sim), policy) if options.tasks else None
+    runner = (EpisodeRunner(sim, place_tasks(load_tasks(options.tasks), sim), policy, first=options.first_task)
+              if options.tasks else None)
     return world, sim, runner
 
 

@@ -21,6 +21,9 @@ class SimOptions(BaseModel):
     new_objects_per_100m: float = Field(0.05, ge=0, description="long-term change: objects that appear by day 1, "
                                                                 "per 100 m of path (a tenth are also moved, a tenth "
                                                                 "taken away)")
+    first_task: int = Field(0, ge=0, description="with tasks: start at this one (those before it ran in an earlier "
+                                                  "run: a benchmark resumed); each episode keeps its index and so "
+                                                  "its seeds")
     lockstep: bool = Field(False, description="advance tick t only after control/cmd for t (or a timeout)")
     lockstep_on: list[Literal["control", "perception"]] = Field(
         ["control", "perception"], description="lockstep: what a tick waits for: control's command for it, and "

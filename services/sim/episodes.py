@@ -71,11 +71,16 @@ def exploration_route(walk: WalkNetwork, tasks: Sequence[PlacedTask]) -> np.ndar
 
 
 class EpisodeRunner:
-    def __init__(self, sim: Simulation, tasks: list[PlacedTask], policy: EpisodePolicy | None = None) -> None:
+    def __init__(self, sim: Simulation, tasks: list[PlacedTask], policy: EpisodePolicy | None = None,
+                 first: int = 0) -> None:
+        """`first`: the task to start at (those before it ran in an earlier run); the indices,
+        and so each episode's seeds, are the task file's either way."""
+        if not 0 <= first <= len(tasks):
+            raise ValueError(f"first task {first} is not one of the {len(tasks)} tasks")
         self.sim = sim
         self.tasks = tasks
         self.policy = policy or EpisodePolicy()
-        self.index = -1
+        self.index = first - 1
         self.scores: list[EpisodeScore] = []
         self._started_at = 0.0
         self._still_since: float | None = None  # inside the success radius

@@ -15,17 +15,21 @@ from bench.navigation import (
     cache_key,
     copy_store,
     draw_episodes,
-    finished_run,
+    earlier_run,
+    joined,
     latency_samples,
     latency_table,
     main,
     plot_latencies,
+    read_run,
     summarise,
     wall_limit,
+    write_run,
     write_summary,
     write_tables,
 )
 from services.sim.tasks import parse_tasks
+from shared.messages import EpisodeResult
 from tests.campus import campus_file  # noqa: F401  (fixture)
 
 
@@ -152,30 +156,80 @@ def test_the_summary_so_far_is_written_after_every_variant(tmp_path):
     assert (tmp_path / "table1.md").exists() and (tmp_path / "latency.png").exists()
 
 
-def test_a_finished_run_is_taken_back_with_its_scores_and_latencies(tmp_path):
-    tasks = parse_tasks({"tasks": [
+def _tasks(n):
+    return parse_tasks({"tasks": [
         {"id": f"small-00{i}", "instruction": "go to the bench", "range": "small",
-         "target": {"lat": 60.0, "lon": 24.0}, "start": {"lat": 60.0001, "lon": 24.0}} for i in (1, 2)]})
+         "target": {"lat": 60.0, "lon": 24.0}, "start": {"lat": 60.0001, "lon": 24.0}} for i in range(1, n + 1)]})
+
+
+def _scored(tasks):
+    return [{"stamp": 10.0, "index": i, "task_id": t.id, "range": "small", "success": True, "spl": 0.9,
+             "path_length_m": 30.0, "shortest_path_m": 27.0, "collisions": 0, "time_s": 25.0,
+             "final_distance_m": 1.0} for i, t in enumerate(tasks)]
+
+
+def test_a_finished_run_is_taken_back_with_its_scores_and_latencies(tmp_path):
+    tasks = _tasks(2)
     variant = VARIANTS["causalnav"]
     work = tmp_path / "runs" / "causalnav-1"
     work.mkdir(parents=True)
-    scored = [{"stamp": 10.0, "index": i, "task_id": t.id, "range": "small", "success": True, "spl": 0.9,
-               "path_length_m": 30.0, "shortest_path_m": 27.0, "collisions": 0, "time_s": 25.0,
-               "final_distance_m": 1.0} for i, t in enumerate(tasks)]
+    scored = _scored(tasks)
     latency = {"loop_sensor_to_command": [30.0, 40.0], "perception_sweep": [20.0], "planner_cycle": [15.0],
                "control_solve": [2.0, 3.0, 4.0]}
     episodes = {"results": scored, "goals": [], "sim_s": 50.0, "wall_s": 25.0, "latency_ms": latency,
                 "finished": True, "why": ""}
     (work / "episodes.json").write_text(json.dumps(episodes))
-    session = finished_run(tmp_path, variant, 1, tasks)
-    assert session is not None and [r.task_id for r in session.results] == ["small-001", "small-002"]
+    session = earlier_run(tmp_path, variant, 1, tasks)
+    assert session is not None and session.finished
+    assert [r.task_id for r in session.results] == ["small-001", "small-002"]
     assert session.sim_s == 50.0 and session.wall_s == 25.0
     assert latency_samples([session]) == latency  # the tables pool it as a run of this session
-    # another trial, a run cut short, a run of other tasks or a broken file: run it again
-    assert finished_run(tmp_path, variant, 0, tasks) is None
+    # written back, it reads as it was
+    write_run(session, tmp_path / "again.json")
+    assert read_run(tmp_path / "again.json") == session
+    # another trial, a finished run with a task missing, a run of other tasks or a broken file:
+    # nothing to take back
+    assert earlier_run(tmp_path, variant, 0, tasks) is None
     (work / "episodes.json").write_text(json.dumps({**episodes, "results": scored[:1]}))
-    assert finished_run(tmp_path, variant, 1, tasks) is None
-    (work / "episodes.json").write_text(json.dumps({**episodes, "finished": False}))
-    assert finished_run(tmp_path, variant, 1, tasks) is None
+    assert earlier_run(tmp_path, variant, 1, tasks) is None
+    (work / "episodes.json").write_text(json.dumps(episodes))
+    assert earlier_run(tmp_path, variant, 1, _tasks(3)[1:]) is None
     (work / "episodes.json").write_text("{not json")
-    assert finished_run(tmp_path, variant, 1, tasks) is None
+    assert earlier_run(tmp_path, variant, 1, tasks) is None
+
+
+def test_a_run_cut_short_is_taken_back_to_go_on_from_its_first_unscored_task(tmp_path):
+    tasks = _tasks(3)
+    variant = VARIANTS["flat"]
+    work = tmp_path / "runs" / "flat-0"
+    work.mkdir(parents=True)
+    scored = _scored(tasks)
+    goals = [{"index": i, "task_id": t.id, "resolved": "bench", "target": [60.0, 24.0], "refused": None}
+             for i, t in enumerate(tasks)]
+    cut = {"results": scored[:2], "goals": goals, "sim_s": 80.0, "wall_s": 40.0,
+           "latency_ms": {"loop_sensor_to_command": [30.0], "control_solve": [2.0]}, "finished": False, "why": ""}
+    (work / "episodes.json").write_text(json.dumps(cut))
+    before = earlier_run(tmp_path, variant, 0, tasks)
+    assert before is not None and not before.finished and [r.index for r in before.results] == [0, 1]
+    # scores that are not the first of these tasks in order: nothing to go on from
+    (work / "episodes.json").write_text(json.dumps({**cut, "results": scored[1:]}))
+    assert earlier_run(tmp_path, variant, 0, tasks) is None
+
+    # the resumption scores the third; joined, they are one run of all three
+    after = Session(results=[EpisodeResult.model_validate(scored[2])], goals=[{**goals[2], "resolved": "bench again"}],
+                    solve_ms=[5.0], health={"sim": [{"loop_ms": 50.0}]}, sim_s=30.0, wall_s=20.0, finished=True)
+    whole = joined(before, after)
+    assert [r.task_id for r in whole.results] == [t.id for t in tasks] and whole.finished
+    # the goal of the episode the first run was cut short in is the resumption's, once
+    assert [g["resolved"] for g in whole.goals] == ["bench", "bench", "bench again"]
+    assert whole.sim_s == 110.0 and whole.wall_s == 60.0
+    assert latency_samples([whole])["loop_sensor_to_command"] == [30.0, 50.0]
+    assert latency_samples([whole])["control_solve"] == [2.0, 5.0]
+    assert joined(None, after) is after
+
+
+def test_the_simulator_is_told_the_first_task_through_its_environment(monkeypatch):
+    from services.sim.config import SimSettings
+
+    monkeypatch.setenv("CAUSALNAV_SIM__FIRST_TASK", "12")
+    assert SimSettings().sim.first_task == 12

@@ -133,3 +133,23 @@ def test_a_start_against_a_wall_is_moved_clear_of_it(sim):
     assert sim.contacts.count == 0
     # a start in the open stays where it is
     assert runner.clear_of_obstacles(-60.0, -20.0) == (-60.0, -20.0)
+
+
+def test_a_run_resumed_at_a_later_task_keeps_its_indices_and_seeds(sim):
+    # a benchmark cut short goes on at task 1: episode 1 is placed, numbered and seeded as it
+    # would have been after episode 0
+    tasks = parse_tasks([task(sim, (-60.0, -20.0), (-10.0, -20.0), id="a"), task(sim, (-50.0, -20.0), (0.0, -20.0), id="b")])
+    whole = EpisodeRunner(sim, place_tasks(tasks, sim))
+    whole.start_next()
+    whole.start_next()
+    crowd_whole = [(a.x, a.y) for a in sim.crowd.agents]
+    state_whole = (sim.state.x, sim.state.y)
+
+    resumed = EpisodeRunner(sim, place_tasks(tasks, sim), first=1)
+    started = resumed.start_next()
+    assert resumed.index == 1 and started.task.id == "b"
+    assert [(a.x, a.y) for a in sim.crowd.agents] == crowd_whole
+    assert (sim.state.x, sim.state.y) == state_whole
+    assert resumed.start_next() is None and resumed.done
+    with pytest.raises(ValueError, match="first task 3"):
+        EpisodeRunner(sim, place_tasks(tasks, sim), first=3)
