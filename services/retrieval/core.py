@@ -58,6 +58,7 @@ SEARCHABLE = (NodeKind.BUILDING, NodeKind.CLUSTER, NodeKind.OBJECT, NodeKind.PLA
 NAMED = (NodeKind.BUILDING, NodeKind.PLACE, NodeKind.STREET, NodeKind.INTERSECTION)  # scored by their names too
 # a building scored by a place inside it: enough to be opened, never above the place itself
 PLACE_IN_BUILDING = 0.95
+KIND = "kind"  # the candidate key suffix of a place's kind scored alone
 WORDS_ASKED = 0.85  # an object labelled with the words asked for: at least this relevant (embedded scorer)
 
 
@@ -258,6 +259,12 @@ def name_key(text: str) -> str:
     return key
 
 
+def place_kind_of(node: GraphNode) -> str:
+    """A place's kind in words ("bus stop", "cafe"); "" when the map gave none."""
+    kind = str(node.attributes.get("place_kind") or "").strip()
+    return "" if kind in ("", "place", "yes") else kind.replace("_", " ")
+
+
 class Speller:
     """How alike a query is spelled to names: 1 for the name itself, near 1 for a typo of it,
     low for anything else (difflib's ratio, squared so that a few shared letters do not
@@ -423,6 +430,10 @@ class Retriever:
                 if node.kind in NAMED:
                     names = dict.fromkeys(str(v) for v in node.attributes.get("names") or [])
                     candidates += [Candidate(f"{n}\0{k}", name) for k, name in enumerate(names) if name != node.label]
+                if node.kind == NodeKind.PLACE and (kind := place_kind_of(node)):
+                    # what the place is, alone: its name drowns it ("Rautatientori, bus stop"
+                    # scores 0.70 for "bus shelter", "bus stop" 0.90, a rubbish bin 0.70)
+                    candidates.append(Candidate(f"{n}\0{KIND}", kind))
                 if node.kind == NodeKind.BUILDING:
                     # the places in it speak for it too: "the Consulate of Haiti" opens the
                     # building it is in, and the next level finds the consulate
@@ -441,7 +452,7 @@ class Retriever:
             speller = Speller(name_key(query))
             for c in candidates:
                 node_id = c.id.split("\0", 1)[0]
-                if view.nodes[node_id].kind in NAMED:
+                if view.nodes[node_id].kind in NAMED and not c.id.endswith(f"\0{KIND}"):  # names, not kinds
                     via_place = "\0place/" in c.id
                     name = name_key(c.text.split(",")[0] if "\0" not in c.id or via_place and c.id.count("\0") == 1
                                     else c.text)

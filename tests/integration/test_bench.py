@@ -45,3 +45,36 @@ def test_the_benchmark_explores_once_runs_episodes_and_writes_the_tables(tmp_pat
     assert summary["ablation"]["defaults"]["tasks"] == 1
     # a picture of each episode
     assert len(list((out / "runs" / "causalnav-0" / "episodes").glob("*.png"))) == 1
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(2400)
+def test_a_run_cut_short_goes_on_from_its_first_unscored_task_with_resume(tmp_path):
+    made = tmp_path / "made.json"
+    subprocess.run([sys.executable, "-m", "services.sim.make_tasks", "--out", str(made), "--per-range", "2",
+                    "--area-m", "300"], check=True, timeout=300)
+    small = sorted((t for t in load_tasks(made) if t.range == "small"), key=lambda t: t.target.kind != "building")
+    tasks = dump_tasks(small[:2], tmp_path / "tasks.json")
+    out, cache = tmp_path / "out", tmp_path / "cache"
+    command = [sys.executable, "-m", "shared.cli", "bench", "--tasks", str(tasks), "--variants", "causalnav",
+               "--trials", "1", "--no-ablation", "--out", str(out), "--cache", str(cache)]
+    run = subprocess.run(command, capture_output=True, text=True, timeout=1100)
+    assert run.returncode == 0, (run.stdout + run.stderr)[-4000:]
+    record = out / "runs" / "causalnav-0" / "episodes.json"
+    whole = json.loads(record.read_text())
+    assert [r["index"] for r in whole["results"]] == [0, 1]
+
+    # as if the run had been stopped after its first episode
+    record.write_text(json.dumps({**whole, "results": whole["results"][:1], "finished": False}))
+    run = subprocess.run(command + ["--resume"], capture_output=True, text=True, timeout=1100)
+    text = run.stdout + run.stderr
+    assert run.returncode == 0, text[-4000:]
+    assert "1 of 2 episodes scored" in text and "cached graph" in text
+    resumed = json.loads(record.read_text())
+    assert resumed["finished"] and [r["task_id"] for r in resumed["results"]] == [t["task_id"] for t in whole["results"]]
+    # the second episode ran again, as episode 1 (its seeds), and was scored; the first was not rerun
+    assert resumed["results"][0] == whole["results"][0]
+    assert resumed["results"][1]["index"] == 1
+    assert (out / "runs" / "causalnav-0" / "services-from-1.log").exists()
+    summary = json.loads(run.stdout.strip().splitlines()[-1])
+    assert summary["table1"]["causalnav"]["small"]["episodes"] == 2

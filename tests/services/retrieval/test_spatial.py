@@ -162,3 +162,29 @@ async def test_an_object_called_by_the_words_asked_for_is_that_thing_whatever_it
     # not a word of it among the labels: the embedding alone, as before
     answer = await Retriever().query(view, "the traffic sign on Alpha Street", embedded, k=2, location=(0.0, -2.0))
     assert answer.hits[0].node_id == "object/2"
+
+
+async def test_a_place_is_found_by_what_it_is_when_its_name_drowns_the_words(embedded):
+    """"The bus shelter": the stop's text ("Rautatientori, bus stop") scores 0.70 for it, as a
+    rubbish bin does; the stop's kind alone ("bus stop") 0.90. The stop is the answer, the bin
+    nearer the robot and the anchor."""
+    from shared.messages import GraphNode, NodeKind, Vec3
+
+    nodes = {n.id: n for n in (
+        GraphNode(id="building/grill", kind=NodeKind.BUILDING, label="Helsingin Pystygrilli", position=Vec3(x=0.0, y=0.0),
+                  attributes={"names": ["Helsingin Pystygrilli"], "building_kind": "kiosk"}),
+        GraphNode(id="place/stop", kind=NodeKind.PLACE, label="Rautatientori", position=Vec3(x=12.0, y=-4.0),
+                  attributes={"names": ["Rautatientori", "Järnvägstorget"], "place_kind": "bus stop"}),
+        GraphNode(id="object/bin", kind=NodeKind.OBJECT, label="rubbish bin", position=Vec3(x=4.0, y=-3.0),
+                  attributes={"labels": ["rubbish bin"]}),
+        GraphNode(id="object/dock", kind=NodeKind.OBJECT, label="bike rental dock", position=Vec3(x=6.0, y=-6.0),
+                  attributes={"labels": ["bike rental dock", "bike-share station"]}))}
+    view = GraphView(nodes, [])
+    for text in ("go to the bus shelter near Helsingin Pystygrilli", "the bus shelter"):
+        answer = await Retriever().query(view, text, embedded, k=3, location=(3.0, -8.0))
+        assert answer.hits[0].node_id == "place/stop", (text, [(h.node_id, h.relevance) for h in answer.hits])
+    # a name asked for is still the name: the kind scored alone does not make every stop it
+    nodes["place/other"] = GraphNode(id="place/other", kind=NodeKind.PLACE, label="Kaisaniemi", position=Vec3(x=-5.0, y=-8.0),
+                                     attributes={"names": ["Kaisaniemi"], "place_kind": "bus stop"})
+    answer = await Retriever().query(GraphView(nodes, []), "the Kaisaniemi bus stop", embedded, k=3, location=(3.0, -8.0))
+    assert answer.hits[0].node_id == "place/other"
