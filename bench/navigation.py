@@ -43,6 +43,7 @@ import socket
 import sqlite3
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -50,6 +51,7 @@ from typing import Any
 import numpy as np
 
 from bench import goal_ablation
+from bench.progress import PhaseBars
 from services.sim.scoring import RANGES
 from services.sim.tasks import Task, dump_tasks, load_tasks
 from shared.bus import Bus
@@ -135,7 +137,7 @@ class Session:
 
 
 async def run_stack(env: dict[str, str], log_file: Path, wall_limit_s: float, mode: str = "hierarchical",
-                    progress: Any = None) -> Session:
+                    progress: Any = None, on_phase: Callable[[SimPhase], None] | None = None) -> Session:
     """Start the hub and the six services with `env`; follow the simulator's phases, POSTing each
     episode's instruction; stop when it says done (or at `wall_limit_s`). The services' output
     goes to `log_file`."""
@@ -191,6 +193,8 @@ async def run_stack(env: dict[str, str], log_file: Path, wall_limit_s: float, mo
                     continue
                 if first is None:
                     first, wall_first = phase, time.monotonic()
+                if on_phase is not None:
+                    on_phase(phase)
                 session.explored_m = max(session.explored_m, phase.explored_m)
                 session.sim_s = phase.stamp - first.started
                 session.wall_s = time.monotonic() - wall_first
@@ -282,7 +286,7 @@ def base_env(map_file: Path | None, seed: int, trial: int = 0) -> dict[str, str]
 
 
 async def explore(map_file: Path | None, tasks_file: Path, seed: int, graph_env: dict[str, str], out: Path,
-                  wall_limit_s: float, cache: Path = CACHE) -> tuple[Path, dict[str, Any]]:
+                  wall_limit_s: float, cache: Path = CACHE, bars: PhaseBars | None = None) -> tuple[Path, dict[str, Any]]:
     """The cached graph for these tasks, exploring first if there is none."""
     key = cache_key(map_file, tasks_file, seed, graph_env)
     cached = cache / f"graph-{key}.sqlite"
@@ -297,7 +301,13 @@ async def explore(map_file: Path | None, tasks_file: Path, seed: int, graph_env:
            "CAUSALNAV_SIM__EXPLORE": "only", "CAUSALNAV_GRAPH__STORE": str(store.resolve())}
     log(f"== exploration: the autopilot drives past every target; perception and the graph map it "
         f"(services' output in {work / 'services.log'})")
-    session = await run_stack(env, work / "services.log", wall_limit_s)
+    def on_phase(phase: SimPhase) -> None:
+        if bars is not None and phase.phase == Phase.EXPLORING:
+            bars.update(completed=phase.explored_m, total=phase.route_m or None, note="m driven")
+
+    if bars is not None:
+        bars.start("exploration", None)
+    session = await run_stack(env, work / "services.log", wall_limit_s, on_phase=on_phase)
     if not session.finished or not store.exists():
         raise RuntimeError(f"the exploration did not finish: {session.why or 'no graph store written'} "
                            f"(see {work / 'services.log'})")
@@ -317,7 +327,8 @@ def _has_table(db: sqlite3.Connection, name: str) -> bool:
 
 
 async def episodes(variant: Variant, trial: int, graph: Path, map_file: Path | None, tasks_file: Path,
-                   tasks: list[Task], seed: int, out: Path, wall_limit_s: float, before: Session | None = None) -> Session:
+                   tasks: list[Task], seed: int, out: Path, wall_limit_s: float, before: Session | None = None,
+                   bars: PhaseBars | None = None) -> Session:
     """Run the episodes of one variant and trial: all of them, or with `before` (an earlier run
     of them cut short, `--resume`) the ones it did not score, on the graph store as that run
     left it; each episode keeps its index and so its seeds. After every scored episode the run
@@ -354,12 +365,18 @@ async def episodes(variant: Variant, trial: int, graph: Path, map_file: Path | N
             f"SPL {result.spl:.2f}, {result.path_length_m:.0f} m for {result.shortest_path_m:.0f} m, "
             f"{result.collisions} collisions, {result.time_s:.0f} s, {result.final_distance_m:.1f} m off; {resolved}")
         write_run(joined(before, now), work / "episodes.json")
+        if bars is not None:
+            reached = sum(r.success for r in joined(before, now).results)
+            bars.update(completed=done[0], note=f"reached {reached} of {done[0]}")
 
     if first:
         log(f"== {variant.name}, trial {trial + 1}: {first} of {len(tasks)} episodes scored in {work} (--resume); "
             f"the other {len(tasks) - first} (services' output in {log_file})")
     else:
         log(f"== {variant.name}, trial {trial + 1}: {len(tasks)} episodes (services' output in {log_file})")
+    if bars is not None:
+        bars.start(f"{variant.name}, trial {trial + 1}", len(tasks))
+        bars.update(completed=first, note=f"reached {sum(r.success for r in before.results)} of {first}" if before else "")
     session = joined(before, await run_stack(env, log_file, wall_limit_s, mode=variant.mode, progress=progress))
     if not session.finished:
         log(f"   [{variant.name} trial {trial}] unfinished: {session.why}; {len(session.results)} of {len(tasks)} scored")
@@ -666,34 +683,37 @@ async def bench(args: argparse.Namespace) -> dict[str, Any]:
                                "tasks": len(tasks), "trials": trials, "seed": args.seed, "exploration": {},
                                "goals_resolved": {}, "unfinished_sessions": 0}
     sessions: dict[str, list[Session]] = {}
-    for variant in variants:
-        v_file, v_tasks = (changed_file, changed) if variant.table == "table3" else (tasks_file, tasks)
-        if not v_tasks:
-            log(f"== {variant.name}: no tasks")
-            continue
-        limit = wall_limit(v_tasks)
-        graph, explored = await explore(args.map, v_file, args.seed, variant.graph_env, out, limit, args.cache)
-        summary["exploration"][variant.name] = explored
-        if variant.name == "causalnav" and args.ablation:
-            # the goal each α / β / γ would send the robot to, over this graph (no episodes)
-            summary["ablation"] = await goal_ablation.ablation(graph, v_tasks, args.map)
-            log("== ablation (goals over the explored graph): " + "; ".join(
-                f"{name} {row['accuracy']}% TL {row['TL']} m" for name, row in summary["ablation"].items()))
-        for trial in range(trials):
-            session = earlier_run(out, variant, trial, v_tasks) if args.resume else None
-            if session is not None and session.finished:
-                log(f"== {variant.name}, trial {trial + 1}: the finished run in {out / 'runs'} (--resume)")
-            else:
-                session = await episodes(variant, trial, graph, args.map, v_file, v_tasks, args.seed, out, limit, session)
-            sessions.setdefault(variant.name, []).append(session)
-            summary["unfinished_sessions"] += not session.finished
-        results = [r.model_dump(mode="json") for s in sessions.get(variant.name, []) for r in s.results]
-        summary[variant.table][variant.name] = summarise(results)
-        goals = [g for s in sessions.get(variant.name, []) for g in s.goals]
-        summary["goals_resolved"][variant.name] = {"posted": len(goals), "refused": sum(g["refused"] is not None for g in goals)}
-        log(f"== {variant.name}: " + "; ".join(f"{r} SR {m['SR']}% SPL {m['SPL']}% CC {m['CC']} TL {m['TL']} m ({m['episodes']})"
-                                               for r, m in summary[variant.table][variant.name].items()))
-        write_summary(summary, sessions, out, started, quiet=True)  # what is done so far, in case the run is cut short
+    with PhaseBars() as bars:
+        for variant in variants:
+            v_file, v_tasks = (changed_file, changed) if variant.table == "table3" else (tasks_file, tasks)
+            if not v_tasks:
+                log(f"== {variant.name}: no tasks")
+                continue
+            limit = wall_limit(v_tasks)
+            graph, explored = await explore(args.map, v_file, args.seed, variant.graph_env, out, limit, args.cache,
+                                            bars)
+            summary["exploration"][variant.name] = explored
+            if variant.name == "causalnav" and args.ablation:
+                # the goal each α / β / γ would send the robot to, over this graph (no episodes)
+                summary["ablation"] = await goal_ablation.ablation(graph, v_tasks, args.map)
+                log("== ablation (goals over the explored graph): " + "; ".join(
+                    f"{name} {row['accuracy']}% TL {row['TL']} m" for name, row in summary["ablation"].items()))
+            for trial in range(trials):
+                session = earlier_run(out, variant, trial, v_tasks) if args.resume else None
+                if session is not None and session.finished:
+                    log(f"== {variant.name}, trial {trial + 1}: the finished run in {out / 'runs'} (--resume)")
+                else:
+                    session = await episodes(variant, trial, graph, args.map, v_file, v_tasks, args.seed, out, limit,
+                                               session, bars)
+                sessions.setdefault(variant.name, []).append(session)
+                summary["unfinished_sessions"] += not session.finished
+            results = [r.model_dump(mode="json") for s in sessions.get(variant.name, []) for r in s.results]
+            summary[variant.table][variant.name] = summarise(results)
+            goals = [g for s in sessions.get(variant.name, []) for g in s.goals]
+            summary["goals_resolved"][variant.name] = {"posted": len(goals), "refused": sum(g["refused"] is not None for g in goals)}
+            log(f"== {variant.name}: " + "; ".join(f"{r} SR {m['SR']}% SPL {m['SPL']}% CC {m['CC']} TL {m['TL']} m ({m['episodes']})"
+                                                   for r, m in summary[variant.table][variant.name].items()))
+            write_summary(summary, sessions, out, started, quiet=True)  # what is done so far, in case the run is cut short
     write_summary(summary, sessions, out, started)
     return summary
 

@@ -527,6 +527,7 @@ class SimPhase(Message):
     range: str | None = None
     instruction: str = ""
     explored_m: float = 0.0  # how far the exploration has driven
+    route_m: float = 0.0  # how far it will drive in all (0: not exploring)
     started: float = 0.0  # sim time the phase began
 
 

@@ -148,7 +148,8 @@ async def main(ctx: ServiceContext) -> None:
         placed()
         explorer = follow(sim, route, speed=options.explore_speed_mps)
         ctx.log.info("exploring: %.0f m past %d targets before the tasks", route_length(route), len(runner.tasks))
-        phase = SimPhase(stamp=sim.stamp, phase=Phase.EXPLORING, count=len(runner.tasks), started=sim.stamp)
+        phase = SimPhase(stamp=sim.stamp, phase=Phase.EXPLORING, count=len(runner.tasks), started=sim.stamp,
+                         route_m=round(route_length(route), 1))
     else:
         phase = next_episode()
     phase_pub.put(phase)

@@ -199,6 +199,10 @@ async def test_exploration_drives_past_the_targets_then_the_episode_begins_where
         episode = seen[-1]
         assert episode.task_id == "east" and episode.instruction == "the east end of the walk" and episode.range == "small"
         assert episode.explored_m > 15.0  # from the start to the target, at least
+        # the exploration says how far it will drive in all, for a progress bar
+        # (the robot follows it, so it drives about as far: more by its weaving, less by corners)
+        assert seen[0].route_m > 15.0 and 0.7 * seen[0].route_m < episode.explored_m < 1.3 * seen[0].route_m + 2.0
+        assert episode.route_m == 0.0
         first, second = (await poses.recv(timeout=10)).message, (await poses.recv(timeout=10)).message
         assert second.stamp == pytest.approx(episode.started)
         # the map frame is the sim's own: compare the two placements, both at the task's start
