@@ -364,10 +364,10 @@ async def episodes(variant: Variant, trial: int, graph: Path, map_file: Path | N
         log(f"   [{variant.name} trial {trial}] {done[0]}/{len(tasks)} {result.task_id} ({result.range}): {verdict}, "
             f"SPL {result.spl:.2f}, {result.path_length_m:.0f} m for {result.shortest_path_m:.0f} m, "
             f"{result.collisions} collisions, {result.time_s:.0f} s, {result.final_distance_m:.1f} m off; {resolved}")
-        write_run(joined(before, now), work / "episodes.json")
+        so_far = joined(before, now)
+        write_run(so_far, work / "episodes.json")
         if bars is not None:
-            reached = sum(r.success for r in joined(before, now).results)
-            bars.update(completed=done[0], note=f"reached {reached} of {done[0]}")
+            bars.update(completed=done[0], note=f"reached {sum(r.success for r in so_far.results)} of {done[0]}")
 
     if first:
         log(f"== {variant.name}, trial {trial + 1}: {first} of {len(tasks)} episodes scored in {work} (--resume); "
