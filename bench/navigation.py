@@ -363,7 +363,8 @@ async def episodes(variant: Variant, trial: int, graph: Path, map_file: Path | N
                 resolved += f"; planner {p['state']}" + (f" ({p['reason']})" if p["reason"] else "")
         log(f"   [{variant.name} trial {trial}] {done[0]}/{len(tasks)} {result.task_id} ({result.range}): {verdict}, "
             f"SPL {result.spl:.2f}, {result.path_length_m:.0f} m for {result.shortest_path_m:.0f} m, "
-            f"{result.collisions} collisions, {result.time_s:.0f} s, {result.final_distance_m:.1f} m off; {resolved}")
+            f"{result.collisions} collisions{with_what(result)}, {result.time_s:.0f} s, {result.final_distance_m:.1f} m off; "
+            f"{resolved}")
         so_far = joined(before, now)
         write_run(so_far, work / "episodes.json")
         if bars is not None:
@@ -384,6 +385,11 @@ async def episodes(variant: Variant, trial: int, graph: Path, map_file: Path | N
     for picture in draw_episodes(session, store, map_file, work / "episodes"):
         log(f"   [{variant.name} trial {trial}] wrote {picture}")
     return session
+
+
+def with_what(result: EpisodeResult) -> str:
+    """The contacts, " (with pedestrian, building)", when the episode had contacts and says with what."""
+    return f" (with {', '.join(result.contacts_with)})" if result.contacts_with else ""
 
 
 def joined(before: Session | None, after: Session) -> Session:

@@ -479,7 +479,7 @@ class Health(Message):
 class EpisodeResult(Message):
     """The simulator's score of one finished task (ground truth: `causalnav/sim/truth/...`)."""
 
-    SCHEMA_VERSION: ClassVar[int] = 2  # 2: the trail, the contacts' places, the target
+    SCHEMA_VERSION: ClassVar[int] = 3  # 2: the trail, the contacts' places, the target; 3: what each contact was with
 
     index: int
     task_id: str
@@ -496,6 +496,8 @@ class EpisodeResult(Message):
     # the episode's picture, in the simulator's map frame (empty from an older simulator)
     trail: list[tuple[float, float]] = Field(default_factory=list, description="where the robot went, every 0.5 m")
     contacts_at: list[tuple[float, float]] = Field(default_factory=list, description="where each contact began")
+    contacts_with: list[str] = Field(default_factory=list, description="what each contact was with: building, "
+                                                                       "the object's label, pedestrian, vehicle, ...")
     target_xy: tuple[float, float] | None = None
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Hashable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -246,6 +247,22 @@ class Simulation:
             velocity=Vec3(x=s.v * math.cos(s.yaw), y=s.v * math.sin(s.yaw)), yaw_rate=s.omega,
             lat=float(lat), lon=float(lon), covariance=np.zeros((4, 4)), sources=["truth"],
         )
+
+    def describe(self, obstacle_id: Hashable) -> str:
+        """What a contact was with, in words: "building", an object's label ("bench"), an
+        agent's kind or label ("pedestrian", "vehicle", "parked car")."""
+        kind, key = obstacle_id if isinstance(obstacle_id, tuple) and len(obstacle_id) == 2 else ("", obstacle_id)
+        if kind == "building":
+            return "building"
+        if kind == "object":
+            found = next((o for o in self.world.objects if o.id == key), None)
+            return found.label if found is not None else "object"
+        if kind == "agent":
+            agent = next((a for a in self.crowd.agents if a.id == key), None)
+            if agent is None:
+                return "agent"
+            return agent.label if agent.kind is AgentKind.QUASI_STATIC else agent.kind.value
+        return str(obstacle_id)
 
     def truth_agents(self, stamp: float) -> MoverTracks:
         tracks = []

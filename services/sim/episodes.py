@@ -179,6 +179,7 @@ class EpisodeRunner:
         ).model_copy(update={
             "trail": [(round(x, 2), round(y, 2)) for x, y in self.sim.path.path()],
             "contacts_at": [e.where for e in self.sim.contacts.events if e.where is not None],
+            "contacts_with": [self.sim.describe(e.obstacle_id) for e in self.sim.contacts.events if e.where is not None],
             "target_xy": (round(task.target_xy[0], 2), round(task.target_xy[1], 2)),
         })
         self.scores.append(score)

@@ -200,6 +200,7 @@ class EpisodeScore(BaseModel):
     # for the episode's picture, in the simulator's map frame
     trail: list[tuple[float, float]] = Field(default_factory=list, description="where the robot went, every 0.5 m")
     contacts_at: list[tuple[float, float]] = Field(default_factory=list, description="where each contact began")
+    contacts_with: list[str] = Field(default_factory=list, description="what each contact was with")
     target_xy: tuple[float, float] | None = None
 
 

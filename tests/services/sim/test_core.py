@@ -88,6 +88,18 @@ def test_driving_into_a_building_counts_one_contact_event(campus):
     assert ("building", campus.building("Main Hall").id) in events
     assert sim.contacts.count >= 1
     assert events.count(("building", campus.building("Main Hall").id)) == 1  # pressing on is one event
+    # what it was with, in words, for the episode's score
+    assert sim.describe(("building", campus.building("Main Hall").id)) == "building"
+
+
+def test_a_contact_says_what_it_was_with(campus):
+    sim = Simulation(campus, config(pedestrians=2, vehicles=1, quasi_static=1), seed=3)
+    outdoor = next(o for o in campus.objects if not o.indoor)
+    assert sim.describe(("object", outdoor.id)) == outdoor.label
+    kinds = {a.kind.value: a for a in sim.crowd.agents}
+    assert sim.describe(("agent", kinds["pedestrian"].id)) == "pedestrian"
+    assert sim.describe(("agent", kinds["vehicle"].id)) == "vehicle"
+    assert sim.describe(("agent", kinds["quasi_static"].id)) == kinds["quasi_static"].label  # "parked car", ...
 
 
 def test_lidar_sees_the_building_in_front(campus):

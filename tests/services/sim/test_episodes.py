@@ -153,3 +153,19 @@ def test_a_run_resumed_at_a_later_task_keeps_its_indices_and_seeds(sim):
     assert resumed.start_next() is None and resumed.done
     with pytest.raises(ValueError, match="first task 3"):
         EpisodeRunner(sim, place_tasks(tasks, sim), first=3)
+
+
+def test_an_episode_scores_where_each_contact_began_and_what_it_was_with(sim):
+    # start below the Main Hall's south wall (y = -10) and drive north into it, then stop
+    (placed,) = place_tasks(parse_tasks([task(sim, (-60.0, -20.0), (40.0, 30.0))]), sim)
+    runner = EpisodeRunner(sim, [placed.model_copy(update={"start_xy": (-35.0, -13.0), "start_yaw": math.pi / 2})],
+                           EpisodePolicy(give_up_s=2.0))
+    runner.start_next()
+    score = None
+    for tick in range(400):
+        sim.step(1.0 if tick < 60 else 0.0, 0.0)
+        if (score := runner.after_step()) is not None:
+            break
+    assert score is not None and score.collisions == 1
+    assert score.contacts_with == ["building"] and len(score.contacts_at) == 1
+    assert score.contacts_at[0][1] > -11.0  # at the wall
