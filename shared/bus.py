@@ -577,7 +577,9 @@ class Bus:
         return sorted(set(keys))
 
     async def watch_liveliness(self, pattern: str, history: bool = True) -> AsyncIterator[tuple[str, bool]]:
-        """Yields (key, alive) as tokens appear (True) and disappear (False)."""
+        """Yields (key, alive) as tokens appear (True) and disappear (False): changes only. A
+        token declared while the subscriber is declared can come both in the history and
+        live; the second is not a change and is not yielded."""
         import zenoh
 
         queue: asyncio.Queue[tuple[str, bool]] = asyncio.Queue()
@@ -589,9 +591,14 @@ class Bus:
             pattern, zenoh.handlers.Callback(on_sample, None, indirect=False), history=history
         )
         self._other.append(sub)
+        alive: dict[str, bool] = {}
         try:
             while True:
-                yield await queue.get()
+                key, now = await queue.get()
+                if alive.get(key) == now:
+                    continue
+                alive[key] = now
+                yield key, now
         finally:
             try:
                 sub.undeclare()
