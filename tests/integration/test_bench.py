@@ -12,17 +12,21 @@ import pytest
 from services.sim.tasks import dump_tasks, load_tasks
 
 
+def small_tasks(tmp_path, per_range: int, count: int):
+    """`count` small tasks made for the default map, buildings first: a building is always in
+    the graph (from the map), so an episode tests the stack, not whether perception happened
+    to see one object on the way."""
+    made = tmp_path / "made.json"
+    subprocess.run([sys.executable, "-m", "services.sim.make_tasks", "--out", str(made), "--per-range", str(per_range),
+                    "--area-m", "300"], check=True, timeout=300)
+    small = sorted((t for t in load_tasks(made) if t.range == "small"), key=lambda t: t.target.kind != "building")
+    return dump_tasks(small[:count], tmp_path / "tasks.json")
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(1800)
 def test_the_benchmark_explores_once_runs_episodes_and_writes_the_tables(tmp_path):
-    made = tmp_path / "made.json"
-    subprocess.run([sys.executable, "-m", "services.sim.make_tasks", "--out", str(made), "--per-range", "1",
-                    "--area-m", "300"], check=True, timeout=300)
-    small = [t for t in load_tasks(made) if t.range == "small"]
-    # a building: always in the graph (from the map), so the episode tests the stack, not
-    # whether perception happened to see one object on the way
-    small.sort(key=lambda t: t.target.kind != "building")
-    tasks = dump_tasks(small[:1], tmp_path / "tasks.json")
+    tasks = small_tasks(tmp_path, per_range=1, count=1)
     out, cache = tmp_path / "out", tmp_path / "cache"
     run = subprocess.run([sys.executable, "-m", "shared.cli", "bench", "--tasks", str(tasks), "--variants",
                           "causalnav,flat", "--trials", "1", "--out", str(out), "--cache", str(cache)],
@@ -50,11 +54,7 @@ def test_the_benchmark_explores_once_runs_episodes_and_writes_the_tables(tmp_pat
 @pytest.mark.slow
 @pytest.mark.timeout(2400)
 def test_a_run_cut_short_goes_on_from_its_first_unscored_task_with_resume(tmp_path):
-    made = tmp_path / "made.json"
-    subprocess.run([sys.executable, "-m", "services.sim.make_tasks", "--out", str(made), "--per-range", "2",
-                    "--area-m", "300"], check=True, timeout=300)
-    small = sorted((t for t in load_tasks(made) if t.range == "small"), key=lambda t: t.target.kind != "building")
-    tasks = dump_tasks(small[:2], tmp_path / "tasks.json")
+    tasks = small_tasks(tmp_path, per_range=2, count=2)
     out, cache = tmp_path / "out", tmp_path / "cache"
     command = [sys.executable, "-m", "shared.cli", "bench", "--tasks", str(tasks), "--variants", "causalnav",
                "--trials", "1", "--no-ablation", "--out", str(out), "--cache", str(cache)]
