@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import ipaddress
 import time
+from collections.abc import Callable
 from typing import Any
 
 from services.retrieval.api import create_app
@@ -21,6 +22,7 @@ from services.retrieval.config import RetrievalSettings
 from services.retrieval.core import GraphView, Retriever
 from services.retrieval.goals import GoalBook, better_target
 from services.retrieval.live import LiveState, map_layers
+from shared.bus import Subscription
 from shared.config import ConfigError
 from shared.graph_replica import GraphReplica, follow_graph
 from shared.keys import alive_key, alive_pattern
@@ -75,7 +77,8 @@ class Backend:
         self._graph_down: str | None = None
         self._goal_pub = ctx.bus.publisher(ctx.keys.nav_goal, NavGoal)
         self.regrounded = 0
-        self.live = LiveState()  # what the web map shows
+        self._live = LiveState()  # what the web map shows
+        self._map_inputs: list[tuple[Subscription[Any], Callable[[Any], None]]] = []
         self._map_layers: dict[str, Any] | None = None
         self._map_why = "waiting for the map frame (map/info)"
         self._llm_pub = ctx.bus.publisher(ctx.keys.llm_setting, LLMSetting)
@@ -138,21 +141,25 @@ class Backend:
     async def follow_ego(self) -> None:
         async for received in self.ctx.bus.subscribe(self.ctx.keys.ego_state, EgoState, queue_size=4):
             self._ego = received.message
-            self.live.on_ego(received.message)
+            self._live.on_ego(received.message)
 
-    async def follow_for_the_map(self) -> None:
-        """The movers, the global plan and the local trajectory, for the web map (the latest of
-        each: the page is throttled, the bus is not)."""
+    def follow_for_the_map(self) -> None:
+        """Subscribe to the movers, the global plan and the local trajectory for the web map. Only
+        the newest sample of each is kept, undecoded: the page is throttled, the bus is not, and
+        most of the time no page is open."""
         keys, bus = self.ctx.keys, self.ctx.bus
-        subs = [(bus.subscribe(keys.mover_tracks, MoverTracks, queue_size=2), self.live.on_movers),
-                (bus.subscribe(keys.global_plan, GlobalPlan, queue_size=2), self.live.on_plan),
-                (bus.subscribe(keys.local_trajectory, LocalTrajectory, queue_size=2), self.live.on_trajectory)]
+        self._map_inputs = [(bus.subscribe(keys.mover_tracks, MoverTracks, queue_size=1), self._live.on_movers),
+                            (bus.subscribe(keys.global_plan, GlobalPlan, queue_size=1), self._live.on_plan),
+                            (bus.subscribe(keys.local_trajectory, LocalTrajectory, queue_size=1), self._live.on_trajectory)]
 
-        async def pump(sub: Any, handler: Any) -> None:
-            async for received in sub:
+    @property
+    def live(self) -> LiveState:
+        """What the web map shows, with the newest of each input decoded now (once: a sample
+        taken stays in the state until a newer one comes)."""
+        for subscription, handler in self._map_inputs:
+            if (received := subscription.latest()) is not None:
                 handler(received.message)
-
-        await asyncio.gather(*(pump(sub, handler) for sub, handler in subs))
+        return self._live
 
     async def load_map(self, map_file: Any, map_origin: tuple[float, float] | None) -> None:
         """The offline map's layers, once the map frame is known (from map/info, as the other
@@ -282,7 +289,7 @@ async def main(ctx: ServiceContext) -> None:
     ctx.spawn(backend.warm_embeddings(), "embeddings of the map's names")
     ctx.spawn(backend.follow_ego(), "ego")
     ctx.spawn(backend.follow_status(), "planner status")
-    ctx.spawn(backend.follow_for_the_map(), "web map inputs")
+    backend.follow_for_the_map()
     ctx.spawn(backend.load_map(options.map, options.map_origin), "web map layers")
     ctx.spawn(backend.follow_graph_liveliness(), "graph liveliness")
     ctx.spawn(backend.resend_to_restarted_planner(), "planner liveliness")

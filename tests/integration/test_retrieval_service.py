@@ -1,8 +1,8 @@
 """The retrieval service as a process: it follows the graph service's graph over the bus,
 answers a goal over real HTTP, sends it to the planner's key, reports the planner's status,
-publishes a new LLM setting; answers 503 with the reason while the graph service is killed,
-and its old answers once it is back from its store; and refuses to listen beyond loopback
-without a token."""
+shows the newest movers, plan and trajectory in the web map's frame, publishes a new LLM
+setting; answers 503 with the reason while the graph service is killed, and its old answers
+once it is back from its store; and refuses to listen beyond loopback without a token."""
 
 from __future__ import annotations
 
@@ -11,12 +11,18 @@ import json
 import sys
 
 import httpx
+import numpy as np
 
 from shared.messages import (
     Box3D,
     EgoState,
+    GlobalPlan,
     Health,
     LLMSetting,
+    LocalTrajectory,
+    MotionState,
+    MoverTrack,
+    MoverTracks,
     NavGoal,
     NavState,
     NavStatus,
@@ -57,6 +63,9 @@ async def test_a_goal_in_words_goes_from_http_to_the_planner_key(campus_file, tm
     ego = bus.publisher(f"{keys}/perception/ego", EgoState)
     seen = bus.publisher(f"{keys}/perception/objects", ObjectObservations)
     status = bus.publisher(f"{keys}/planner/status", NavStatus)
+    movers = bus.publisher(f"{keys}/perception/movers", MoverTracks)
+    plan = bus.publisher(f"{keys}/planner/global_plan", GlobalPlan)
+    trajectory = bus.publisher(f"{keys}/planner/local_trajectory", LocalTrajectory)
     goals = bus.subscribe(f"{keys}/retrieval/goal", NavGoal, queue_size=16)
     llm = bus.subscribe(f"{keys}/retrieval/llm", LLMSetting, queue_size=4)
     graph_health = bus.subscribe(f"{keys}/graph/health", Health, queue_size=16)
@@ -94,6 +103,24 @@ async def test_a_goal_in_words_goes_from_http_to_the_planner_key(campus_file, tm
                     break
                 await asyncio.sleep(0.1)
             assert state["state"] == "navigating" and state["distance_remaining_m"] == 9.0
+            # the web map's frame: the newest of each input, decoded when the page asks
+            for n in range(5):
+                movers.put(MoverTracks(stamp=5.0 + n * 0.1, tracks=[MoverTrack(
+                    track_id=n, label="person", box=Box3D(center=Vec3(x=11.0 + n, y=-9.0), size=Vec3(x=0.5, y=0.5, z=1.7)),
+                    velocity=Vec3(x=1.0), motion_state=MotionState.DYNAMIC)]))
+            plan.put(GlobalPlan(stamp=5.0, goal_id=goal["goal_id"], waypoints=np.array([[10.0, -10.0, 0], [15.0, -3.0, 0]])))
+            trajectory.put(LocalTrajectory(stamp=5.0, states=np.array([[10.0, -10.0, 0, 0.9], [10.5, -9.4, 0, 0.9]]),
+                                           times=np.array([0.0, 1.0])))
+            for _ in range(40):
+                frame = (await client.get("/v1/live/state")).json()
+                if frame["trajectory"] and frame["plan"] and frame["movers"] and frame["movers"][0]["id"] == 4:
+                    break
+                await asyncio.sleep(0.1)
+            assert [m["id"] for m in frame["movers"]] == [4] and frame["movers"][0]["x"] == 15.0, frame
+            assert frame["plan"] == [[10.0, -10.0], [15.0, -3.0]] and frame["trajectory"][1] == [10.5, -9.4]
+            assert frame["robot"]["x"] == 10.0 and frame["goal"]["goal_id"] == goal["goal_id"]
+            # kept, not taken away, once read: the next frame still shows them
+            assert (await client.get("/v1/live/state")).json()["movers"] == frame["movers"]
             put = await client.put("/v1/llm", json={"backend": "ollama", "model": "llama3.1"}, headers=auth)
             assert put.status_code == 200
             setting = (await llm.recv(timeout=10)).message
