@@ -129,6 +129,7 @@ class Session:
     goals: list[dict[str, Any]] = field(default_factory=list)  # per episode: what the instruction resolved to
     solve_ms: list[float] = field(default_factory=list)
     health: dict[str, list[dict[str, Any]]] = field(default_factory=dict)  # service → its extras over time
+    cpu_s: dict[str, float] = field(default_factory=dict)  # service → CPU seconds over the phase run
     sim_s: float = 0.0  # simulated seconds in the phase that was run
     wall_s: float = 0.0
     explored_m: float = 0.0
@@ -161,6 +162,7 @@ async def run_stack(env: dict[str, str], log_file: Path, wall_limit_s: float, mo
             statuses = bus.subscribe(keys.nav_status, NavStatus, queue_size=1024)
             egos = bus.subscribe(keys.ego_state, EgoState, queue_size=64)
             last_status: dict[str, NavStatus] = {}
+            cpu_marks: dict[tuple[str, int], tuple[float, float]] = {}  # (service, pid) → its first and latest cpu_s
             posted: set[int] = set()
             phase: SimPhase | None = None
             first: SimPhase | None = None
@@ -179,6 +181,8 @@ async def run_stack(env: dict[str, str], log_file: Path, wall_limit_s: float, mo
                         session.solve_ms.append(c.message.solve_ms)
                 for h in health.take_all():
                     session.health.setdefault(h.message.service, []).append(dict(h.message.extra))
+                    if first is not None:  # from the first phase on: not the services' start-up
+                        count_cpu(cpu_marks, h.message, session.cpu_s)
                 for st in statuses.take_all():
                     last_status[st.message.goal_id] = st.message
                 for e in episodes.take_all():
@@ -221,6 +225,15 @@ async def run_stack(env: dict[str, str], log_file: Path, wall_limit_s: float, mo
         sink.write(f"exit statuses: {codes}\n")
         sink.close()
     return session
+
+
+def count_cpu(marks: dict[tuple[str, int], tuple[float, float]], health: Health, totals: dict[str, float]) -> None:
+    """Add a health report's CPU time to its service's total: per process (a restarted service is
+    a new pid), from the first report seen to the latest."""
+    key = (health.service, health.pid)
+    first = marks[key][0] if key in marks else health.cpu_s
+    marks[key] = (first, health.cpu_s)
+    totals[health.service] = round(sum(b - a for (service, _), (a, b) in marks.items() if service == health.service), 3)
 
 
 async def _ego_since(egos: Any, stamp: float, timeout: float) -> bool:
@@ -400,9 +413,11 @@ def joined(before: Session | None, after: Session) -> Session:
     scored = {r.index for r in before.results}  # not the goal of the episode it was cut short in
     health = {service: before.health.get(service, []) + after.health.get(service, [])
               for service in {*before.health, *after.health}}
+    cpu_s = {service: before.cpu_s.get(service, 0.0) + after.cpu_s.get(service, 0.0)
+             for service in {*before.cpu_s, *after.cpu_s}}
     return Session(results=before.results + after.results,
                    goals=[g for g in before.goals if g["index"] in scored] + after.goals,
-                   solve_ms=before.solve_ms + after.solve_ms, health=health, sim_s=before.sim_s + after.sim_s,
+                   solve_ms=before.solve_ms + after.solve_ms, health=health, cpu_s=cpu_s, sim_s=before.sim_s + after.sim_s,
                    wall_s=before.wall_s + after.wall_s, explored_m=after.explored_m, finished=after.finished,
                    why=after.why)
 
@@ -419,7 +434,7 @@ def write_run(session: Session, path: Path) -> None:
     partial = path.with_suffix(".partial")
     partial.write_text(json.dumps(
         {"results": [r.model_dump(mode="json") for r in session.results], "goals": session.goals,
-         "sim_s": session.sim_s, "wall_s": session.wall_s, "latency_ms": latency_samples([session]),
+         "sim_s": session.sim_s, "wall_s": session.wall_s, "latency_ms": latency_samples([session]), "cpu_s": session.cpu_s,
          "finished": session.finished, "why": session.why}, indent=1))
     os.replace(partial, path)
 
@@ -433,7 +448,8 @@ def read_run(path: Path) -> Session | None:
         latency = data.get("latency_ms", {})
         health = {service: [{key: float(v)} for v in latency.get(name, [])] for service, key, name in LATENCY_EXTRAS}
         return Session(results=results, goals=list(data.get("goals", [])), solve_ms=[float(v) for v in latency.get("control_solve", [])],
-                       health=health, sim_s=float(data["sim_s"]), wall_s=float(data["wall_s"]),
+                       health=health, cpu_s={str(k): float(v) for k, v in data.get("cpu_s", {}).items()},
+                       sim_s=float(data["sim_s"]), wall_s=float(data["wall_s"]),
                        finished=bool(data.get("finished")), why=str(data.get("why", "")))
     except (OSError, ValueError, KeyError, TypeError):
         return None
@@ -596,7 +612,14 @@ def write_tables(summary: dict[str, Any], out: Path) -> list[Path]:
         written += [out / f"{table}.md", out / f"{table}.csv", out / f"{table}.png"]
     if summary.get("table4"):
         rows = [[name, v["p50"], v["p95"], v["samples"]] for name, v in summary["table4"].items()]
-        (out / "table4.md").write_text(markdown_table(rows, ["cycle", "p50 ms", "p95 ms", "samples"]) + "\n")
+        text = markdown_table(rows, ["cycle", "p50 ms", "p95 ms", "samples"]) + "\n"
+        if cpu := summary.get("cpu_s_per_sim_s"):
+            # what bounds the real-time factor on a given machine: cores / the total
+            text += "\n" + markdown_table([[name, v] for name, v in cpu.items()], ["service", "CPU s per simulated s"]) + "\n"
+            with (out / "cpu.csv").open("w", newline="") as f:
+                csv.writer(f).writerows([["service", "cpu_s_per_sim_s"], *cpu.items()])
+            written.append(out / "cpu.csv")
+        (out / "table4.md").write_text(text)
         with (out / "table4.csv").open("w", newline="") as f:
             csv.writer(f).writerows([["cycle", "p50_ms", "p95_ms", "samples"], *rows])
         figure, ax = plt.subplots(figsize=(6, 3))
@@ -724,6 +747,19 @@ async def bench(args: argparse.Namespace) -> dict[str, Any]:
     return summary
 
 
+def cpu_per_sim_s(sessions: list[Session]) -> dict[str, float]:
+    """What the stack costs, whatever the machine's load: each service's CPU seconds (its worker
+    processes too) per simulated second, over the sessions that counted them, and their total."""
+    counted = [s for s in sessions if s.cpu_s and s.sim_s > 0]
+    sim_s = sum(s.sim_s for s in counted)
+    if not counted:
+        return {}
+    services = sorted({name for s in counted for name in s.cpu_s})
+    out = {name: round(sum(s.cpu_s.get(name, 0.0) for s in counted) / sim_s, 3) for name in services}
+    out["total"] = round(sum(out.values()), 3)
+    return out
+
+
 def write_summary(summary: dict[str, Any], sessions: dict[str, list[Session]], out: Path, started: float,
                   quiet: bool = False) -> None:
     """Table IV, the real-time factor and every table and plot from the sessions so far."""
@@ -732,8 +768,12 @@ def write_summary(summary: dict[str, Any], sessions: dict[str, list[Session]], o
     figure = plot_latencies(latency_samples(timed), out / "latency.png")
     sim_s, wall_s = sum(s.sim_s for ss in sessions.values() for s in ss), sum(s.wall_s for ss in sessions.values() for s in ss)
     summary["realtime_factor"] = round(sim_s / wall_s, 2) if wall_s > 0 else None
+    summary["cpu_s_per_sim_s"] = cpu_per_sim_s([s for ss in sessions.values() for s in ss])
     summary["wall_s"] = round(time.monotonic() - started, 1)
     written = write_tables(summary, out) + ([figure] if figure is not None else [])
+    if not quiet and (cpu := summary["cpu_s_per_sim_s"]):
+        log("== CPU seconds per simulated second: " + ", ".join(f"{k} {v}" for k, v in cpu.items())
+            + f" (on {os.cpu_count()} cores: a real-time factor of {os.cpu_count() / cpu['total']:.1f} at most)")
     if not quiet:
         for path in written:
             log(f"== wrote {path}")

@@ -93,6 +93,9 @@ async def _status(settings: ServiceSettings, robot: str | None, wait: float) -> 
                 uptime_s=h.uptime_s,
                 state=h.state,
                 loop_lag_ms=h.loop_lag_ms,
+                cpu_s=h.cpu_s,
+                # the share of one core since it started (its worker processes too)
+                cpu_pct=round(100.0 * h.cpu_s / h.uptime_s, 1) if h.uptime_s > 0 else 0.0,
                 dropped=sum(h.dropped.values()),
                 malformed=sum(h.malformed.values()),
                 in_hz=round(sum(v for k, v in h.rates_hz.items() if k.startswith("sub:")), 1),
@@ -123,10 +126,11 @@ def status(
     from rich.console import Console
     from rich.table import Table
 
-    table = Table("robot", "service", "state", "pid", "uptime s", "in Hz", "out Hz", "loop lag ms", "dropped", "malformed")
+    table = Table("robot", "service", "state", "pid", "uptime s", "CPU %", "in Hz", "out Hz", "loop lag ms", "dropped",
+                  "malformed")
     for r in rows:
         table.add_row(r["robot"], r["service"], *(str(r.get(k, "?")) for k in (
-            "state", "pid", "uptime_s", "in_hz", "out_hz", "loop_lag_ms", "dropped", "malformed")))
+            "state", "pid", "uptime_s", "cpu_pct", "in_hz", "out_hz", "loop_lag_ms", "dropped", "malformed")))
     Console().print(table)
 
 

@@ -463,10 +463,15 @@ class ClockTick(Message):
 class Health(Message):
     """Periodic self-report of a service (rates in messages per second)."""
 
+    SCHEMA_VERSION: ClassVar[int] = 2  # 2: cpu_s
+
     robot: str
     service: str
     pid: int
     uptime_s: float
+    # CPU seconds since the process started, every thread and the worker processes it runs
+    # (over a stretch of simulated time: what the stack costs, whatever the machine's load)
+    cpu_s: float = 0.0
     state: str = "ok"
     loop_lag_ms: float = 0.0
     rates_hz: dict[str, float] = Field(default_factory=dict)

@@ -54,6 +54,9 @@ class ServiceContext:
     started_at: float = field(default_factory=time.monotonic)
     # A service may report its own figures in its health message (e.g. graph size).
     health_extra: dict[str, Scalar] = field(default_factory=dict)
+    # CPU seconds of the worker processes the service runs, by name (its own threads are in
+    # `time.process_time()` already): added to its health's `cpu_s`
+    worker_cpu_s: dict[str, float] = field(default_factory=dict)
     loop_lag_ms: float = 0.0
     # "starting" in its health until the service says it is ready (its inputs subscribed, its
     # state loaded): a lockstep simulator waits for that before its first tick
@@ -119,6 +122,7 @@ def build_health(ctx: ServiceContext, previous: dict[str, int], dt: float) -> He
         service=ctx.name,
         pid=os.getpid(),
         uptime_s=round(time.monotonic() - ctx.started_at, 3),
+        cpu_s=round(time.process_time() + sum(ctx.worker_cpu_s.values()), 3),
         state="ok" if ctx.ready else "starting",
         loop_lag_ms=round(ctx.loop_lag_ms, 3),
         rates_hz=rates,

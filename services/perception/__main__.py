@@ -96,6 +96,7 @@ async def main(ctx: ServiceContext) -> None:
             if isinstance(message, PointCloud):
                 ctx.health_extra["sweep_ms"] = round((time.perf_counter() - started) * 1e3, 2)
                 ctx.health_extra.update(core.health())
+                ctx.worker_cpu_s.update(core.worker_cpu_s())
                 ctx.health_extra.update({k: round(v, 2) for k, v in core.stage_ms.items()})
                 ctx.health_extra["inbox"] = inbox.qsize()
                 ctx.health_extra.update({f"stale_{k.rsplit('/', 2)[-2]}_{k.rsplit('/', 1)[-1]}": n for k, n in inbox.replaced.items()})

@@ -91,8 +91,9 @@ def _register(odometry: LidarOdometry, stamp: float, points: np.ndarray, timed: 
     return increment, (time.perf_counter() - started) * 1e3 if timed else None, dict(odometry.counts)
 
 
-def _register_in_worker(stamp: float, points: np.ndarray, timed: bool) -> tuple[Any, float | None, dict]:
-    return _register(_WORKER_ODOMETRY, stamp, points, timed)
+def _register_in_worker(stamp: float, points: np.ndarray, timed: bool) -> tuple[Any, float | None, dict, float]:
+    # and the worker's CPU seconds so far: the service's health counts them with its own
+    return (*_register(_WORKER_ODOMETRY, stamp, points, timed), time.process_time())
 
 
 def _reset_in_worker() -> None:
@@ -109,6 +110,7 @@ class OdometryRunner:
     def __init__(self, mode: str, config: Any, T_base_lidar: np.ndarray, timer: Callable[[], float] | None) -> None:
         self.mode, self.timed = mode, timer is not None
         self.counts: dict[str, int] = {}
+        self.worker_cpu_s = 0.0  # the child process's CPU seconds, as of its latest registration
         self._local = LidarOdometry(config, T_base_lidar) if mode != "process" else None
         if mode == "process":
             self._pool: Any = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
@@ -151,8 +153,10 @@ class _Counted:
         self.runner, self.future = runner, future
 
     def result(self) -> tuple[Any, float | None]:
-        increment, ms, counts = self.future.result()
+        increment, ms, counts, *cpu_s = self.future.result()
         self.runner.counts = counts
+        if cpu_s:
+            self.runner.worker_cpu_s = cpu_s[0]
         return increment, ms
 
 
@@ -363,3 +367,9 @@ class Perception:
             figures.update({f"lidar_odometry_{k}": int(v) for k, v in self.odometry.counts.items() if v})
         figures["mover_tracks"] = len(self.movers.tracks)
         return figures
+
+    def worker_cpu_s(self) -> dict[str, float]:
+        """CPU seconds of the worker processes (kiss-icp's, when it runs in one)."""
+        if self.odometry is None or self.odometry.mode != "process":
+            return {}
+        return {"lidar_odometry": self.odometry.worker_cpu_s}

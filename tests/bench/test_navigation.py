@@ -14,6 +14,8 @@ from bench.navigation import (
     Session,
     cache_key,
     copy_store,
+    count_cpu,
+    cpu_per_sim_s,
     draw_episodes,
     earlier_run,
     joined,
@@ -29,7 +31,7 @@ from bench.navigation import (
     write_tables,
 )
 from services.sim.tasks import parse_tasks
-from shared.messages import EpisodeResult
+from shared.messages import EpisodeResult, Health
 from tests.campus import campus_file  # noqa: F401  (fixture)
 
 
@@ -148,11 +150,14 @@ def test_the_summary_so_far_is_written_after_every_variant(tmp_path):
     import json
     import time
 
-    session = Session(solve_ms=[1.0, 2.0], sim_s=100.0, wall_s=50.0)
+    session = Session(solve_ms=[1.0, 2.0], sim_s=100.0, wall_s=50.0, cpu_s={"sim": 30.0, "perception": 40.0})
     summary = {"table1": {"causalnav": summarise([result("small", True, 1.0)])}, "table3": {}, "table4": {}, "ablation": {}}
     write_summary(summary, {"causalnav": [session]}, tmp_path, time.monotonic(), quiet=True)
     written = json.loads((tmp_path / "summary.json").read_text())
     assert written["realtime_factor"] == 2.0 and written["table4"]["control_solve"]["samples"] == 2
+    assert written["cpu_s_per_sim_s"] == {"perception": 0.4, "sim": 0.3, "total": 0.7}
+    assert "| perception | 0.4 |" in (tmp_path / "table4.md").read_text()
+    assert list(csv.reader((tmp_path / "cpu.csv").open()))[-1] == ["total", "0.7"]
     assert (tmp_path / "table1.md").exists() and (tmp_path / "latency.png").exists()
 
 
@@ -207,7 +212,8 @@ def test_a_run_cut_short_is_taken_back_to_go_on_from_its_first_unscored_task(tmp
     goals = [{"index": i, "task_id": t.id, "resolved": "bench", "target": [60.0, 24.0], "refused": None}
              for i, t in enumerate(tasks)]
     cut = {"results": scored[:2], "goals": goals, "sim_s": 80.0, "wall_s": 40.0,
-           "latency_ms": {"loop_sensor_to_command": [30.0], "control_solve": [2.0]}, "finished": False, "why": ""}
+           "latency_ms": {"loop_sensor_to_command": [30.0], "control_solve": [2.0]}, "cpu_s": {"sim": 20.0},
+           "finished": False, "why": ""}
     (work / "episodes.json").write_text(json.dumps(cut))
     before = earlier_run(tmp_path, variant, 0, tasks)
     assert before is not None and not before.finished and [r.index for r in before.results] == [0, 1]
@@ -217,7 +223,8 @@ def test_a_run_cut_short_is_taken_back_to_go_on_from_its_first_unscored_task(tmp
 
     # the resumption scores the third; joined, they are one run of all three
     after = Session(results=[EpisodeResult.model_validate(scored[2])], goals=[{**goals[2], "resolved": "bench again"}],
-                    solve_ms=[5.0], health={"sim": [{"loop_ms": 50.0}]}, sim_s=30.0, wall_s=20.0, finished=True)
+                    solve_ms=[5.0], health={"sim": [{"loop_ms": 50.0}]}, cpu_s={"sim": 6.0, "planner": 3.0},
+                    sim_s=30.0, wall_s=20.0, finished=True)
     whole = joined(before, after)
     assert [r.task_id for r in whole.results] == [t.id for t in tasks] and whole.finished
     # the goal of the episode the first run was cut short in is the resumption's, once
@@ -225,7 +232,24 @@ def test_a_run_cut_short_is_taken_back_to_go_on_from_its_first_unscored_task(tmp
     assert whole.sim_s == 110.0 and whole.wall_s == 60.0
     assert latency_samples([whole])["loop_sensor_to_command"] == [30.0, 50.0]
     assert latency_samples([whole])["control_solve"] == [2.0, 5.0]
+    assert whole.cpu_s == {"sim": 26.0, "planner": 3.0}
     assert joined(None, after) is after
+
+
+def test_cpu_is_counted_per_process_from_its_first_report_and_per_simulated_second():
+    def report(service: str, pid: int, cpu_s: float) -> Health:
+        return Health(robot="r", service=service, pid=pid, uptime_s=1.0, cpu_s=cpu_s)
+
+    marks, totals = {}, {}
+    for h in (report("sim", 1, 5.0), report("planner", 2, 1.0), report("sim", 1, 9.0), report("planner", 2, 4.0),
+              # the planner restarted: a new process, counted from its own first report
+              report("planner", 3, 0.5), report("planner", 3, 2.5), report("sim", 1, 11.0)):
+        count_cpu(marks, h, totals)
+    assert totals == {"sim": 6.0, "planner": 5.0}
+    sessions = [Session(cpu_s=totals, sim_s=10.0), Session(cpu_s={"sim": 4.0}, sim_s=10.0),
+                Session(sim_s=100.0)]  # a run from before the services reported their CPU: left out
+    assert cpu_per_sim_s(sessions) == {"planner": 0.25, "sim": 0.5, "total": 0.75}
+    assert cpu_per_sim_s([Session(sim_s=5.0)]) == {}
 
 
 def test_the_simulator_is_told_the_first_task_through_its_environment(monkeypatch):

@@ -115,9 +115,11 @@ def test_status_lists_live_services(hub, hub_env):
         assert rows and rows[0]["service"] == "planner" and rows[0]["pid"] == service.pid
         # no simulator here: it waits for the map frame, up but not ready
         assert rows[0]["state"] == "starting" and "in_hz" in rows[0] and "out_hz" in rows[0]
+        assert rows[0]["cpu_s"] > 0 and rows[0]["cpu_pct"] >= 0
         table = subprocess.run([*CLI, "status", "--hub", hub, "--robot", robot], capture_output=True, text=True,
                                timeout=30, env={**os.environ, "COLUMNS": "200"})
         assert "planner" in table.stdout and "starting" in table.stdout and "in Hz" in table.stdout
+        assert "CPU %" in table.stdout
     finally:
         assert stop(service) == 0
     result = subprocess.run([*CLI, "status", "--hub", hub, "--robot", robot], capture_output=True, text=True, timeout=30)

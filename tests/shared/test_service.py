@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import time
 
 from shared.config import ServiceSettings
 from shared.messages import Health, Text
@@ -24,6 +25,7 @@ async def test_service_reports_health_holds_a_token_and_stops_cleanly(hub, make_
 
     async def main(ctx):
         ctx.health_extra["answer"] = 42
+        ctx.worker_cpu_s["helper"] = 1000.0  # a worker process's CPU seconds, as the service learnt them
         async for got in ctx.bus.subscribe(f"causalnav/{ctx.keys.robot}/test/in", Text):
             if got.message.text == "stop":
                 stopped.set()
@@ -47,6 +49,8 @@ async def test_service_reports_health_holds_a_token_and_stops_cleanly(hub, make_
         ticking.cancel()
     assert report.service == "echo" and report.robot == robot and report.pid == os.getpid()
     assert report.extra == {"answer": 42}
+    # its CPU time: this process's (the service runs in it) and its worker's
+    assert 1000.0 < report.cpu_s <= 1000.0 + time.process_time()
     assert report.dropped == {f"causalnav/{robot}/test/in": 0}
     assert report.rates_hz[f"sub:causalnav/{robot}/test/in"] > 0
     # a liveliness query answers within its timeout, and on a loaded machine the token's

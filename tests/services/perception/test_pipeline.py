@@ -118,6 +118,9 @@ def test_odometry_in_a_process_or_a_thread_gives_the_same_result_as_inline(drive
         try:
             produced = [m.model_dump_json() for out in outs[:60] for m in feed(perception, out)]
             assert 25 <= perception.health()["lidar_odometry_used"] <= 30  # every second sweep of 60
+            # a child process's CPU is its own: the service's health adds it (none elsewhere)
+            workers = perception.worker_cpu_s()
+            assert (workers["lidar_odometry"] > 0.05) if runner == "process" else workers == {}
             return produced
         finally:
             perception.close()
