@@ -59,7 +59,10 @@ def fit_ground_plane(points: np.ndarray, config: ClusteringConfig, seed: int = 0
     members = points[np.abs(points @ n + d) <= config.ground_tolerance_m]
     if len(members) >= 3:  # least-squares refinement: the normal is the smallest principal axis
         centre = members.mean(axis=0)
-        n = np.linalg.svd(members - centre, full_matrices=False)[2][2]
+        spread = members - centre
+        # of the 3x3 scatter matrix (eigh, ascending): the same axis as an SVD of the tens of
+        # thousands of members, a tenth of the time
+        n = np.linalg.eigh(spread.T @ spread)[1][:, 0]
         d = -float(n @ centre)
     if n[2] < 0:
         n, d = -n, -d
