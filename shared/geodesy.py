@@ -4,7 +4,10 @@ The frame is a local tangent plane at a documented origin `(lat0, lon0, h0)` on 
 ellipsoid: x east, y north, z up, metres. The simulator's world puts the origin at the centre
 of the map's bounding box (in latitude/longitude) at h0 = 0 unless told otherwise; a robot
 uses the same origin so that map positions and GNSS fixes agree. Conversions go through
-pymap3d and work on scalars or numpy arrays alike (arrays in, arrays out).
+Earth-centred coordinates (ECEF), exactly (no small-area approximation): numpy arrays in,
+arrays out; scalars in, floats out, on a plain-float path (an ego estimate, a GNSS fix: a
+numpy round trip of a single point costs a millisecond, this some microseconds). The tests
+hold both to pymap3d's.
 
 Over a campus (a few km) the plane is treated as flat ground: z of a point at h = 0 drops by
 about d²/2R (8 cm at 1 km) and the world ignores it.
@@ -14,10 +17,21 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
-import pymap3d
 
 EARTH_MEAN_RADIUS_M = 6_371_008.8  # IUGG mean radius R1, what haversine_m uses
+WGS84_A = 6_378_137.0  # semi-major axis, m
+WGS84_F = 1.0 / 298.257223563
+WGS84_E2 = WGS84_F * (2.0 - WGS84_F)  # first eccentricity squared
+# Bowring-style fixed-point iterations for the latitude from ECEF: within 1e-12 rad after
+# three for any point within tens of km of the surface; one more for margin
+_LATITUDE_ITERATIONS = 4
+
+
+def _is_scalar(*values) -> bool:
+    return all(isinstance(v, int | float | np.floating | np.integer) for v in values)
 
 
 @dataclass(frozen=True)
@@ -33,20 +47,39 @@ class EnuFrame:
             object.__setattr__(self, name, float(getattr(self, name)))
         if not (-90.0 <= self.lat0 <= 90.0 and -180.0 <= self.lon0 <= 180.0):
             raise ValueError(f"origin out of range: lat0={self.lat0}, lon0={self.lon0}")
+        # the origin in ECEF and the sines and cosines of its rotation, once
+        phi, lam = math.radians(self.lat0), math.radians(self.lon0)
+        trig = (math.sin(phi), math.cos(phi), math.sin(lam), math.cos(lam))
+        object.__setattr__(self, "_trig", trig)
+        object.__setattr__(self, "_origin_ecef", _geodetic_to_ecef(self.lat0, self.lon0, self.h0))
 
     def to_enu(self, lat, lon, h=0.0):
         """Geodetic degrees (and ellipsoidal height, m) → `(x east, y north, z up)` metres."""
-        return pymap3d.geodetic2enu(
-            np.asarray(lat, dtype=float), np.asarray(lon, dtype=float), np.asarray(h, dtype=float),
-            self.lat0, self.lon0, self.h0,
-        )
+        sp, cp, sl, cl = self._trig
+        x0, y0, z0 = self._origin_ecef
+        if _is_scalar(lat, lon, h):
+            x, y, z = _geodetic_to_ecef(float(lat), float(lon), float(h))
+        else:
+            x, y, z = _geodetic_to_ecef_array(np.asarray(lat, dtype=float), np.asarray(lon, dtype=float),
+                                              np.asarray(h, dtype=float))
+        dx, dy, dz = x - x0, y - y0, z - z0
+        return (-sl * dx + cl * dy,
+                -sp * cl * dx - sp * sl * dy + cp * dz,
+                cp * cl * dx + cp * sl * dy + sp * dz)
 
     def to_wgs84(self, x, y, z=0.0):
         """ENU metres → `(lat, lon, h)` in degrees and metres."""
-        return pymap3d.enu2geodetic(
-            np.asarray(x, dtype=float), np.asarray(y, dtype=float), np.asarray(z, dtype=float),
-            self.lat0, self.lon0, self.h0,
-        )
+        sp, cp, sl, cl = self._trig
+        x0, y0, z0 = self._origin_ecef
+        scalar = _is_scalar(x, y, z)
+        if scalar:
+            e, n, u = float(x), float(y), float(z)
+        else:
+            e, n, u = np.asarray(x, dtype=float), np.asarray(y, dtype=float), np.asarray(z, dtype=float)
+        ex = x0 - sl * e - sp * cl * n + cp * cl * u
+        ey = y0 + cl * e - sp * sl * n + cp * sl * u
+        ez = z0 + cp * n + sp * u
+        return _ecef_to_geodetic(ex, ey, ez) if scalar else _ecef_to_geodetic_array(ex, ey, ez)
 
     def xy_from_lonlat(self, lonlat: np.ndarray) -> np.ndarray:
         """An (N, 2) array of `(lon, lat)` (GeoJSON / shapely order) → (N, 2) of `(x, y)`."""
@@ -76,3 +109,44 @@ def haversine_m(lat1, lon1, lat2, lon2):
     dl = np.radians(np.asarray(lon2, dtype=float) - np.asarray(lon1, dtype=float))
     a = np.sin(dp / 2.0) ** 2 + np.cos(p1) * np.cos(p2) * np.sin(dl / 2.0) ** 2
     return 2.0 * EARTH_MEAN_RADIUS_M * np.arcsin(np.sqrt(np.clip(a, 0.0, 1.0)))
+
+
+def _geodetic_to_ecef(lat: float, lon: float, h: float) -> tuple[float, float, float]:
+    phi, lam = math.radians(lat), math.radians(lon)
+    sp = math.sin(phi)
+    n = WGS84_A / math.sqrt(1.0 - WGS84_E2 * sp * sp)  # the prime vertical's radius of curvature
+    r = (n + h) * math.cos(phi)
+    return r * math.cos(lam), r * math.sin(lam), (n * (1.0 - WGS84_E2) + h) * sp
+
+
+def _geodetic_to_ecef_array(lat: np.ndarray, lon: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, ...]:
+    phi, lam = np.radians(lat), np.radians(lon)
+    sp = np.sin(phi)
+    n = WGS84_A / np.sqrt(1.0 - WGS84_E2 * sp * sp)
+    r = (n + h) * np.cos(phi)
+    return r * np.cos(lam), r * np.sin(lam), (n * (1.0 - WGS84_E2) + h) * sp
+
+
+def _ecef_to_geodetic(x: float, y: float, z: float) -> tuple[float, float, float]:
+    p = math.hypot(x, y)
+    phi = math.atan2(z, p * (1.0 - WGS84_E2))
+    for _ in range(_LATITUDE_ITERATIONS):
+        sp = math.sin(phi)
+        n = WGS84_A / math.sqrt(1.0 - WGS84_E2 * sp * sp)
+        phi = math.atan2(z + WGS84_E2 * n * sp, p)
+    sp, cp = math.sin(phi), math.cos(phi)
+    # the height along the normal, well defined at the poles too (no division by cos)
+    h = p * cp + z * sp - WGS84_A * math.sqrt(1.0 - WGS84_E2 * sp * sp)
+    return math.degrees(phi), math.degrees(math.atan2(y, x)), h
+
+
+def _ecef_to_geodetic_array(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, ...]:
+    p = np.hypot(x, y)
+    phi = np.arctan2(z, p * (1.0 - WGS84_E2))
+    for _ in range(_LATITUDE_ITERATIONS):
+        sp = np.sin(phi)
+        n = WGS84_A / np.sqrt(1.0 - WGS84_E2 * sp * sp)
+        phi = np.arctan2(z + WGS84_E2 * n * sp, p)
+    sp, cp = np.sin(phi), np.cos(phi)
+    h = p * cp + z * sp - WGS84_A * np.sqrt(1.0 - WGS84_E2 * sp * sp)
+    return np.degrees(phi), np.degrees(np.arctan2(y, x)), h

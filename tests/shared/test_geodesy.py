@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pymap3d
 import pymap3d.vincenty
 import pytest
 
@@ -20,6 +21,26 @@ def test_round_trip_below_a_millimetre_vectorised():
     assert np.max(np.abs(np.stack([x2 - x, y2 - y, z2 - z]))) < 1e-3
     lat2, lon2, _ = HELSINKI.to_wgs84(*HELSINKI.to_enu(lat, lon, h))
     assert np.max(haversine_m(lat, lon, lat2, lon2)) < 1e-3
+
+
+@pytest.mark.parametrize("origin", [(60.1716, 24.9443, 3.0), (-33.9, 151.2, 40.0), (0.0, 179.99, 0.0), (89.9999, 10.0, 0.0)])
+def test_the_conversions_agree_with_pymap3d_on_arrays_and_scalars(origin):
+    frame = EnuFrame(*origin)
+    rng = np.random.default_rng(1)
+    x, y, z = rng.uniform(-5000, 5000, 300), rng.uniform(-5000, 5000, 300), rng.uniform(-50, 300, 300)
+    ours, theirs = frame.to_wgs84(x, y, z), pymap3d.enu2geodetic(x, y, z, *origin)
+    for a, b, tolerance in zip(ours, theirs, (1e-11, 1e-11, 1e-6), strict=True):  # degrees, degrees, metres
+        assert np.max(np.abs(a - b)) < tolerance
+    lat, lon, h = theirs
+    for a, b in zip(frame.to_enu(lat, lon, h), pymap3d.geodetic2enu(lat, lon, h, *origin), strict=True):
+        assert np.max(np.abs(a - b)) < 1e-6
+    # one point at a time: plain floats, the same values
+    for i in range(0, 300, 37):
+        point = frame.to_wgs84(float(x[i]), float(y[i]), float(z[i]))
+        assert all(type(v) is float for v in point)
+        assert point == pytest.approx((ours[0][i], ours[1][i], ours[2][i]), abs=1e-9)
+        back = frame.to_enu(*point)
+        assert back == pytest.approx((x[i], y[i], z[i]), abs=1e-6)
 
 
 def test_lonlat_array_helpers_round_trip():
