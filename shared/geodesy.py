@@ -15,9 +15,8 @@ about d²/2R (8 cm at 1 km) and the world ignores it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
