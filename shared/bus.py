@@ -87,6 +87,7 @@ class Stats:
     received: int = 0
     delivered: int = 0
     dropped: int = 0  # queue overflow: the consumer was slower than the publisher
+    superseded: int = 0  # a newest-only subscription's older sample replaced by a newer one (by design, not a loss)
     malformed: int = 0  # failed to decode (garbage, unknown type/version, invalid, oversized)
     errors: collections.Counter[str] = field(default_factory=collections.Counter)
     bytes: int = 0
@@ -129,8 +130,10 @@ def _sample_put() -> Any:
 class Subscription(Generic[M]):
     """`async for received in subscription:` yields decoded messages until closed."""
 
-    def __init__(self, bus: Bus, key: str, message_type: type[M] | None, queue_size: int) -> None:
+    def __init__(self, bus: Bus, key: str, message_type: type[M] | None, queue_size: int,
+                 newest_only: bool = False) -> None:
         self.key = key
+        self.newest_only = newest_only
         self.message_type = message_type
         self.stats = Stats()
         self._bus = bus
@@ -140,7 +143,7 @@ class Subscription(Generic[M]):
         self._inbox: collections.deque[tuple[str, bytes | None, int]] = collections.deque()
         self._drain_scheduled = False
         self._queue: collections.deque[RawSample] = collections.deque()
-        self._queue_size = queue_size
+        self._queue_size = 1 if newest_only else queue_size
         self._waiter: asyncio.Future[None] | None = None
         self._closed = False
         self._zenoh_sub: Any = None
@@ -172,7 +175,10 @@ class Subscription(Generic[M]):
                 continue
             if len(self._queue) >= self._queue_size:
                 self._queue.popleft()
-                self.stats.dropped += 1
+                if self.newest_only:
+                    self.stats.superseded += 1
+                else:
+                    self.stats.dropped += 1
             self._queue.append(raw)
         if self._queue and self._waiter is not None and not self._waiter.done():
             self._waiter.set_result(None)
@@ -476,12 +482,16 @@ class Bus:
         self.publishers.append(pub)
         return pub
 
-    def subscribe(self, key: str, message_type: type[M] | None = None, *, queue_size: int | None = None) -> Subscription[M]:
+    def subscribe(self, key: str, message_type: type[M] | None = None, *, queue_size: int | None = None,
+                  newest_only: bool = False) -> Subscription[M]:
         """Subscribe to `key` (a key expression). With no type, any registered message decodes.
-        `async for` yields decoded messages; `next_raw()` yields payload bytes (for tools)."""
+        `async for` yields decoded messages; `next_raw()` yields payload bytes (for tools).
+        `newest_only`: keep just the newest sample, undecoded until taken (`latest()`), for a
+        consumer that wants the current value, not every one; the samples it replaces are
+        counted as superseded, not dropped."""
         import zenoh
 
-        sub = Subscription(self, key, message_type, queue_size or self.settings.queue_size)
+        sub = Subscription(self, key, message_type, queue_size or self.settings.queue_size, newest_only)
         sub._zenoh_sub = self._session().declare_subscriber(
             key, zenoh.handlers.Callback(sub._on_sample, None, indirect=False)
         )

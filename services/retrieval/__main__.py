@@ -148,9 +148,9 @@ class Backend:
         the newest sample of each is kept, undecoded: the page is throttled, the bus is not, and
         most of the time no page is open."""
         keys, bus = self.ctx.keys, self.ctx.bus
-        self._map_inputs = [(bus.subscribe(keys.mover_tracks, MoverTracks, queue_size=1), self._live.on_movers),
-                            (bus.subscribe(keys.global_plan, GlobalPlan, queue_size=1), self._live.on_plan),
-                            (bus.subscribe(keys.local_trajectory, LocalTrajectory, queue_size=1), self._live.on_trajectory)]
+        self._map_inputs = [(bus.subscribe(keys.mover_tracks, MoverTracks, newest_only=True), self._live.on_movers),
+                            (bus.subscribe(keys.global_plan, GlobalPlan, newest_only=True), self._live.on_plan),
+                            (bus.subscribe(keys.local_trajectory, LocalTrajectory, newest_only=True), self._live.on_trajectory)]
 
     @property
     def live(self) -> LiveState:

@@ -81,6 +81,21 @@ async def test_full_queue_drops_the_oldest(make_bus):
     assert [(await sub.recv(1)).message.text for _ in range(3)] == ["7", "8", "9"]
 
 
+async def test_a_newest_only_subscription_keeps_one_sample_and_counts_the_rest_superseded(make_bus):
+    a, b = await make_bus(), await make_bus()
+    key = f"{KEY}/newest/{free_port()}"
+    sub = b.subscribe(key, Text, newest_only=True)
+    pub = a.publisher(key, Text, block_when_congested=True)
+    assert await pub.wait_for_subscribers(5)
+    for i in range(10):
+        pub.put(Text(text=str(i)))
+    await wait_until(lambda: sub.stats.received == 10)
+    # nothing decoded yet, nothing lost: the older nine were replaced, as asked
+    assert sub.depth == 1 and sub.stats.delivered == 0
+    assert sub.stats.superseded == 9 and sub.stats.dropped == 0
+    assert sub.latest().message.text == "9" and sub.latest() is None
+
+
 async def test_latest_takes_the_newest_and_discards_the_rest(make_bus):
     a, b = await make_bus(), await make_bus()
     key = f"{KEY}/latest/{free_port()}"
