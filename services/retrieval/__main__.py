@@ -73,6 +73,9 @@ class Backend:
         self._model: LanguageModel = make_model(self.llm_settings, self.embedded)
         self._view: tuple[int | None, GraphView] = (None, GraphView({}, []))
         self._ego: EgoState | None = None
+        # the robot's position, read when a goal or the map needs it (the newest estimate,
+        # decoded then, not each of the ten or more a second)
+        self._ego_input: Subscription[EgoState] | None = None
         # until its token is seen the graph service counts as starting, not down
         self._graph_down: str | None = None
         self._goal_pub = ctx.bus.publisher(ctx.keys.nav_goal, NavGoal)
@@ -122,7 +125,14 @@ class Backend:
         self.ctx.log.info("language model now %s", settings.name)
 
     def location(self) -> tuple[float, float] | None:
-        return None if self._ego is None else (self._ego.pose.x, self._ego.pose.y)
+        ego = self._newest_ego()
+        return None if ego is None else (ego.pose.x, ego.pose.y)
+
+    def _newest_ego(self) -> EgoState | None:
+        if self._ego_input is not None and (received := self._ego_input.latest()) is not None:
+            self._ego = received.message
+            self._live.on_ego(received.message)
+        return self._ego
 
     def send_goal(self, goal: NavGoal) -> None:
         self._goal_pub.put(goal)
@@ -138,16 +148,13 @@ class Backend:
     def uptime(self) -> float:
         return time.monotonic() - self.ctx.started_at
 
-    async def follow_ego(self) -> None:
-        async for received in self.ctx.bus.subscribe(self.ctx.keys.ego_state, EgoState, queue_size=4):
-            self._ego = received.message
-            self._live.on_ego(received.message)
-
-    def follow_for_the_map(self) -> None:
-        """Subscribe to the movers, the global plan and the local trajectory for the web map. Only
-        the newest sample of each is kept, undecoded: the page is throttled, the bus is not, and
-        most of the time no page is open."""
+    def follow_the_robot(self) -> None:
+        """Subscribe to the ego estimate (a goal's nearness, the map's robot) and to the movers,
+        the global plan and the local trajectory (the web map). Only the newest sample of each
+        is kept, undecoded until asked for: they come ten or more times a second, a goal now
+        and then, and the page is throttled (and most of the time not open)."""
         keys, bus = self.ctx.keys, self.ctx.bus
+        self._ego_input = bus.subscribe(keys.ego_state, EgoState, newest_only=True)
         self._map_inputs = [(bus.subscribe(keys.mover_tracks, MoverTracks, newest_only=True), self._live.on_movers),
                             (bus.subscribe(keys.global_plan, GlobalPlan, newest_only=True), self._live.on_plan),
                             (bus.subscribe(keys.local_trajectory, LocalTrajectory, newest_only=True), self._live.on_trajectory)]
@@ -156,6 +163,7 @@ class Backend:
     def live(self) -> LiveState:
         """What the web map shows, with the newest of each input decoded now (once: a sample
         taken stays in the state until a newer one comes)."""
+        self._newest_ego()
         for subscription, handler in self._map_inputs:
             if (received := subscription.latest()) is not None:
                 handler(received.message)
@@ -287,9 +295,8 @@ async def main(ctx: ServiceContext) -> None:
 
     ctx.spawn(follow_graph(ctx.bus, keys.graph_deltas, keys.graph_snapshot, backend.replica, on_change), "graph replica")
     ctx.spawn(backend.warm_embeddings(), "embeddings of the map's names")
-    ctx.spawn(backend.follow_ego(), "ego")
     ctx.spawn(backend.follow_status(), "planner status")
-    backend.follow_for_the_map()
+    backend.follow_the_robot()
     ctx.spawn(backend.load_map(options.map, options.map_origin), "web map layers")
     ctx.spawn(backend.follow_graph_liveliness(), "graph liveliness")
     ctx.spawn(backend.resend_to_restarted_planner(), "planner liveliness")
