@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -59,8 +60,8 @@ class EnuFrame:
         if _is_scalar(lat, lon, h):
             x, y, z = _geodetic_to_ecef(float(lat), float(lon), float(h))
         else:
-            x, y, z = _geodetic_to_ecef_array(np.asarray(lat, dtype=float), np.asarray(lon, dtype=float),
-                                              np.asarray(h, dtype=float))
+            x, y, z = _geodetic_to_ecef(np.asarray(lat, dtype=float), np.asarray(lon, dtype=float),
+                                        np.asarray(h, dtype=float), _ON_ARRAYS)
         dx, dy, dz = x - x0, y - y0, z - z0
         return (-sl * dx + cl * dy,
                 -sp * cl * dx - sp * sl * dy + cp * dz,
@@ -78,7 +79,7 @@ class EnuFrame:
         ex = x0 - sl * e - sp * cl * n + cp * cl * u
         ey = y0 + cl * e - sp * sl * n + cp * sl * u
         ez = z0 + cp * n + sp * u
-        return _ecef_to_geodetic(ex, ey, ez) if scalar else _ecef_to_geodetic_array(ex, ey, ez)
+        return _ecef_to_geodetic(ex, ey, ez, _ON_FLOATS if scalar else _ON_ARRAYS)
 
     def xy_from_lonlat(self, lonlat: np.ndarray) -> np.ndarray:
         """An (N, 2) array of `(lon, lat)` (GeoJSON / shapely order) → (N, 2) of `(x, y)`."""
@@ -110,42 +111,30 @@ def haversine_m(lat1, lon1, lat2, lon2):
     return 2.0 * EARTH_MEAN_RADIUS_M * np.arcsin(np.sqrt(np.clip(a, 0.0, 1.0)))
 
 
-def _geodetic_to_ecef(lat: float, lon: float, h: float) -> tuple[float, float, float]:
-    phi, lam = math.radians(lat), math.radians(lon)
-    sp = math.sin(phi)
-    n = WGS84_A / math.sqrt(1.0 - WGS84_E2 * sp * sp)  # the prime vertical's radius of curvature
-    r = (n + h) * math.cos(phi)
-    return r * math.cos(lam), r * math.sin(lam), (n * (1.0 - WGS84_E2) + h) * sp
+
+# the same formulas on floats (math: microseconds for one point) or on arrays (numpy)
+_ON_FLOATS = SimpleNamespace(sin=math.sin, cos=math.cos, sqrt=math.sqrt, atan2=math.atan2, hypot=math.hypot,
+                             radians=math.radians, degrees=math.degrees)
+_ON_ARRAYS = SimpleNamespace(sin=np.sin, cos=np.cos, sqrt=np.sqrt, atan2=np.arctan2, hypot=np.hypot,
+                             radians=np.radians, degrees=np.degrees)
 
 
-def _geodetic_to_ecef_array(lat: np.ndarray, lon: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, ...]:
-    phi, lam = np.radians(lat), np.radians(lon)
-    sp = np.sin(phi)
-    n = WGS84_A / np.sqrt(1.0 - WGS84_E2 * sp * sp)
-    r = (n + h) * np.cos(phi)
-    return r * np.cos(lam), r * np.sin(lam), (n * (1.0 - WGS84_E2) + h) * sp
+def _geodetic_to_ecef(lat, lon, h, m=_ON_FLOATS):
+    phi, lam = m.radians(lat), m.radians(lon)
+    sp = m.sin(phi)
+    n = WGS84_A / m.sqrt(1.0 - WGS84_E2 * sp * sp)  # the prime vertical's radius of curvature
+    r = (n + h) * m.cos(phi)
+    return r * m.cos(lam), r * m.sin(lam), (n * (1.0 - WGS84_E2) + h) * sp
 
 
-def _ecef_to_geodetic(x: float, y: float, z: float) -> tuple[float, float, float]:
-    p = math.hypot(x, y)
-    phi = math.atan2(z, p * (1.0 - WGS84_E2))
+def _ecef_to_geodetic(x, y, z, m=_ON_FLOATS):
+    p = m.hypot(x, y)
+    phi = m.atan2(z, p * (1.0 - WGS84_E2))
     for _ in range(_LATITUDE_ITERATIONS):
-        sp = math.sin(phi)
-        n = WGS84_A / math.sqrt(1.0 - WGS84_E2 * sp * sp)
-        phi = math.atan2(z + WGS84_E2 * n * sp, p)
-    sp, cp = math.sin(phi), math.cos(phi)
+        sp = m.sin(phi)
+        n = WGS84_A / m.sqrt(1.0 - WGS84_E2 * sp * sp)
+        phi = m.atan2(z + WGS84_E2 * n * sp, p)
+    sp, cp = m.sin(phi), m.cos(phi)
     # the height along the normal, well defined at the poles too (no division by cos)
-    h = p * cp + z * sp - WGS84_A * math.sqrt(1.0 - WGS84_E2 * sp * sp)
-    return math.degrees(phi), math.degrees(math.atan2(y, x)), h
-
-
-def _ecef_to_geodetic_array(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, ...]:
-    p = np.hypot(x, y)
-    phi = np.arctan2(z, p * (1.0 - WGS84_E2))
-    for _ in range(_LATITUDE_ITERATIONS):
-        sp = np.sin(phi)
-        n = WGS84_A / np.sqrt(1.0 - WGS84_E2 * sp * sp)
-        phi = np.arctan2(z + WGS84_E2 * n * sp, p)
-    sp, cp = np.sin(phi), np.cos(phi)
-    h = p * cp + z * sp - WGS84_A * np.sqrt(1.0 - WGS84_E2 * sp * sp)
-    return np.degrees(phi), np.degrees(np.arctan2(y, x)), h
+    h = p * cp + z * sp - WGS84_A * m.sqrt(1.0 - WGS84_E2 * sp * sp)
+    return m.degrees(phi), m.degrees(m.atan2(y, x)), h
