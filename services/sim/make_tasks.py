@@ -3,7 +3,9 @@
 Targets are the map's outdoor objects (labelled, with the nearest named building as their
 landmark for phrases like "the bench near the main library") and its named buildings (the
 robot's goal is the walking-network point nearest the footprint). Starts are walking-network
-nodes. Tasks fall near the paper's 40 / 85 / 140 m walking distances.
+nodes. Tasks fall near the paper's 40 / 85 / 140 m walking distances. An object its description
+could not tell from another is no target: one of its kind 10-40 m off, or, with no building to
+name it by, one elsewhere in the area or a kind the crowd parks anywhere (scooters, carts).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import numpy as np
 from shapely.geometry import Point
 from shapely.ops import nearest_points
 
+from services.sim.agents import QUASI_STATIC_TYPES
 from services.sim.change import next_day
 from services.sim.tasks import (
     StartCandidate,
@@ -26,17 +29,22 @@ from services.sim.tasks import (
     generate_tasks,
 )
 from shared.world import load_world
+from shared.world.labels import category_for_text
 from shared.world.model import World
 
 NEAR_M = 30.0  # "the bench by the library": within this of the library's outline
 AMBIGUOUS_M = (10.0, 40.0)  # another of the kind this far away: the description would not tell them apart
+# the kinds of the crowd's quasi-static things (scooters, carts): one may stand anywhere on the
+# paths at any time, so "go to the scooter" never says which one the task means
+ROAMING = frozenset(c.name for label, *_ in QUASI_STATIC_TYPES if (c := category_for_text(label)))
 
 
 def candidates_from_world(world: World, max_starts: int = 400, seed: int = 0,
-                          area_m: float | None = None) -> TaskCandidates:
+                          area_m: float | None = None, roaming: frozenset[str] = ROAMING) -> TaskCandidates:
     """Targets and starts; with `area_m`, only those within that many metres of the map frame's
     origin (where the simulator's robot starts): a task area, as the paper's campus, that an
-    exploration can cover."""
+    exploration can cover. An object of a `roaming` kind (what the crowd parks and moves) is a
+    target only with a building to name it by."""
     walk = world.walk_network.largest_component()
 
     def inside(x: float, y: float) -> bool:
@@ -66,9 +74,11 @@ def candidates_from_world(world: World, max_starts: int = 400, seed: int = 0,
             if outline and (best := min(outline))[0] <= NEAR_M:
                 b = named[best[1]]
                 near, near_xy = b.names.get("name:en", b.name), tuple(centroids[best[1]])
-        if near is None and np.any((categories == o.category) & (gap > AMBIGUOUS_M[0]) & in_area):
-            # "go to the hydrant" with another hydrant in the area: the robot rightly takes the
-            # nearer one, and a task that counts only this one would call that a failure
+        if near is None and (o.category in roaming
+                             or np.any((categories == o.category) & (gap > AMBIGUOUS_M[0]) & in_area)):
+            # "go to the hydrant" with another hydrant in the area (or a scooter, of which the
+            # crowd parks its own): the robot rightly takes the nearer one, and a task that
+            # counts only this one would call that a failure
             continue
         lat, lon, _ = world.frame.to_wgs84(x, y, 0.0)
         targets.append(TargetCandidate(id=o.id, label=o.label, kind="object", category=o.category, xy=(x, y),

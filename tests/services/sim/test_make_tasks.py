@@ -80,3 +80,17 @@ def test_changed_world_tasks_are_only_for_what_appeared_that_day(campus_file, tm
     assert all(t["target"]["id"] in set(change.added) for t in tasks)
     with pytest.raises(SystemExit):
         main(["--map", str(campus_file), "--out", str(out), "--new-only"])
+
+
+def test_a_kind_the_crowd_parks_anywhere_is_a_target_only_by_a_building():
+    from services.sim.make_tasks import ROAMING
+
+    # the crowd's scooters and carts: "go to the scooter" could mean any of them
+    assert {"scooter", "shopping_cart"} <= ROAMING
+    world = load_world(None, seed=0)  # its task area holds a scooter with no building near
+    unanchored = {t.id for t in candidates_from_world(world, area_m=150.0, roaming=frozenset()).targets
+                  if t.category in ROAMING and t.near is None}
+    assert unanchored
+    kept = candidates_from_world(world, area_m=150.0).targets
+    assert not [t for t in kept if t.category in ROAMING and t.near is None]
+    assert not unanchored & {t.id for t in kept}
