@@ -23,7 +23,9 @@ Run 1, all sensors:
   classes; the velocity error of matched moving agents;
 * **ego**: position error against the truth with RTK GNSS, p95.
 Run 2, the same route with GNSS cut 5 s after the start: the drift of the ego estimate at the
-route's end as a percent of the distance driven, with and without LiDAR odometry.
+route's end as a percent of the distance driven, with and without LiDAR odometry, and with each
+increment fused a tick late against the pose marked at its sweep (as the service does).
+`--wait-for-odometry` makes run 1 wait for each sweep's registration (`odometry_late` off).
 
 The last line of stdout is one JSON object.
 """
@@ -126,7 +128,8 @@ def precision_recall(pairs: list[tuple[str, str]], cls: str) -> str:
 
 def run_all_sensors(world: Any, route: np.ndarray, args: argparse.Namespace) -> dict[str, Any]:
     sim = Simulation(world, SimulationConfig(crowd=BUSY), seed=args.seed, start=start_state(route))
-    perception = Perception(PerceptionOptions(), world.frame, sim.config.lidar.T_base_lidar, timer=time.perf_counter)
+    options = PerceptionOptions(odometry_late=not args.wait_for_odometry)
+    perception = Perception(options, world.frame, sim.config.lidar.T_base_lidar, timer=time.perf_counter)
     perception.on_camera_info(sim.camera.info())
     truth_objects = {("object", o.id): o for o in world.objects}
 
@@ -227,20 +230,27 @@ def score_movers(tracks: MoverTracks, truth: MoverTracks, state_pairs: dict, vel
 
 
 def run_without_gnss(world: Any, route: np.ndarray, args: argparse.Namespace) -> dict[str, Any]:
-    """GNSS cut after GNSS_CUT_S: ego + LiDAR odometry, and ego alone, side by side."""
+    """GNSS cut after GNSS_CUT_S: ego + LiDAR odometry (fused at once, and a tick late against
+    the pose marked at the sweep), and ego alone, side by side."""
     sim = Simulation(world, SimulationConfig(camera_every=10**9), seed=args.seed + 1, start=start_state(route))
     options = PerceptionOptions()
     with_lidar = EgoEstimator(world.frame, options.ego)
+    late = EgoEstimator(world.frame, options.ego)
     without = EgoEstimator(world.frame, options.ego)
     odometry = LidarOdometry(options.odometry, sim.config.lidar.T_base_lidar)
-    driven_from = None
+    driven_from, waiting = None, None
     for out in follow(sim, route, speed=1.3):
         gnss = out.stamp < GNSS_CUT_S
-        feed_ego(with_lidar, out.messages, gnss)
-        feed_ego(without, out.messages, gnss)
+        for ego in (with_lidar, late, without):
+            feed_ego(ego, out.messages, gnss)
+        if waiting is not None:  # last tick's increment, after this tick's GNSS, IMU and wheels
+            late.update_relative_pose(waiting.stamp, waiting.dx, waiting.dy, waiting.dyaw, waiting.cov,
+                                      stamp_from=waiting.stamp_from)
         if not gnss and driven_from is None:
             driven_from = sim.path.length_m
-        if (inc := odometry.register(out.stamp, np.asarray(out.messages["lidar"].points))) is not None:
+        late.mark_pose(out.stamp)
+        waiting = odometry.register(out.stamp, np.asarray(out.messages["lidar"].points))
+        if (inc := waiting) is not None:
             with_lidar.update_relative_pose(inc.stamp, inc.dx, inc.dy, inc.dyaw, inc.cov, stamp_from=inc.stamp_from)
     truth = out.truth_robot.pose
     driven = sim.path.length_m - (driven_from or 0.0)
@@ -249,7 +259,8 @@ def run_without_gnss(world: Any, route: np.ndarray, args: argparse.Namespace) ->
         p = ego.state_message(out.stamp).pose
         return round(100.0 * math.hypot(p.x - truth.x, p.y - truth.y) / max(driven, 1e-9), 3)
 
-    return {"driven_m": round(driven, 1), "with_lidar": drift(with_lidar), "without_lidar": drift(without),
+    return {"driven_m": round(driven, 1), "with_lidar": drift(with_lidar), "with_lidar_late": drift(late),
+            "without_lidar": drift(without),
             "odometry_counts": dict(odometry.counts)}
 
 
@@ -259,6 +270,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--map", type=Path, default=None)
     parser.add_argument("--quick", action="store_true", help="a 60 m route: a smoke run")
+    parser.add_argument("--wait-for-odometry", action="store_true",
+                        help="run 1 waits for each sweep's kiss-icp registration (odometry_late off)")
     args = parser.parse_args(argv)
     if args.quick:
         args.length = 60.0
@@ -284,8 +297,9 @@ def main(argv: list[str] | None = None) -> int:
 
     print(f"run 2: GNSS cut after {GNSS_CUT_S:.0f} s", flush=True)
     two = run_without_gnss(world, route, args)
-    print(f"  drift over {two['driven_m']} m: {two['with_lidar']} % with LiDAR odometry, "
-          f"{two['without_lidar']} % with wheels + IMU only; kiss-icp {two['odometry_counts']}")
+    print(f"  drift over {two['driven_m']} m: {two['with_lidar']} % with LiDAR odometry "
+          f"({two['with_lidar_late']} % fused a tick late), {two['without_lidar']} % with wheels + IMU only; "
+          f"kiss-icp {two['odometry_counts']}")
 
     result = {
         "frame_ms_p50": pct(frame, 50),
@@ -302,6 +316,7 @@ def main(argv: list[str] | None = None) -> int:
         "mover_velocity_error_mps_p50": pct(one["velocity_errors"], 50),
         "ego_error_m_p95_gnss": pct(one["ego_errors"], 95),
         "ego_drift_pct_no_gnss": two["with_lidar"],
+        "ego_drift_pct_no_gnss_late": two["with_lidar_late"],
         "ego_drift_pct_no_gnss_wheels_imu": two["without_lidar"],
         "route_m": round(route_length(route), 1),
         "driven_no_gnss_m": two["driven_m"],

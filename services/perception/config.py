@@ -31,6 +31,9 @@ class PerceptionOptions(BaseModel):
     odometry_every: int = Field(
         2, ge=1, description="register every n-th sweep with kiss-icp: at walking speed every second one (5 Hz) "
                              "halves its CPU (205 -> 103 ms a simulated second) for 0.20 % drift instead of 0.08 %")
+    odometry_late: bool = Field(
+        True, description="fuse each kiss-icp increment when the next sweep comes, so a sweep's ego estimate "
+                          "and tracks go out without waiting for the registration; false: wait for it")
     odometry_runner: Literal["inline", "thread", "process"] = Field(
         "process", description="where kiss-icp runs: a child process runs it beside the mover pipeline (same result, less latency)")
     keep_up: bool = Field(

@@ -6,7 +6,10 @@ State (ENU map frame, `shared.geodesy.EnuFrame`): ``[x, y, yaw, v, omega, gyro_b
 position (m), heading (rad, CCW from east, wrapped to (-pi, pi]), forward speed (m/s), yaw rate
 (rad/s) and the z-gyro bias (rad/s). Three more entries hold a *clone* of ``(x, y, yaw)`` at the
 last LiDAR-odometry stamp (stochastic cloning), so a body-frame pose increment from kiss-icp is
-fused exactly as a relation between two poses instead of being turned into a velocity.
+fused exactly as a relation between two poses instead of being turned into a velocity. Three
+more hold the pose *marked* at a sweep handed to kiss-icp (`mark_pose`): its increment may then
+come later, after newer IMU and wheel messages, and still relate the two poses it is about,
+so the sweep's consumers need not wait for the registration (delayed fusion).
 
 Why an EKF and not a smoother: the motion is a unicycle (the simulator's robot and a
 differential-drive base alike), every measurement is a low-dimensional function of a 6-vector,
@@ -57,9 +60,10 @@ from shared.geodesy import EnuFrame
 from shared.messages import EgoState, FixQuality, GnssFix, Imu, Pose, Vec3, WheelOdometry
 
 X, Y, YAW, V, W, B = range(6)
-CX, CY, CYAW = 6, 7, 8  # the LiDAR-odometry clone of (x, y, yaw)
+CX, CY, CYAW = 6, 7, 8  # the LiDAR-odometry clone of (x, y, yaw): where the next increment starts
+MX, MY, MYAW = 9, 10, 11  # the pose marked at a sweep whose increment is still to come
 N_STATE = 6
-N_FULL = 9
+N_FULL = 12
 
 SOURCES = ("gnss", "imu", "lidar_odometry", "odometry")
 COUNTERS = (
@@ -177,6 +181,7 @@ class EgoEstimator:
         self._yaw_known = False
         self._align_anchor: tuple[float, float] | None = None
         self._clone_stamp: float | None = None
+        self._mark_stamp: float | None = None
         self._consecutive_gated = 0
 
     @property
@@ -236,6 +241,7 @@ class EgoEstimator:
         self._P[:N_STATE, :N_STATE] = 0.5 * (P6 + P6.T)
         self._t = stamp
         self._clone_stamp = None
+        self._mark_stamp = None
         self._consecutive_gated = 0
 
     # ------------------------------------------------------------------ time
@@ -313,8 +319,8 @@ class EgoEstimator:
             return False, d2
         K = PHt @ S_inv
         self._s += K @ innovation
-        self._s[YAW] = wrap_angle(self._s[YAW])
-        self._s[CYAW] = wrap_angle(self._s[CYAW])
+        for yaw in (YAW, CYAW, MYAW):
+            self._s[yaw] = wrap_angle(self._s[yaw])
         IKH = np.eye(N_FULL) - K @ H
         P = IKH @ P @ IKH.T + K @ R @ K.T  # Joseph form: stays symmetric positive definite
         self._P = 0.5 * (P + P.T)
@@ -432,6 +438,24 @@ class EgoEstimator:
         self._used("gnss", self._t)
         return True
 
+    def mark_pose(self, stamp: float) -> bool:
+        """Keep the pose at `stamp` (a sweep's, handed to LiDAR odometry) for an increment that
+        ends there and arrives later (`update_relative_pose` with this stamp). One pose is kept:
+        a new mark replaces one whose increment never came. False if the filter has no
+        position yet or the stamp is refused (as any source's)."""
+        if self._t is None or self._accept_stamp("lidar_mark", stamp) is None:
+            return False
+        self._copy_pose((X, Y, YAW), (MX, MY, MYAW))
+        self._mark_stamp = float(stamp)
+        return True
+
+    def marked_pose(self) -> tuple[float, float, float, float] | None:
+        """``(stamp, x, y, yaw)`` of the pose the latest increment ended at (the anchor of the
+        next), with what that increment taught; None before any."""
+        if self._clone_stamp is None:
+            return None
+        return self._clone_stamp, float(self._s[CX]), float(self._s[CY]), float(self._s[CYAW])
+
     def update_relative_pose(
         self,
         stamp: float,
@@ -443,15 +467,25 @@ class EgoEstimator:
     ) -> bool:
         """Fuse a LiDAR-odometry increment: the pose at `stamp` in the body frame of the pose at
         the previous call's stamp (or at `stamp_from`, which must be that stamp). `cov` is its
-        3x3 covariance of (dx, dy, dyaw). The first call, or one whose `stamp_from` does not
-        match, only anchors the next increment (counted as ``lidar_anchored``)."""
+        3x3 covariance of (dx, dy, dyaw). `stamp` is now (the filter is predicted to it) or the
+        stamp of the pose marked with `mark_pose` (the increment arrived after newer messages).
+        The first call, or one whose `stamp_from` does not match, only anchors the next
+        increment (counted as ``lidar_anchored``)."""
         cov = np.asarray(cov, dtype=float)
         z = (float(dx), float(dy), float(dyaw))
         if cov.shape != (3, 3) or not np.all(np.isfinite(cov)) or not all(map(math.isfinite, z)):
             self.counts["bad_value"] += 1
             return False
-        if self._accept_stamp("lidar_odometry", stamp) is None or self._t is None:
+        marked = self._mark_stamp is not None and abs(float(stamp) - self._mark_stamp) <= 1e-6
+        last = self._last_stamp.get("lidar_odometry")
+        if marked and self._t is not None and (last is None or stamp > last):
+            self._last_stamp["lidar_odometry"] = float(stamp)
+            to = (MX, MY, MYAW)
+        elif self._accept_stamp("lidar_odometry", stamp) is None or self._t is None:
             return False
+        else:
+            to = (X, Y, YAW)
+        self._mark_stamp = None
         anchored = self._clone_stamp is not None and (
             stamp_from is None or abs(float(stamp_from) - self._clone_stamp) <= 1e-6
         )
@@ -460,30 +494,34 @@ class EgoEstimator:
             self.counts["lidar_anchored"] += 1
         else:
             s = self._s
-            ddx, ddy = s[X] - s[CX], s[Y] - s[CY]
+            tx, ty, tyaw = to
+            ddx, ddy = s[tx] - s[CX], s[ty] - s[CY]
             cc, sc = math.cos(s[CYAW]), math.sin(s[CYAW])
             bx, by = cc * ddx + sc * ddy, -sc * ddx + cc * ddy
             H = np.zeros((3, N_FULL))
-            H[0, X], H[0, Y], H[0, CX], H[0, CY], H[0, CYAW] = cc, sc, -cc, -sc, by
-            H[1, X], H[1, Y], H[1, CX], H[1, CY], H[1, CYAW] = -sc, cc, sc, -cc, -bx
-            H[2, YAW], H[2, CYAW] = 1.0, -1.0
-            innovation = np.array([z[0] - bx, z[1] - by, wrap_angle(z[2] - (s[YAW] - s[CYAW]))])
+            H[0, tx], H[0, ty], H[0, CX], H[0, CY], H[0, CYAW] = cc, sc, -cc, -sc, by
+            H[1, tx], H[1, ty], H[1, CX], H[1, CY], H[1, CYAW] = -sc, cc, sc, -cc, -bx
+            H[2, tyaw], H[2, CYAW] = 1.0, -1.0
+            innovation = np.array([z[0] - bx, z[1] - by, wrap_angle(z[2] - (s[tyaw] - s[CYAW]))])
             ok, _ = self._update(innovation, H, 0.5 * (cov + cov.T), gate=self._lidar_gate)
             if ok:
                 self.counts["lidar_used"] += 1
                 self._used("lidar_odometry", self._t)
             else:
                 self.counts["lidar_rejected"] += 1
-        self._anchor_clone(float(stamp))
+        self._copy_pose(to, (CX, CY, CYAW))
+        self._clone_stamp = float(stamp)
         return ok
 
     # ------------------------------------------------------------------ helpers
 
-    def _anchor_clone(self, stamp: float) -> None:
-        self._s[CX:CYAW + 1] = self._s[X:YAW + 1]
-        self._P[CX:CYAW + 1, :] = self._P[X:YAW + 1, :]
-        self._P[:, CX:CYAW + 1] = self._P[:, X:YAW + 1]
-        self._clone_stamp = stamp
+    def _copy_pose(self, source: tuple[int, int, int], target: tuple[int, int, int]) -> None:
+        """Make the entries `target` a copy of the pose at `source` (state and covariance: the
+        copy is fully correlated with its original, as a clone must be)."""
+        src, dst = list(source), list(target)
+        self._s[dst] = self._s[src]
+        self._P[dst, :] = self._P[src, :]
+        self._P[:, dst] = self._P[:, src]
 
     def _initialise_from_fix(self, stamp: float, e: float, n: float, std_e: float, std_n: float) -> None:
         c = self.config

@@ -11,11 +11,15 @@ Per LiDAR sweep:
      ground is removed, clusters found and tracked with a constant-velocity Kalman filter; each
      track's velocity, motion state and box history are published.
   2. Beside it (in a child process, `odometry_runner`), LiDAR odometry (kiss-icp) registers
-     the sweep; its base-frame increment then goes into the ego filter next to GNSS, IMU and
-     wheel odometry. A failed registration only costs that increment: the filter carries on
-     with the other sources.
-  3. The sweep is kept for a moment, with the updated pose, to pair with camera frames taken
-     near its stamp.
+     the sweep; its base-frame increment goes into the ego filter next to GNSS, IMU and wheel
+     odometry when the next sweep comes (`odometry_late`): the filter keeps the pose at this
+     sweep for it, so the ego estimate and the tracks of this sweep go out without waiting for
+     kiss-icp, and the increment still relates the two poses it measured. Always fused at the
+     next sweep, never "when it is done", so the estimate is the same however fast the worker
+     is. A failed registration only costs that increment: the filter carries on with the other
+     sources.
+  3. The sweep is kept for a moment to pair with camera frames taken near its stamp; frames
+     wait until its pose has its increment in it.
 Per camera frame:
   1. ByteTrack gives each detection a stable id across frames (eq. 1–2) and remembers the
      names each track was given.
@@ -49,7 +53,7 @@ from services.perception.lidar_odometry import LidarOdometry
 from services.perception.objects import locate
 from services.perception.tracking import MoverTracker
 from shared.geodesy import EnuFrame
-from shared.geometry import pose_matrix, transform_points
+from shared.geometry import planar_transform, pose_matrix, transform_points
 from shared.messages import (
     CameraInfo,
     Detections2D,
@@ -165,6 +169,13 @@ class _Sweep:
     stamp: float
     points: np.ndarray  # LiDAR frame
     T_map_lidar: np.ndarray
+    settled: bool = True  # False while its LiDAR-odometry increment is still to be fused
+
+
+@dataclass
+class _Registration:
+    stamp: float  # the sweep's
+    future: _Counted
 
 
 @dataclass
@@ -183,6 +194,7 @@ class Perception:
         self.ego = EgoEstimator(self.frame, o.ego)
         self.odometry = OdometryRunner(o.odometry_runner, o.odometry, self.T_base_lidar, self.timer) if o.lidar_odometry else None
         self._sweeps_seen = 0  # which sweeps kiss-icp registers (`odometry_every`)
+        self._registration: _Registration | None = None  # the sweep whose increment is to be fused
         self.movers = MoverTracker(o.movers)
         self.image_tracker = ImageTracker(o.image_tracking)
         self._sweeps: deque[_Sweep] = deque(maxlen=4)
@@ -226,6 +238,7 @@ class Perception:
         self.ego.initialise(initial.stamp, pose.x, pose.y, pose.yaw)
         if self.odometry is not None:
             self.odometry.reset()
+        self._registration = None  # an increment of the old place
         self.movers = MoverTracker(self.options.movers)
         self._sweeps.clear()
         self._pending.clear()
@@ -251,13 +264,20 @@ class Perception:
     def on_cloud(self, cloud: PointCloud) -> list[Message]:
         out: list[Message] = []
         points = np.asarray(cloud.points)
+        late = self.options.odometry_late
+        # the increment of the sweep registered before this one: here, after the same messages
+        # every time, however soon the worker finished
+        if self._registration is not None:
+            self._fuse(self._registration)
+            self._registration = None
         # LiDAR odometry and the mover pipeline are independent: the movers are placed with the
         # ego estimate from before this sweep's increment (a tenth of a second of IMU and wheel
-        # prediction), so the two can run side by side, and the result is the same whether
-        # they do or not.
+        # prediction), so the two run side by side
         registration = None
         if self.odometry is not None and self._sweeps_seen % self.options.odometry_every == 0:
-            registration = self.odometry.submit(cloud.stamp, points)
+            registration = _Registration(cloud.stamp, self.odometry.submit(cloud.stamp, points))
+            if late:
+                self.ego.mark_pose(cloud.stamp)
         self._sweeps_seen += 1
         T_map_lidar = self.T_map_lidar(cloud.stamp)
         tracks = None
@@ -269,22 +289,39 @@ class Perception:
         else:
             tracks = self._track_movers(cloud.stamp, points, T_map_lidar)
         if registration is not None:
-            increment, ms = registration.result()
-            if ms is not None:
-                self.stage_ms["lidar_odometry_ms"] = ms
-            if increment is not None:
-                self.ego.update_relative_pose(increment.stamp, increment.dx, increment.dy, increment.dyaw,
-                                              increment.cov, stamp_from=increment.stamp_from)
+            if late:
+                self._registration = registration
+            else:
+                self._fuse(registration)
         if T_map_lidar is None:
             return out
         out += self._ego_message(cloud.stamp)
         out.append(tracks)
-        # objects are placed with the estimate that has this sweep's increment in it
-        self._sweeps.append(_Sweep(cloud.stamp, points, self.T_map_lidar(cloud.stamp)))
+        self._sweeps.append(_Sweep(cloud.stamp, points, self.T_map_lidar(cloud.stamp),
+                                   settled=registration is None or not late))
         while self._pending and (message := self._pair(self._pending[0])) is not None:
             self._pending.popleft()
             out.extend(message)
         return out
+
+    def _fuse(self, registration: _Registration) -> None:
+        """A sweep's LiDAR-odometry increment into the ego filter (waiting for the worker if it
+        is not done); the sweep, if kept, then takes the pose the increment gave it."""
+        t = self._tick()
+        increment, ms = registration.future.result()
+        self._lap("odometry_wait_ms", t)
+        if ms is not None:
+            self.stage_ms["lidar_odometry_ms"] = ms
+        if increment is not None and self.ego.initialised:
+            self.ego.update_relative_pose(increment.stamp, increment.dx, increment.dy, increment.dyaw,
+                                          increment.cov, stamp_from=increment.stamp_from)
+        for sweep in self._sweeps:
+            if sweep.stamp == registration.stamp and not sweep.settled:
+                marked = self.ego.marked_pose()
+                if marked is not None and abs(marked[0] - sweep.stamp) <= 1e-6:
+                    _, x, y, yaw = marked
+                    sweep.T_map_lidar = planar_transform(x, y, yaw, self.options.ego.z) @ self.T_base_lidar
+                sweep.settled = True
 
     def _track_movers(self, stamp: float, points: np.ndarray, T_map_lidar: np.ndarray) -> MoverTracks:
         t = self._tick()
@@ -327,6 +364,8 @@ class Perception:
                 return None  # a sweep near this frame may be on its way
             self.counts["frames_unpaired"] += 1
             return []
+        if not sweep.settled:
+            return None  # its pose is still to take its increment (at the next sweep)
         return [self._observe(detections, sweep)]
 
     def _observe(self, detections: Detections2D, sweep: _Sweep) -> ObjectObservations:

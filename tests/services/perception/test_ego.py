@@ -61,6 +61,7 @@ def simulate(
     outlier_at: float | None = OUTLIER_AT,
     odometry: bool = True,
     lidar_every: int | None = None,
+    lidar_late: int = 0,
     config: EgoConfig | None = None,
     odometry_config: OdometryConfig | None = None,
 ) -> Run:
@@ -73,6 +74,7 @@ def simulate(
     ego = EgoEstimator(FRAME, config or EgoConfig())
     run = Run(ego=ego)
     lidar_prev = (state.x, state.y, state.yaw)
+    waiting: list[tuple[int, tuple]] = []  # increments to fuse `lidar_late` ticks after their sweep
     for tick in range(1, int(round(duration / DT)) + 1):
         stamp = tick * DT
         previous = state
@@ -95,8 +97,12 @@ def simulate(
             dx, dy = state.x - px, state.y - py
             z = np.array([c * dx + s * dy, -s * dx + c * dy, wrap_angle(state.yaw - pyaw)])
             z += rng.normal(0.0, [0.003, 0.003, 0.0005])  # kiss-icp: mm per 12 cm step
-            ego.update_relative_pose(stamp, *z, np.diag([0.003**2, 0.003**2, 0.0005**2]))
+            if lidar_late:
+                ego.mark_pose(stamp)  # the sweep goes to the worker; its increment comes later
+            waiting.append((tick + lidar_late, (stamp, *z, np.diag([0.003**2, 0.003**2, 0.0005**2]))))
             lidar_prev = (state.x, state.y, state.yaw)
+        while waiting and waiting[0][0] <= tick:  # after this tick's IMU and wheel messages
+            ego.update_relative_pose(*waiting.pop(0)[1])
         if ego.initialised and tick % GNSS_EVERY == 0:  # record at 10 Hz
             msg = ego.state_message(stamp)
             run.t.append(stamp)
@@ -165,6 +171,43 @@ def test_lidar_increments_reduce_drift_in_an_outage():
     assert float(np.max(np.asarray(lidar.err)[during])) < 0.4 * worst_plain
     assert lidar.sigma[end] < plain.sigma[end]
     assert lidar.sources[end] == ["imu", "lidar_odometry", "odometry"]
+
+
+def test_an_increment_fused_after_newer_messages_relates_the_poses_it_measured():
+    # the sweep's pose is marked when it goes to kiss-icp; the increment comes three IMU and
+    # wheel messages later (60 ms) and is fused against that pose, not against "now"
+    outage = (4.0, 15.0)
+    worn = OdometryConfig(scale_error_std=0.05, yaw_rate_scale_error_std=0.05)
+    kw = dict(seed=5, duration=15.0, outage=outage, outlier_at=None, lidar_every=5, odometry_config=worn)
+    now, late = simulate(**kw), simulate(**kw, lidar_late=3)
+    # the last sweep's increment would come after the drive's end
+    assert late.ego.counts["lidar_used"] == now.ego.counts["lidar_used"] - 1 > 140
+    assert late.ego.counts["lidar_rejected"] == 0
+    gap = np.abs(np.asarray(late.err) - np.asarray(now.err))
+    # the same estimate but for the 60 ms it lacks the newest increment: 3 mm apart on average
+    assert float(np.max(gap)) < 0.02 and float(np.mean(gap)) < 0.005
+    during = now.window(*outage)
+    assert float(np.max(np.asarray(late.err)[during])) < 0.12
+    assert late.sources[now.at(outage[1] - 0.1)] == ["imu", "lidar_odometry", "odometry"]
+    assert late.ego.marked_pose()[0] == pytest.approx(14.9)
+
+
+def test_a_marked_pose_without_its_increment_is_replaced_by_the_next():
+    ego = EgoEstimator(FRAME)
+    ego.initialise(0.0, 0.0, 0.0, 0.0, v=1.0)
+    cov = np.diag([1e-6, 1e-6, 1e-8])
+    assert ego.mark_pose(0.1)
+    assert ego.update_relative_pose(0.1, 0.0, 0.0, 0.0, cov) is False  # the first one anchors
+    assert ego.counts["lidar_anchored"] == 1 and ego.marked_pose()[0] == pytest.approx(0.1)
+    assert ego.mark_pose(0.3)  # its registration failed: no increment for 0.3
+    assert ego.mark_pose(0.5)
+    ego.update_odometry(WheelOdometry(stamp=0.55, linear=1.0, angular=0.0))
+    # 0.1 -> 0.5 at 1 m/s, fused after a newer message: the marked pose at 0.5 is what it is about
+    assert ego.update_relative_pose(0.5, 0.4, 0.0, 0.0, cov, stamp_from=0.1) is True
+    assert ego.counts["lidar_used"] == 1
+    assert ego.marked_pose()[1] == pytest.approx(0.5, abs=0.01)
+    # a stamp neither marked nor now (nor just behind it) is refused as any stale message
+    assert ego.update_relative_pose(0.2, 0.1, 0.0, 0.0, cov) is False
 
 
 def _quat(yaw: float) -> tuple[float, float, float, float]:

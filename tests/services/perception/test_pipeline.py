@@ -162,3 +162,57 @@ def test_an_initial_pose_relocalises_after_the_robot_is_placed_elsewhere(tmp_pat
         assert abs(math.remainder(last.pose.yaw - truth.yaw, 2 * math.pi)) < 0.05
     finally:
         perception.close()
+
+
+def test_a_sweep_goes_out_while_its_registration_runs_and_the_increment_is_fused_at_the_next(drive, monkeypatch):
+    import threading
+
+    from services.perception import pipeline
+
+    world, sim, outs = drive
+    gate, registered = threading.Event(), []
+    real = pipeline._register
+
+    def held(odometry, stamp, points, timed):
+        gate.wait(timeout=10.0)  # a slow kiss-icp: it finishes only when the test lets it
+        registered.append(stamp)
+        return real(odometry, stamp, points, timed)
+
+    monkeypatch.setattr(pipeline, "_register", held)
+    perception = perception_for(world, sim, odometry_runner="thread", odometry_every=1)
+    perception.on_camera_info(sim.camera.info())
+    try:
+        gate.set()
+        for out in outs[:20]:
+            feed(perception, out)
+        gate.clear()
+        produced = feed(perception, outs[20])  # its sweep is with the worker, held
+        assert not gate.is_set() and registered[-1] < outs[20].messages["lidar"].stamp
+        assert {type(m) for m in produced} >= {EgoState, MoverTracks}  # out without waiting
+        # the frame of that sweep waits for the sweep's pose to take its increment (the one
+        # before it, waiting for sweep 19's, comes out now)
+        frame = outs[20].messages["camera_detections"].stamp
+        assert [m.stamp for m in produced if isinstance(m, ObjectObservations)] == [outs[19].messages["camera_detections"].stamp]
+        used = perception.ego.counts["lidar_used"]
+        gate.set()
+        after = feed(perception, outs[21])
+        assert perception.ego.counts["lidar_used"] == used + 1  # sweep 20's increment, fused now
+        assert [m.stamp for m in after if isinstance(m, ObjectObservations)] == [frame]
+    finally:
+        gate.set()
+        perception.close()
+
+
+def test_late_fusion_keeps_the_estimate_of_waiting_for_each_registration(drive):
+    world, sim, outs = drive
+    final, used = {}, {}
+    for late in (True, False):
+        perception = perception_for(world, sim, odometry_late=late)
+        perception.on_camera_info(sim.camera.info())
+        egos = [m for out in outs for m in feed(perception, out) if isinstance(m, EgoState)]
+        used[late] = perception.ego.counts["lidar_used"], perception.ego.counts["lidar_rejected"]
+        truth = outs[-1].truth_robot.pose
+        final[late] = (egos[-1].pose.x, egos[-1].pose.y)
+        assert math.hypot(final[late][0] - truth.x, final[late][1] - truth.y) < 0.3
+    assert used[True] == used[False] and used[True][0] >= 60  # the same increments taken and gated out
+    assert math.dist(final[True], final[False]) < 0.05
