@@ -17,7 +17,7 @@ nearer the kiosk win "the parking meter beside the kiosk"; squared (the default)
 0.5 of the meter, and the relation ranks among things of the asked kind.
 
     near X, by X        g = f(d; 20 m, R)                  d: to X's outline, R = relation_radius_m
-    next to X           g = f(d; 5 m, 10 m)
+    next to X           g = f(d; 10 m, 20 m)
     side (north of X)   near, times 0.75 + 0.25 · max(0, cos(bearing seen from X − the side's))
     corner of A and B   g = f(d; 10 m, 15 m)               d: to the corner
     on S                g = f(d; 8 m, 10 m), none beyond 25 m
@@ -299,9 +299,11 @@ class SpatialResolver:
             if region.geom_type in ("Polygon", "MultiPolygon") and region.contains(p):
                 return 0.0, ""  # inside it is not next to it
             # "beside" a kiosk is a loose word: the map's outline is not the kiosk's front, and
-            # a task's landmark can be 15 m off. A soft falloff, as for "near", with a tighter
-            # flat part: the parking meter 14 m from it beats a street lamp 6 m from it
-            return _falloff(d, 5.0, 10.0), f"next to {name} ({d:.0f} m)"
+            # beside a railway station can be 30 m from its outline. A soft falloff, as for
+            # "near", with a tighter flat part: the parking meter 14 m from it beats a street
+            # lamp 6 m from it, and a road sign 29 m from the station a bike station 4 m from
+            # it (0.78 as relevant: 0.60 sharpened, against the sign's 0.68 for its distance)
+            return _falloff(d, 10.0, 20.0), f"next to {name} ({d:.0f} m)"
         if kind == "corner":
             b = self._name(view, anchors[1].node_id)
             return _falloff(d, 10.0, 15.0), f"{d:.0f} m from the corner of {name} and {b}"

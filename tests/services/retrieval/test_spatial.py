@@ -188,3 +188,19 @@ async def test_a_place_is_found_by_what_it_is_when_its_name_drowns_the_words(emb
                                      attributes={"names": ["Kaisaniemi"], "place_kind": "bus stop"})
     answer = await Retriever().query(GraphView(nodes, []), "the Kaisaniemi bus stop", embedded, k=3, location=(3.0, -8.0))
     assert answer.hits[0].node_id == "place/other"
+
+
+async def test_beside_a_building_the_right_kind_30_m_off_beats_another_kind_at_its_wall(tmp_path, embedded):
+    # as the task maker says it: "beside" is within 30 m of the outline (the Library's south
+    # wall is at y = -45)
+    from shared.messages import GraphNode, NodeKind, Vec3
+
+    nodes, edges = town_graph(tmp_path)
+    for node_id, label, y in (("object/sign", "road sign", -74.0), ("object/dock", "city bike station", -49.0)):
+        nodes[node_id] = GraphNode(id=node_id, kind=NodeKind.OBJECT, label=label, position=Vec3(x=60.0, y=y),
+                                   observations=5, attributes={"labels": [label]})
+    beside = GraphView(nodes, edges)
+    answer = await Retriever().query(beside, "head for the street sign beside the Library", embedded, k=3,
+                                     location=(60.0, -60.0))
+    assert answer.hits[0].node_id == "object/sign", [(h.label, h.score) for h in answer.hits]
+    assert "next to Library (29 m)" in answer.summary
