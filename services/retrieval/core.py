@@ -78,6 +78,9 @@ class RetrievalConfig(BaseModel):
     embedded_local_radius_m: float = Field(
         200.0, gt=0, description="the same for the embedded scorer, whose candidates cost a dot product each: the "
                                  "hierarchy's beam misses a fire extinguisher 150 m away among a building's objects")
+    evidence_observations: float = Field(
+        0.5, ge=0, description="an object observed n times is n / (n + this) as relevant as its words make it: one "
+                               "false detection is not a potted plant seen 125 times (0: every node as sure)")
 
 
 @dataclass
@@ -418,8 +421,7 @@ class Retriever:
         answer.latency_ms = round((time.perf_counter() - started) * 1e3, 3)
         return answer
 
-    @staticmethod
-    async def _score(view: GraphView, query: str, ids: list[str], model: LanguageModel) -> Scores:
+    async def _score(self, view: GraphView, query: str, ids: list[str], model: LanguageModel) -> Scores:
         """One call for these nodes. The embedded scorer also gets each building's other names
         as candidates of their own (a name in Finnish drowns in an English description) and a
         building scores its best name."""
@@ -472,6 +474,14 @@ class Retriever:
                              if speller.mentions(label, min_chars=3)), default=None)
                 if share is not None:
                     folded[node_id] = max(folded.get(node_id, 0.0), WORDS_ASKED + (1.0 - WORDS_ASKED) * share)
+        # how sure the graph is the object is there: the detector names a random box now and
+        # then (a "potted plant" on a street sign's points, once), and a one-off name scores
+        # as well as a thing seen every tick for minutes. Map objects (no observations) are sure.
+        if (half := self.config.evidence_observations) > 0:
+            for node_id in ids:
+                node = view.nodes[node_id]
+                if node.kind == NodeKind.OBJECT and node.observations > 0 and node_id in folded:
+                    folded[node_id] *= node.observations / (node.observations + half)
         scores.scores = folded
         return scores
 

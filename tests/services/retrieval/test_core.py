@@ -86,3 +86,26 @@ def test_the_view_knows_roots_children_and_words(view):
     assert NodeKind.BUILDING in kinds and all(view.nodes[r].kind != NodeKind.EGO for r in view.roots)
     post_box = next(n for n in view.nodes.values() if n.label == "post box")
     assert view.text(post_box.id).startswith("post box") and "by Library" in view.text(post_box.id)
+
+
+async def test_a_name_the_detector_gave_once_does_not_outrank_a_thing_seen_for_minutes(tmp_path, model):
+    """A false detection: a "potted plant" box once on a street sign's points, beside the
+    robot; the plant pot 60 m off was seen 125 times under four names ("potted plant" in 29)."""
+    from services.retrieval.core import GraphView
+    from shared.messages import GraphNode, Vec3
+    from tests.town import town_graph
+
+    nodes, edges = town_graph(tmp_path)
+    nodes["object/once"] = GraphNode(id="object/once", kind=NodeKind.OBJECT, label="potted plant",
+                                     position=Vec3(x=-10.0, y=-60.0), observations=1,
+                                     attributes={"labels": ["potted plant"], "label_counts": [1]})
+    nodes["object/pot"] = GraphNode(id="object/pot", kind=NodeKind.OBJECT, label="plant pot",
+                                    position=Vec3(x=-10.0, y=-120.0), observations=125,
+                                    attributes={"labels": ["plant pot", "flower pot", "potted plant", "planter"],
+                                                "label_counts": [34, 33, 29, 29]})
+    view = GraphView(nodes, edges)
+    robot = (-10.0, -55.0)
+    assert best(await ask(view, model, "find the potted plant", location=robot)).node_id == "object/pot"
+    # every node as sure: the one-off name, exactly the words asked for and nearer, wins
+    trusting = RetrievalConfig(evidence_observations=0.0)
+    assert best(await ask(view, model, "find the potted plant", trusting, location=robot)).node_id == "object/once"
