@@ -449,7 +449,7 @@ class EgoEstimator:
         self._mark_stamp = float(stamp)
         return True
 
-    def marked_pose(self) -> tuple[float, float, float, float] | None:
+    def anchor_pose(self) -> tuple[float, float, float, float] | None:
         """``(stamp, x, y, yaw)`` of the pose the latest increment ended at (the anchor of the
         next), with what that increment taught; None before any."""
         if self._clone_stamp is None:

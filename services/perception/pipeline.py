@@ -317,9 +317,9 @@ class Perception:
                                           increment.cov, stamp_from=increment.stamp_from)
         for sweep in self._sweeps:
             if sweep.stamp == registration.stamp and not sweep.settled:
-                marked = self.ego.marked_pose()
-                if marked is not None and abs(marked[0] - sweep.stamp) <= 1e-6:
-                    _, x, y, yaw = marked
+                anchor = self.ego.anchor_pose()  # the pose this increment ended at
+                if anchor is not None and abs(anchor[0] - sweep.stamp) <= 1e-6:
+                    _, x, y, yaw = anchor
                     sweep.T_map_lidar = planar_transform(x, y, yaw, self.options.ego.z) @ self.T_base_lidar
                 sweep.settled = True
 

@@ -189,7 +189,7 @@ def test_an_increment_fused_after_newer_messages_relates_the_poses_it_measured()
     during = now.window(*outage)
     assert float(np.max(np.asarray(late.err)[during])) < 0.12
     assert late.sources[now.at(outage[1] - 0.1)] == ["imu", "lidar_odometry", "odometry"]
-    assert late.ego.marked_pose()[0] == pytest.approx(14.9)
+    assert late.ego.anchor_pose()[0] == pytest.approx(14.9)
 
 
 def test_a_marked_pose_without_its_increment_is_replaced_by_the_next():
@@ -198,14 +198,14 @@ def test_a_marked_pose_without_its_increment_is_replaced_by_the_next():
     cov = np.diag([1e-6, 1e-6, 1e-8])
     assert ego.mark_pose(0.1)
     assert ego.update_relative_pose(0.1, 0.0, 0.0, 0.0, cov) is False  # the first one anchors
-    assert ego.counts["lidar_anchored"] == 1 and ego.marked_pose()[0] == pytest.approx(0.1)
+    assert ego.counts["lidar_anchored"] == 1 and ego.anchor_pose()[0] == pytest.approx(0.1)
     assert ego.mark_pose(0.3)  # its registration failed: no increment for 0.3
     assert ego.mark_pose(0.5)
     ego.update_odometry(WheelOdometry(stamp=0.55, linear=1.0, angular=0.0))
     # 0.1 -> 0.5 at 1 m/s, fused after a newer message: the marked pose at 0.5 is what it is about
     assert ego.update_relative_pose(0.5, 0.4, 0.0, 0.0, cov, stamp_from=0.1) is True
     assert ego.counts["lidar_used"] == 1
-    assert ego.marked_pose()[1] == pytest.approx(0.5, abs=0.01)
+    assert ego.anchor_pose()[1] == pytest.approx(0.5, abs=0.01)
     # a stamp neither marked nor now (nor just behind it) is refused as any stale message
     assert ego.update_relative_pose(0.2, 0.1, 0.0, 0.0, cov) is False
 
