@@ -11,10 +11,12 @@ else the map) to where the robot should stop (`global_route.Approach`: the targe
 nearest point outside the building it lies in); (3) the look-ahead point is `lookahead_m` along the plan past the robot's
 projection on it; (4) the local path: the rest of the one being followed, stamped afresh, while
 it is free, the robot on it, enough of it left and it is young; else a new one to the look-ahead
-point through the map's free space (`local_path`), smoothed and stamped; (5) the status: reached within the goal's tolerance, failed after
-`max_local_failures` cycles without a local path (the segment ahead is reported blocked and
-the route planned again, `max_replans` times; not within `near_goal_m` of the goal, where a
-route round leads away and the robot stops as near as the way allows), navigating otherwise.
+point through the map's free space (`local_path`) and round the movers standing still,
+smoothed and stamped; (5) the status: reached within the goal's tolerance, failed after
+`max_local_failures` cycles without a local path or `progress_timeout_s` without moving on
+(each time the segment ahead is reported blocked and the route planned again, `max_replans`
+times; not within `near_goal_m` of the goal, where a route round leads away and the robot
+stops as near as the way allows), navigating otherwise.
 """
 
 from __future__ import annotations
@@ -28,12 +30,13 @@ import numpy as np
 
 from services.planner.global_route import GlobalPlanner, Route
 from services.planner.local_path import GOAL_BLOCKED, LocalPlan, LocalPlanner, LocalPlannerConfig
-from services.planner.voxel_map import HashedVoxelMap, VoxelMapConfig
+from services.planner.voxel_map import HashedVoxelMap, VoxelMapConfig, mark_boxes
 from shared.geometry import pose_matrix, transform_points
 from shared.messages import (
     EgoState,
     GlobalPlan,
     LocalTrajectory,
+    MotionState,
     MoverTracks,
     NavGoal,
     NavState,
@@ -66,6 +69,19 @@ class NavigatorConfig:
     # on the spot at this rate before it reports the goal reached, so that the camera sees
     # what stands around it (and the retrieval service can send a better match it saw)
     look_around_rad_s: float = 0.4  # 16 s a turn: the retrieval service asks again every 5 s
+    # movers standing still (a parked cart or scooter, people waiting): the voxel map leaves
+    # every track that is not STATIC out, so that nothing that moves leaves a trail; a mover
+    # that is not DYNAMIC and slower than `standing_speed_mps` is marked on each cycle's grid
+    # instead (its box grown by `standing_margin_m`), so the local path goes round it as the
+    # controller's barriers do, rather than through it to a robot held in front of it
+    standing_speed_mps: float = 0.3
+    standing_margin_m: float = 0.3
+    # no progress: a robot that has a path but has not moved `progress_m` for
+    # `progress_timeout_s` (held by something the planner does not see) takes the way ahead as
+    # blocked and plans the route round it, as after `max_local_failures`; not near the goal,
+    # where the stall rule ends the goal instead
+    progress_m: float = 0.5
+    progress_timeout_s: float = 30.0
     voxel: VoxelMapConfig = field(default_factory=VoxelMapConfig)
     local: LocalPlannerConfig = field(default_factory=LocalPlannerConfig)
 
@@ -122,6 +138,7 @@ class Navigator:
         self._failures = 0
         self._replans = 0
         self._nearest: tuple[float, float] | None = None  # (distance to the goal, since when), near it
+        self._progress: tuple[tuple[float, float], float] | None = None  # (where, since when) it last moved on
         self._local: LocalPlan | None = None  # the local path being followed, and when it was searched
         self._target: tuple[tuple[float, float], bool] | None = None  # where to stop for the goal, once worked out
         self._local_stamp = -math.inf
@@ -129,7 +146,8 @@ class Navigator:
         self._looked: set[str] = set()  # the goals it has looked around at (once a goal)
         self._arrival: tuple[float, str] = (0.0, "")  # how far from the goal it stopped, and why
         self.last_map_ms = 0.0  # the last sweep's map update, wall clock (for the health report and the bench)
-        self.counts: dict[str, int] = {"local_plans": 0, "local_resumed": 0, "local_failures": 0, "replans": 0}
+        self.counts: dict[str, int] = {"local_plans": 0, "local_resumed": 0, "local_failures": 0, "replans": 0,
+                                       "no_progress": 0}
 
     # --- inputs ---------------------------------------------------------------------------
     def on_goal(self, goal: NavGoal) -> None:
@@ -139,7 +157,7 @@ class Navigator:
             return
         self.goal, self.route, self._planner, self._local, self._target = goal, None, None, None, None
         self.state, self.reason, self._failures, self._replans = NavState.PLANNING, "", 0, 0
-        self._nearest, self._looking = None, None
+        self._nearest, self._looking, self._progress = None, None, None
 
     def on_ego(self, ego: EgoState) -> None:
         self._ego = ego
@@ -196,6 +214,7 @@ class Navigator:
         along, _ = progress_along(self.route.waypoints, here)
         remaining = max(self.route.length_m - along, 0.0)
         grid, origin = self.map.obstacle_grid(here, self.config.local_half_size_m, self.config.cell_m, ground_z=ego.pose.z)
+        mark_boxes(grid, origin, self.config.cell_m, self.standing_movers(), self.config.standing_margin_m)
         # the look-ahead point inside the local grid (the route may run past its edge)
         half = self.config.local_half_size_m - 1.0
 
@@ -231,17 +250,47 @@ class Navigator:
             # for 110 m), and the stall rule stops the robot as near as it can get
             near_goal = to_target <= self.config.near_goal_m
             if self._failures >= self.config.max_local_failures and not near_goal:
-                if self._replans >= self.config.max_replans:
-                    self._finish(NavState.FAILED, f"the way is blocked: {local.reason}")
+                if not self._plan_round(here, ahead, local.reason):
                     return Step(self._status(stamp), plan_message)
-                self._planner.block(here, (float(ahead[0]), float(ahead[1])))
-                self.route, self._failures, self._local = None, 0, None
-                self._replans += 1
-                self.counts["replans"] += 1
             return Step(self._status(stamp, remaining, reason=local.reason), plan_message)
         self._failures = 0
+        if self._no_progress(stamp, here, to_target):
+            self.counts["no_progress"] += 1
+            reason = f"no progress for {self.config.progress_timeout_s:.0f} s"
+            if not self._plan_round(here, ahead, reason):
+                return Step(self._status(stamp), plan_message)
+            return Step(self._status(stamp, remaining, reason=reason), plan_message)
         trajectory = LocalTrajectory(stamp=stamp, goal_id=self.goal.goal_id, states=local.states, times=local.times)
         return Step(self._status(stamp, remaining), plan_message, trajectory)
+
+    def standing_movers(self) -> list:
+        """The boxes of the movers that stand where they are (see `standing_speed_mps`)."""
+        tracks = self._movers.tracks if self._movers is not None else []
+        return [t.box for t in tracks if t.motion_state != MotionState.DYNAMIC
+                and math.hypot(t.velocity.x, t.velocity.y) <= self.config.standing_speed_mps]
+
+    def _plan_round(self, here: tuple[float, float], ahead: np.ndarray, reason: str) -> bool:
+        """The way from here to `ahead` is blocked: the route planned again without it (False,
+        and the goal failed, after `max_replans`)."""
+        if self._replans >= self.config.max_replans:
+            self._finish(NavState.FAILED, f"the way is blocked: {reason}")
+            return False
+        self._planner.block(here, (float(ahead[0]), float(ahead[1])))
+        self.route, self._failures, self._local, self._progress = None, 0, None, None
+        self._replans += 1
+        self.counts["replans"] += 1
+        return True
+
+    def _no_progress(self, stamp: float, here: tuple[float, float], to_target: float) -> bool:
+        c = self.config
+        if to_target <= c.near_goal_m:
+            self._progress = None  # the stall rule's ground
+            return False
+        if self._progress is None or math.hypot(here[0] - self._progress[0][0],
+                                                here[1] - self._progress[0][1]) >= c.progress_m:
+            self._progress = (here, stamp)  # moved on: the clock starts again
+            return False
+        return stamp - self._progress[1] >= c.progress_timeout_s
 
     def _arrive(self, stamp: float, ego: EgoState, remaining: float, reason: str) -> Step:
         """At the goal: reached, or first a turn on the spot if the goal asks for one."""

@@ -384,6 +384,29 @@ class HashedVoxelMap:
         return int(np.count_nonzero(self._live() >= self.config.occupied_threshold))
 
 
+def mark_boxes(grid: np.ndarray, origin: tuple[float, float], cell_m: float, boxes: list[Box3D],
+               margin_m: float = 0.0) -> int:
+    """Set the cells of `obstacle_grid`'s grid ([ix, iy], corner `origin`) whose centres lie in
+    a box's footprint grown by `margin_m`, in place; how many cells were set."""
+    n_x, n_y = grid.shape
+    marked = 0
+    for box in boxes:
+        reach = math.hypot(box.size.x, box.size.y) / 2 + margin_m
+        i0, i1 = (max(int((box.center.x - reach - origin[0]) / cell_m), 0),
+                  min(int((box.center.x + reach - origin[0]) / cell_m) + 1, n_x))
+        j0, j1 = (max(int((box.center.y - reach - origin[1]) / cell_m), 0),
+                  min(int((box.center.y + reach - origin[1]) / cell_m) + 1, n_y))
+        if i0 >= i1 or j0 >= j1:
+            continue
+        ii, jj = np.meshgrid(np.arange(i0, i1), np.arange(j0, j1), indexing="ij")
+        centres = np.stack([origin[0] + (ii.ravel() + 0.5) * cell_m, origin[1] + (jj.ravel() + 0.5) * cell_m,
+                            np.full(ii.size, box.center.z)], axis=1)
+        inside = in_boxes(centres, [box], margin_m).reshape(ii.shape)
+        marked += int(np.count_nonzero(inside & ~grid[i0:i1, j0:j1]))
+        grid[i0:i1, j0:j1] |= inside
+    return marked
+
+
 class NaiveVoxelMap(HashedVoxelMap):
     """Every non-ground return accumulates; nothing is ever cleared (the ghost baseline)."""
 

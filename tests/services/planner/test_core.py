@@ -9,7 +9,18 @@ import pytest
 
 from services.planner.core import Navigator, NavigatorConfig
 from services.planner.global_route import GlobalPlanner, MapRouter
-from shared.messages import EgoState, NavGoal, NavState, PointCloud, Pose, Vec3
+from shared.messages import (
+    Box3D,
+    EgoState,
+    MotionState,
+    MoverTrack,
+    MoverTracks,
+    NavGoal,
+    NavState,
+    PointCloud,
+    Pose,
+    Vec3,
+)
 from shared.world import load_world
 from tests.campus import CAMPUS, write_campus
 
@@ -235,3 +246,73 @@ def test_near_the_goal_a_blocked_way_is_waited_out_not_planned_around(network):
     assert "blocked" in reached.reason
     assert nav.counts["local_failures"] >= nav.config.max_local_failures and nav.counts["replans"] == 0
     assert 3.0 < np.hypot(end[0] + 25.0, end[1] + 20.0) <= nav.config.near_goal_m
+
+
+def parked(x: float, y: float, motion: MotionState, speed: float = 0.0) -> MoverTracks:
+    """A 1.0 x 0.6 m mover (a shopping cart) at (x, y) across the walk, as the tracker gives it."""
+    box = Box3D(center=Vec3(x=x, y=y, z=0.5), size=Vec3(x=1.0, y=0.6, z=1.0), yaw=0.0)
+    return MoverTracks(tracks=[MoverTrack(track_id=7, label="shopping cart", box=box, velocity=Vec3(x=speed),
+                                          motion_state=motion)])
+
+
+@pytest.mark.parametrize("motion, speed, goes_round", [
+    (MotionState.QUASI_STATIC, 0.0, True),  # parked: the map leaves its returns out, the grid has it
+    (MotionState.UNKNOWN, 0.1, True),  # new, not moving
+    (MotionState.UNKNOWN, 1.2, False),  # new, walking: the controller's barriers' business
+    (MotionState.DYNAMIC, 0.0, False),  # walking a moment ago: gone by the time the robot is there
+])
+def test_a_mover_standing_on_the_path_is_gone_round_one_walking_is_left_to_the_controller(network, motion, speed,
+                                                                                          goes_round):
+    """The planner's map keeps no mover's returns (nothing that moves may leave a trail), so
+    a cart parked on the walk was planned through, and the controller's barrier held the
+    robot in front of it for as long as it stood there. Standing movers are on each cycle's
+    grid: the local path keeps the robot's radius from the cart's box."""
+    nav = navigator(network)
+    nav.on_goal(NavGoal(goal_id="cart", target=Vec3(x=38.0, y=25.0), tolerance_m=2.0))
+    outs, here = drive(nav, (-55.0, -20.0), 3)
+    path = outs[-1].trajectory.states[:, :2]
+    s = np.r_[0.0, np.cumsum(np.hypot(*np.diff(path, axis=0).T))]
+    cx, cy = path[int(np.searchsorted(s, 4.0))]  # 4 m ahead, right on the path being followed
+    nav.on_movers(parked(cx, cy, motion, speed))
+    outs, _ = drive(nav, here, 2)
+    new = outs[-1].trajectory.states[:, :2]
+    # the footprint's distance to the cart: inside its box it is 0
+    along, across = np.abs(new[:, 0] - cx) - 0.5, np.abs(new[:, 1] - cy) - 0.3
+    gap = np.hypot(np.maximum(along, 0.0), np.maximum(across, 0.0)).min()
+    if goes_round:
+        assert gap >= nav.config.local.robot_radius_m + nav.config.standing_margin_m - 0.1, gap
+    else:
+        assert gap < nav.config.local.robot_radius_m, gap
+
+
+def test_a_robot_held_where_it_is_plans_round_then_gives_up_with_a_reason(network):
+    """A free path every cycle, and the robot does not move (held by something the planner
+    does not see): after `progress_timeout_s` the way ahead counts as blocked and the route
+    is planned again, `max_replans` times, then the goal fails and says why."""
+    config = NavigatorConfig(progress_timeout_s=3.0)
+    nav = Navigator(config, lambda: GlobalPlanner([MapRouter(network)]), LIDAR)
+    nav.on_goal(NavGoal(goal_id="held", target=Vec3(x=38.0, y=25.0), tolerance_m=2.0))
+    outs = []
+    for n in range(200):
+        nav.on_ego(EgoState(stamp=n * 0.1, pose=Pose(x=-55.0, y=-20.0)))
+        outs.append(nav.step(n * 0.1))
+        if outs[-1].status.state == NavState.FAILED:
+            break
+    states = [o.status.state for o in outs]
+    assert states[-1] == NavState.FAILED and "no progress for 3 s" in outs[-1].status.reason
+    assert nav.counts["no_progress"] == config.max_replans + 1 and nav.counts["replans"] == config.max_replans
+    # each stall came after 3 s of trajectories, and each replan sent a new global plan
+    assert len(outs) >= (config.max_replans + 1) * 30 and sum(o.plan is not None for o in outs) == config.max_replans + 1
+    assert all(o.trajectory is not None for o in outs[:29])
+
+
+def test_a_robot_that_moves_on_slowly_is_not_taken_for_held(network):
+    config = NavigatorConfig(progress_timeout_s=3.0)
+    nav = Navigator(config, lambda: GlobalPlanner([MapRouter(network)]), LIDAR)
+    nav.on_goal(NavGoal(goal_id="slow", target=Vec3(x=38.0, y=25.0), tolerance_m=2.0))
+    x = -55.0
+    for n in range(100):  # 0.25 m/s along the walk: 0.5 m every 2 s
+        nav.on_ego(EgoState(stamp=n * 0.1, pose=Pose(x=x, y=-20.0)))
+        assert nav.step(n * 0.1).status.state == NavState.NAVIGATING
+        x += 0.025
+    assert nav.counts["no_progress"] == 0 and nav.counts["replans"] == 0

@@ -1,0 +1,95 @@
+"""The planner and the controller in closed loop with the simulator's unicycle, as the bus
+joins them (tracks to both, the planner's trajectory to the controller, the command to the
+base): a cart parked on the walk is gone round, where the planner's map alone (which keeps no
+mover's returns) planned through it and the controller's barrier held the robot in front."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from services.control.core import Controller, ControllerConfig
+from services.control.mpc import MPCConfig
+from services.planner.core import Navigator, NavigatorConfig
+from services.planner.global_route import GlobalPlanner, MapRouter
+from services.sim.robot import RobotState, Unicycle
+from shared.messages import (
+    Box3D,
+    EgoState,
+    MotionState,
+    MoverTrack,
+    MoverTracks,
+    NavGoal,
+    NavState,
+    Pose,
+    Vec3,
+)
+from shared.world import load_world
+from tests.campus import CAMPUS, write_campus
+
+DT = 0.1
+# head on: the walk runs along y = -20, the robot drives +x straight at the cart's middle, where
+# the barrier's pull to either side cancels
+CART = Box3D(center=Vec3(x=-45.0, y=-20.0, z=0.5), size=Vec3(x=1.0, y=0.6, z=1.0), yaw=0.0)
+
+
+@pytest.fixture(scope="module")
+def network(tmp_path_factory):
+    world = load_world(write_campus(tmp_path_factory.mktemp("campus")), seed=0, synthetic_density=0,
+                       origin=(CAMPUS.lat0, CAMPUS.lon0))
+    return world.walk_network
+
+
+@pytest.fixture(scope="module")
+def solver():
+    return Controller(ControllerConfig(mpc=MPCConfig(compile="off"))).mpc
+
+
+def run(network, solver, config: NavigatorConfig, seconds: float = 40.0):
+    """10 Hz: the planner's step, then the controller's on its newest trajectory, then the base."""
+    nav = Navigator(config, lambda: GlobalPlanner([MapRouter(network)]), np.eye(4))
+    ctl = Controller(ControllerConfig(), solver)
+    ctl.mpc.reset()
+    body, state = Unicycle(), RobotState(x=-55.0, y=-20.0)
+    cart = MoverTracks(tracks=[MoverTrack(track_id=3, label="shopping cart", box=CART,
+                                          motion_state=MotionState.QUASI_STATIC)])
+    nav.on_goal(NavGoal(goal_id="past-the-cart", target=Vec3(x=-35.0, y=-20.0), tolerance_m=1.0))
+    status, gaps = None, []
+    for n in range(int(seconds / DT)):
+        now = n * DT
+        ego = EgoState(stamp=now, pose=Pose(x=state.x, y=state.y, yaw=state.yaw))
+        for service in (nav, ctl):
+            service.on_ego(ego)
+            service.on_movers(cart)
+        out = nav.step(now)
+        status = out.status
+        ctl.on_status(status)
+        if out.trajectory is not None:
+            ctl.on_trajectory(out.trajectory)
+        if status.state == NavState.REACHED:
+            break
+        command = ctl.step(now).command
+        state = body.step(state, command.linear, command.angular, DT)
+        # the robot's disc to the cart's footprint
+        c, s = math.cos(CART.yaw), math.sin(CART.yaw)
+        dx, dy = state.x - CART.center.x, state.y - CART.center.y
+        along, across = abs(c * dx + s * dy) - CART.size.x / 2, abs(-s * dx + c * dy) - CART.size.y / 2
+        gaps.append(math.hypot(max(along, 0.0), max(across, 0.0)) - body.limits.radius_m)
+    return status, (state.x, state.y), min(gaps)
+
+
+def test_a_cart_parked_on_the_walk_is_passed_without_touching_it(network, solver):
+    status, end, gap = run(network, solver, NavigatorConfig())
+    assert status.state == NavState.REACHED, status
+    assert math.hypot(end[0] + 35.0, end[1] + 20.0) <= 1.0
+    assert gap > 0.0, f"the robot touched the cart ({gap:.2f} m)"
+
+
+def test_without_standing_movers_on_the_grid_the_robot_is_held_in_front_of_the_cart(network, solver):
+    """The failure this guards against: the planner plans through the cart, the barrier stops
+    the robot before it, and it stays there (the progress check would replan only after 30 s)."""
+    status, end, gap = run(network, solver, NavigatorConfig(standing_speed_mps=-1.0), seconds=25.0)
+    assert status.state == NavState.NAVIGATING
+    assert end[0] < CART.center.x and gap > 0.0  # in front of the cart, not through it
