@@ -6,8 +6,10 @@ Each tick: publish the clock and what the sensors saw (the keys a robot driver p
 the ground truth on `causalnav/sim/truth/...`, then take the control command for this tick
 and step the world. Real-time mode paces ticks by the wall clock and uses the latest command
 (a stale one brakes the robot, as a motor driver's watchdog would). Lockstep mode waits for
-the command stamped for this tick, or a timeout, counted, so a run is as fast as the stack
-and reproducible from its seed. With a task file, tasks run one after another and each is
+the command stamped for this tick, perception's tracks of its sweep and, while the planner
+has a goal under way, the planner's status of the tick (its cycle done: a trajectory that is
+never late for the controller), or a timeout, counted, so a run is as fast as the stack and
+reproducible from its seed. With a task file, tasks run one after another and each is
 scored when it ends.
 """
 
@@ -42,6 +44,8 @@ from shared.messages import (
     LidarInfo,
     MapInfo,
     MoverTracks,
+    NavState,
+    NavStatus,
     Phase,
     PointCloud,
     Pose,
@@ -117,6 +121,8 @@ async def main(ctx: ServiceContext) -> None:
     initial_pose_pub = bus.publisher(keys.initial_pose, InitialPose, block_when_congested=True)
     wait_for_tracks = options.lockstep and "perception" in options.lockstep_on
     tracks = bus.subscribe(keys.mover_tracks, MoverTracks, queue_size=64) if wait_for_tracks else None
+    planner = (PlannerCycles(bus.subscribe(keys.nav_status, NavStatus, queue_size=64))
+               if options.lockstep and "planner" in options.lockstep_on else None)
 
     def placed() -> None:
         """The robot was put somewhere: perception relocalises there (a teleport is no motion)."""
@@ -174,7 +180,11 @@ async def main(ctx: ServiceContext) -> None:
             last_info = stamp
 
         tracks_back: asyncio.Task[float | None] | None = None
+        planner_back: asyncio.Task[bool] | None = None
         if options.lockstep:
+            if planner is not None and explorer is None and planner.under_way():
+                # the planner's cycle of this tick runs beside the step; the next tick waits for it
+                planner_back = asyncio.create_task(planner.cycle_for(stamp, options.cmd_timeout_s))
             waited = time.perf_counter()  # the sweep and this tick's clock were just published
             if tracks is not None and output is not None and "lidar" in output.messages:
                 # the next step needs only the command: it runs while perception finishes
@@ -213,6 +223,8 @@ async def main(ctx: ServiceContext) -> None:
         if options.lockstep:
             arrived = command_back if tracks_back is None else await tracks_back
             timeouts += arrived is None
+            if planner_back is not None:
+                timeouts += not await planner_back
             # the stack's loop: from the sweep published to its tracks and the tick's command back
             ctx.health_extra["loop_ms"] = round((max(command_back, arrived or time.perf_counter()) - waited) * 1e3, 2)
         ctx.health_extra.update(
@@ -271,6 +283,38 @@ async def _tracks_for(tracks: Any, stamp: float, timeout: float) -> float | None
             return None
         if got.message.stamp >= stamp - 1e-6:
             return time.perf_counter()
+
+
+class PlannerCycles:
+    """Lockstep with the planner: its status of each tick (it publishes one a cycle while it
+    has a goal) says that cycle is done. Waited for only while a goal is under way (planning
+    or navigating): idle, or gone (a wait timed out: a planner killed mid-mission), the
+    simulator does not wait until a status comes again."""
+
+    def __init__(self, statuses: Any) -> None:
+        self.statuses = statuses
+        self.last: NavStatus | None = None
+        self.gone = False
+
+    def under_way(self) -> bool:
+        for got in self.statuses.take_all():
+            self.last, self.gone = got.message, False
+        return (not self.gone and self.last is not None
+                and self.last.state in (NavState.PLANNING, NavState.NAVIGATING))
+
+    async def cycle_for(self, stamp: float, timeout: float) -> bool:
+        """Wait for the status stamped at or after `stamp`; False on timeout."""
+        deadline = time.monotonic() + timeout
+        while (remaining := deadline - time.monotonic()) > 0:
+            try:
+                got = await self.statuses.recv(timeout=remaining)
+            except TimeoutError:
+                break
+            self.last = got.message
+            if got.message.stamp >= stamp - 1e-6:
+                return True
+        self.gone = True
+        return False
 
 
 async def _command_for(commands: Any, last: ControlCommand, stamp: float, timeout: float) -> tuple[ControlCommand, bool]:

@@ -25,10 +25,12 @@ class SimOptions(BaseModel):
                                                   "run: a benchmark resumed); each episode keeps its index and so "
                                                   "its seeds")
     lockstep: bool = Field(False, description="advance tick t only after control/cmd for t (or a timeout)")
-    lockstep_on: list[Literal["control", "perception"]] = Field(
-        ["control", "perception"], description="lockstep: what a tick waits for: control's command for it, and "
-                                              "perception's tracks of the last sweep (so the robot acts on a fresh "
-                                              "estimate however slow perception is); while exploring, only perception")
+    lockstep_on: list[Literal["control", "perception", "planner"]] = Field(
+        ["control", "perception", "planner"],
+        description="lockstep: what a tick waits for: control's command for it, perception's tracks of the last "
+                    "sweep (so the robot acts on a fresh estimate however slow perception is) and, while a goal is "
+                    "under way, the planner's status of the tick (so its trajectory is never stale for the "
+                    "controller however long a cycle takes); while exploring, only perception")
     lockstep_wait_for: list[str] = Field(
         ["perception", "graph", "planner", "control", "retrieval"],
         description="lockstep: the first tick waits until these services report ready (what is sensed before "

@@ -19,6 +19,8 @@ from shared.messages import (
     InitialPose,
     MapInfo,
     MoverTracks,
+    NavState,
+    NavStatus,
     Phase,
     PointCloud,
     SimPhase,
@@ -125,6 +127,58 @@ async def test_lockstep_waits_for_the_services_to_be_ready_before_its_first_tick
     output = process.stdout.read()
     assert code == 0, output
     assert "waiting for control to be ready" in output and "every service is ready" in output
+
+
+async def test_lockstep_waits_for_the_planners_cycle_while_a_goal_is_under_way(campus_file, hub_env, make_bus):  # noqa: F811
+    """The test plays control (a command every tick) and the planner. While the planner says
+    it navigates, tick t + 1 comes only once its status of tick t is out (a slow cycle is
+    waited for, not skipped: the controller's trajectory is never stale in lockstep); once the
+    goal is reached, or the planner went silent (one wait timed out), ticks do not wait."""
+    robot = f"pln{free_port()}"
+    bus = await make_bus()
+    clock = bus.subscribe("causalnav/sim/clock", ClockTick, queue_size=1024)
+    cmd = bus.publisher(f"causalnav/{robot}/control/cmd", ControlCommand)
+    status = bus.publisher(f"causalnav/{robot}/planner/status", NavStatus)
+    timeout_s = 3.0
+    process = spawn(
+        [sys.executable, "-m", "services.sim", "--map", str(campus_file), "--lockstep", "--seed", "2"],
+        env=sim_env(hub_env, robot, CAUSALNAV_SIM__LOCKSTEP_ON='["control", "planner"]',
+                    CAUSALNAV_SIM__CMD_TIMEOUT_S=str(timeout_s)),
+    )
+
+    async def tick(within: float = 30.0) -> ClockTick:
+        t = (await clock.recv(timeout=within)).message
+        cmd.put(ControlCommand(stamp=t.stamp, linear=0.5, angular=0.0))
+        return t
+
+    def say(t: ClockTick, state: NavState) -> None:
+        status.put(NavStatus(stamp=t.stamp, goal_id="g", state=state))
+
+    try:
+        assert await cmd.wait_for_subscribers(60) and await status.wait_for_subscribers(10)
+        t = await tick()
+        say(t, NavState.NAVIGATING)
+        t = await tick()  # the status may come in after this tick began: the next one waits
+        for _ in range(4):
+            say(t, NavState.NAVIGATING)
+            t = await tick()
+            # a slow cycle: no tick while this tick's status is not out
+            with pytest.raises(TimeoutError):
+                await clock.recv(timeout=0.5)
+            say(t, NavState.NAVIGATING)
+            t = await tick(within=timeout_s / 2)
+        say(t, NavState.REACHED)
+        t = await tick()
+        for _ in range(5):  # the goal is over: no waiting, each tick well within the timeout
+            t = await tick(within=timeout_s / 2)
+        say(t, NavState.NAVIGATING)
+        t = await tick()
+        t = await tick()  # silent from here: this tick's wait times out once...
+        for _ in range(5):  # ...and then ticks go on without it
+            t = await tick(within=timeout_s / 2)
+    finally:
+        code = stop(process)
+    assert code == 0, process.stdout.read()
 
 
 def test_a_bad_task_file_is_a_clear_error(tmp_path, hub_env):
