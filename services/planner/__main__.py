@@ -22,6 +22,7 @@ from services.planner.global_route import Approach, GlobalPlanner, MapRouter, Tr
 from shared.graph_replica import GraphReplica, follow_graph
 from shared.messages import (
     EgoState,
+    EmergencyStop,
     GlobalPlan,
     LocalTrajectory,
     MoverTracks,
@@ -54,6 +55,7 @@ async def main(ctx: ServiceContext) -> None:
                  sum(d["length_m"] for _, _, d in network.graph.edges(data=True)) / 1000)
     inbox = Inbox(ctx)
     inbox.follow(keys.nav_goal, NavGoal, "goal", queued=True)  # every goal, in order
+    inbox.follow(keys.emergency_stop, EmergencyStop, "estop", queued=True)  # a held robot is not stuck
     for key, kind, slot in ((keys.ego_state, EgoState, "ego"), (keys.lidar, PointCloud, "cloud"),
                             (keys.mover_tracks, MoverTracks, "movers")):
         inbox.follow(key, kind, slot)
@@ -69,6 +71,8 @@ async def main(ctx: ServiceContext) -> None:
     while True:
         for goal in inbox.take_all("goal"):
             nav.on_goal(goal)
+        for estop in inbox.take_all("estop"):
+            nav.on_estop(estop)
         for slot, handler in handlers.items():
             if (message := inbox.take(slot)) is not None:
                 handler(message)

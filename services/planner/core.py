@@ -34,6 +34,7 @@ from services.planner.voxel_map import HashedVoxelMap, VoxelMapConfig, mark_boxe
 from shared.geometry import pose_matrix, transform_points
 from shared.messages import (
     EgoState,
+    EmergencyStop,
     GlobalPlan,
     LocalTrajectory,
     MotionState,
@@ -82,6 +83,9 @@ class NavigatorConfig:
     # where the stall rule ends the goal instead
     progress_m: float = 0.5
     progress_timeout_s: float = 30.0
+    # the clock stops while the robot is meant to stand: an ego estimate older than this
+    # (perception restarting: the pose is not news), or an emergency stop engaged
+    progress_ego_timeout_s: float = 1.0
     voxel: VoxelMapConfig = field(default_factory=VoxelMapConfig)
     local: LocalPlannerConfig = field(default_factory=LocalPlannerConfig)
 
@@ -139,6 +143,7 @@ class Navigator:
         self._replans = 0
         self._nearest: tuple[float, float] | None = None  # (distance to the goal, since when), near it
         self._progress: tuple[tuple[float, float], float] | None = None  # (where, since when) it last moved on
+        self._held = False  # an emergency stop engaged
         self._local: LocalPlan | None = None  # the local path being followed, and when it was searched
         self._target: tuple[tuple[float, float], bool] | None = None  # where to stop for the goal, once worked out
         self._local_stamp = -math.inf
@@ -167,6 +172,9 @@ class Navigator:
 
     def on_movers(self, tracks: MoverTracks) -> None:
         self._movers = tracks
+
+    def on_estop(self, estop: EmergencyStop) -> None:
+        self._held = estop.engaged
 
     # --- the cycle ------------------------------------------------------------------------
     def step(self, stamp: float) -> Step:
@@ -254,7 +262,7 @@ class Navigator:
                     return Step(self._status(stamp), plan_message)
             return Step(self._status(stamp, remaining, reason=local.reason), plan_message)
         self._failures = 0
-        if self._no_progress(stamp, here, to_target):
+        if self._no_progress(stamp, ego, to_target):
             self.counts["no_progress"] += 1
             reason = f"no progress for {self.config.progress_timeout_s:.0f} s"
             if not self._plan_round(here, ahead, reason):
@@ -281,10 +289,11 @@ class Navigator:
         self.counts["replans"] += 1
         return True
 
-    def _no_progress(self, stamp: float, here: tuple[float, float], to_target: float) -> bool:
+    def _no_progress(self, stamp: float, ego: EgoState, to_target: float) -> bool:
         c = self.config
-        if to_target <= c.near_goal_m:
-            self._progress = None  # the stall rule's ground
+        here = (ego.pose.x, ego.pose.y)
+        if to_target <= c.near_goal_m or self._held or stamp - ego.stamp > c.progress_ego_timeout_s:
+            self._progress = None  # the stall rule's ground, or the robot is meant to stand
             return False
         if self._progress is None or math.hypot(here[0] - self._progress[0][0],
                                                 here[1] - self._progress[0][1]) >= c.progress_m:

@@ -6,17 +6,15 @@ and the mission still ends at the goal without a collision."""
 
 from __future__ import annotations
 
-import asyncio
 import math
 import signal
-import urllib.error
 
 import pytest
 
 from shared.bus import Bus
 from shared.config import ZenohSettings
 from shared.graph_replica import fetch_snapshot
-from shared.http_client import post_json
+from shared.http_client import post_goal
 from shared.keys import SERVICES, KeySpace, sim_key
 from shared.launcher import Supervisor, service_specs
 from shared.messages import EgoState, Health, NavState, NavStatus
@@ -40,14 +38,10 @@ async def test_every_service_killed_mid_mission_and_the_mission_still_completes(
             truth = bus.subscribe(sim_key("truth/robot"), EgoState, queue_size=8192)
             statuses = bus.subscribe(keys.nav_status, NavStatus, queue_size=512)
             sim_health = bus.subscribe(keys.health("sim"), Health, queue_size=64)
-            goal = None
-            for _ in range(60):
-                try:
-                    goal = await asyncio.to_thread(post_json, f"http://127.0.0.1:{port}/v1/goals", {"instruction": GOAL})
-                    break
-                except urllib.error.HTTPError:  # the graph still filling retrieval's replica
-                    await asyncio.sleep(1.0)
-            assert goal is not None and goal["target"]["label"] == "Ateneum"
+            # retried while the graph still fills retrieval's replica; the first goal embeds the
+            # graph's names, which on a loaded machine takes longer than a plain POST waits
+            goal, why = await post_goal(port, {"instruction": GOAL}, wait_s=60.0)
+            assert goal is not None and goal["target"]["label"] == "Ateneum", why
 
             started = None
             kills = list(KILLS)

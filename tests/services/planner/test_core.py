@@ -12,6 +12,7 @@ from services.planner.global_route import GlobalPlanner, MapRouter
 from shared.messages import (
     Box3D,
     EgoState,
+    EmergencyStop,
     MotionState,
     MoverTrack,
     MoverTracks,
@@ -316,3 +317,23 @@ def test_a_robot_that_moves_on_slowly_is_not_taken_for_held(network):
         assert nav.step(n * 0.1).status.state == NavState.NAVIGATING
         x += 0.025
     assert nav.counts["no_progress"] == 0 and nav.counts["replans"] == 0
+
+
+def test_a_robot_meant_to_stand_is_not_taken_for_held(network):
+    """The e-stop engaged, or no new ego estimate (perception restarting): the robot stands
+    because it should, and the progress clock waits."""
+    config = NavigatorConfig(progress_timeout_s=3.0)
+    nav = Navigator(config, lambda: GlobalPlanner([MapRouter(network)]), LIDAR)
+    nav.on_goal(NavGoal(goal_id="wait", target=Vec3(x=38.0, y=25.0), tolerance_m=2.0))
+    nav.on_estop(EmergencyStop(engaged=True, source="test"))
+    for n in range(60):
+        nav.on_ego(EgoState(stamp=n * 0.1, pose=Pose(x=-55.0, y=-20.0)))
+        nav.step(n * 0.1)
+    nav.on_estop(EmergencyStop(engaged=False, source="test"))
+    for n in range(60, 120):  # the last ego estimate stays at 6 s
+        nav.step(n * 0.1)
+    assert nav.counts["no_progress"] == 0 and nav.state == NavState.NAVIGATING
+    for n in range(120, 160):  # estimates again, the robot still: now it counts
+        nav.on_ego(EgoState(stamp=n * 0.1, pose=Pose(x=-55.0, y=-20.0)))
+        nav.step(n * 0.1)
+    assert nav.counts["no_progress"] == 1
