@@ -191,6 +191,8 @@ class EmbodiedGraph:
         if self.config.dynamic_filter == "corridor":
             for track_id in self.corridor.update(tracks):
                 self._remove_corridor(track_id)
+            if self.corridor.revoked:
+                self.counts["corridors_revoked"] = self.corridor.revoked
         elif self.config.dynamic_filter == "velocity":
             self.velocity.update(tracks)
 

@@ -8,6 +8,13 @@ whole corridor, the boxes from before it moved included, is excluded from the gr
 that stood at a crossing and then drove off takes its "parked car" node with it. A corridor
 is forgotten `memory_s` after its last box.
 
+A corridor that all lies within its own track's box, the track standing still, was no mover's:
+a 2 m barrier the LiDAR first sees in pieces (one end, then the middle, each its own cluster
+and each the same track) seems to move 1 m in a second, and is then seen whole, standing, its
+box covering every place it "moved" through. Such a corridor stops being dynamic (its boxes
+are dropped but the last, so what the thing does from now on decides anew) and what is seen
+there is mapped again.
+
 The **velocity filter** excludes only the current box of a track faster than `speed_mps`: it
 keeps the node an intermittent mover left behind while it stood still — the false node the
 corridor filter removes.
@@ -57,6 +64,10 @@ class CorridorConfig:
     # a node seen this long before the mover's box first covered it stood there before the
     # mover came (a parked bicycle a cyclist rode past): it is not the mover, standing still
     before_s: float = 3.0
+    # a dynamic track slower than this whose box covers its whole corridor was one standing
+    # thing seen in pieces: its corridor is dropped
+    still_speed_mps: float = 0.3
+    own_extent_margin_m: float = 0.1  # box noise; small, so that no walker's path fits in its box
 
 
 @dataclass
@@ -75,6 +86,7 @@ class CorridorFilter:
         self.corridors: dict[int, Corridor] = {}
         self._grid = Grid(self.config.grid_m)  # boxes of dynamic corridors, by (track, stamp)
         self._boxes: dict[tuple[int, float], Box3D] = {}
+        self.revoked = 0  # corridors dropped as one standing thing's (the module's doc)
 
     def update(self, tracks: MoverTracks) -> list[int]:
         """Take a MoverTracks message; returns the ids of tracks that became dynamic now."""
@@ -94,7 +106,12 @@ class CorridorFilter:
             corridor.last_seen = tracks.stamp
             if track.label and track.label != UNNAMED:
                 corridor.names.add(track.label)
-            if not corridor.dynamic and new and self._moved(corridor.boxes, len(new)):
+            if corridor.dynamic and new and self._own_extent(corridor, track.box, track.velocity):
+                self._unindex(track.track_id, corridor.boxes)
+                del corridor.boxes[:-1]
+                corridor.dynamic = False
+                self.revoked += 1
+            elif not corridor.dynamic and new and self._moved(corridor.boxes, len(new)):
                 corridor.dynamic = True
                 self._index(track.track_id, corridor.boxes)
                 turned.append(track.track_id)
@@ -111,6 +128,15 @@ class CorridorFilter:
         for b in boxes:
             if self._boxes.pop((track_id, b.stamp), None) is not None:
                 self._grid.discard((track_id, b.stamp), b.box.center.x, b.box.center.y)
+
+    def _own_extent(self, corridor: Corridor, box: Box3D, velocity: Vec3) -> bool:
+        """Whether a track standing still now has a box that holds every centre of its corridor
+        (the pieces of one thing, not a path: a path of more than `displacement_m` fits in no
+        box shorter than that, so a walker's corridor is never taken for its box)."""
+        if math.hypot(velocity.x, velocity.y) > self.config.still_speed_mps:
+            return False
+        m = self.config.own_extent_margin_m
+        return all(inside(box, b.box.center.x, b.box.center.y, m) for b in corridor.boxes)
 
     def _moved(self, boxes: list[StampedBox], new: int) -> bool:
         """Whether a window of k steps ending at one of the `new` boxes spans > displacement_m."""

@@ -125,3 +125,63 @@ def test_an_unnamed_walker_does_not_take_a_much_larger_thing_it_passed():
     assert not corridor.excludes(3.0, 0.0, ["bike-share station"], Vec3(x=6.0, y=1.0, z=1.2))
     assert not corridor.excludes(3.0, 0.0, ["bicycle"], Vec3(x=1.8, y=0.6, z=1.0))
     assert corridor.excludes(3.0, 0.0)  # nothing known about the node: the corridor decides
+
+
+# The tracker's boxes of a 2.1 m construction barrier as the robot came near (recorded from an
+# exploration of the default map): the LiDAR saw it in pieces first, one end, then the middle,
+# each a cluster of its own and all one track, whose centre so went 1.2 m in 1.3 s; then whole.
+# (stamp, x, y, length, width, yaw, vx, vy)
+BARRIER_TRACK = [
+    (31.1, -88.26, -29.99, 0.60, 0.23, -0.21, 0.0, 0.0), (31.2, -88.23, -29.98, 0.60, 0.22, -0.22, 0.0, 0.0),
+    (31.3, -88.28, -29.96, 0.60, 0.22, -0.22, 0.0, 0.0), (31.4, -88.25, -29.95, 0.58, 0.22, -0.19, 0.0, 0.0),
+    (31.5, -88.19, -29.95, 0.58, 0.23, -0.21, 0.1, 0.3), (31.7, -88.16, -29.79, 0.61, 0.31, 1.41, 0.17, 0.4),
+    (31.8, -88.16, -29.76, 0.62, 0.37, 1.36, 0.15, 0.39), (32.0, -88.15, -29.65, 0.67, 0.41, 1.33, 0.12, 0.44),
+    (32.2, -88.18, -29.27, 0.70, 0.48, 1.53, 0.04, 0.86), (32.3, -88.16, -29.08, 0.71, 0.52, 1.52, 0.05, 1.01),
+    (32.4, -88.15, -28.98, 0.72, 0.55, 1.51, 0.06, 1.0), (32.5, -88.09, -28.84, 0.70, 0.49, 1.44, 0.14, 1.07),
+    (32.6, -88.08, -28.91, 0.89, 0.52, 1.40, 0.14, 0.8), (32.7, -88.08, -28.95, 1.07, 0.54, 1.38, 0.11, 0.61),
+    (32.8, -88.07, -28.97, 1.24, 0.56, 1.37, 0.11, 0.48), (32.9, -88.08, -28.97, 1.40, 0.57, 1.37, 0.08, 0.4),
+    (33.0, -88.06, -28.96, 1.54, 0.59, 1.37, 0.1, 0.35), (33.1, -88.05, -28.98, 1.63, 0.59, 1.37, 0.1, 0.27),
+    (33.2, -88.04, -28.99, 1.71, 0.59, 1.37, 0.09, 0.21), (33.3, -88.05, -28.98, 1.79, 0.60, 1.37, 0.06, 0.19),
+    (33.4, -88.05, -29.01, 1.83, 0.61, 1.37, 0.06, 0.11), (33.5, -88.05, -29.02, 1.86, 0.61, 1.37, 0.05, 0.07),
+    (33.6, -88.04, -29.03, 1.91, 0.62, 1.37, 0.06, 0.05), (33.7, -88.03, -29.04, 1.94, 0.62, 1.37, 0.06, 0.01),
+    (33.8, -88.02, -29.04, 1.98, 0.63, 1.37, 0.06, 0.02), (33.9, -88.01, -29.05, 2.00, 0.63, 1.37, 0.08, -0.01),
+    (34.0, -88.01, -29.05, 2.04, 0.63, 1.37, 0.07, 0.0), (34.1, -88.00, -29.06, 2.05, 0.63, 1.37, 0.07, -0.01),
+    (34.2, -88.00, -29.07, 2.05, 0.63, 1.37, 0.05, -0.04), (34.3, -88.00, -29.08, 2.08, 0.63, 1.37, 0.05, -0.04),
+    (34.4, -87.99, -29.08, 2.11, 0.64, 1.37, 0.05, -0.04), (34.5, -87.98, -29.09, 2.10, 0.64, 1.37, 0.06, -0.05),
+    (34.6, -87.98, -29.11, 2.09, 0.64, 1.37, 0.05, -0.07), (34.7, -87.99, -29.11, 2.10, 0.64, 1.37, 0.04, -0.06),
+]
+
+
+def replay(track, track_id=31, label="road barrier"):
+    """MoverTracks messages of one recorded track (its last 20 boxes as history)."""
+    history: list[StampedBox] = []
+    for t, x, y, length, width, yaw, vx, vy in track:
+        b = Box3D(center=Vec3(x=x, y=y, z=0.5), size=Vec3(x=length, y=width, z=1.0), yaw=yaw)
+        history = [*history, StampedBox(stamp=t, box=b)][-20:]
+        yield MoverTracks(stamp=t, tracks=[MoverTrack(track_id=track_id, label=label, box=b, velocity=Vec3(x=vx, y=vy),
+                                                      history=history)])
+
+
+def test_a_barrier_seen_in_pieces_loses_its_corridor_once_seen_whole():
+    corridor = CorridorFilter(same_kind=lambda labels, names: True)
+    turned, dynamic_at = [], []
+    for message in replay(BARRIER_TRACK):
+        turned += corridor.update(message)
+        dynamic_at.append((message.stamp, corridor.corridors[31].dynamic))
+    assert turned == [31]  # its pieces looked like motion: the graph drops what is there, then...
+    assert any(d for _, d in dynamic_at)
+    assert not corridor.corridors[31].dynamic and corridor.revoked == 1  # ...seen whole, it is no mover
+    assert not corridor.excludes(-88.0, -29.1, ["construction barrier"])
+    assert corridor.corridors[31].boxes[0].stamp > 32.5  # its pieces are forgotten: what it does now decides
+    # and were it then carried off, its corridor would be dynamic again
+    carried = [(34.7 + 0.1 * k, -88.0 + 0.3 * k, -29.1, 2.1, 0.64, 1.37, 3.0, 0.0) for k in range(1, 12)]
+    assert 31 in [t for m in replay(carried) for t in corridor.update(m)]
+
+
+def test_a_walker_who_stops_keeps_the_corridor_of_the_way_it_walked():
+    corridor = CorridorFilter()
+    walk = [(0.1 * k, 0.12 * min(k, 30), 0.0, 0.6, 0.5, 0.0, 1.2 if k < 30 else 0.0, 0.0) for k in range(60)]
+    for message in replay(walk, 5, "person"):
+        corridor.update(message)
+    assert corridor.corridors[5].dynamic and corridor.revoked == 0
+    assert corridor.excludes(1.8, 0.0)  # where it walked through
