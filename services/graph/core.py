@@ -209,7 +209,7 @@ class EmbodiedGraph:
             if ego is not None and math.hypot(obs.position.x - ego.pose.x, obs.position.y - ego.pose.y) > c.max_range_m:
                 self.counts["observations_far"] += 1
                 continue
-            if self._dynamic(obs.position.x, obs.position.y, obs.labels or [obs.label], obs.box.size):
+            if self._dynamic(obs.position.x, obs.position.y, obs.labels or [obs.label], obs.box.size, message.stamp):
                 self.counts["observations_dynamic"] += 1
                 continue
             place = self.places.match(obs.position.x, obs.position.y, obs.labels or [obs.label])
@@ -365,9 +365,9 @@ class EmbodiedGraph:
         centre = np.array([node.position[0], node.position[1], ground_z + height / 2])
         return centre, np.array([size.x, size.y, height])
 
-    def _dynamic(self, x: float, y: float, labels: list[str], size: Vec3) -> bool:
+    def _dynamic(self, x: float, y: float, labels: list[str], size: Vec3, stamp: float) -> bool:
         if self.config.dynamic_filter == "corridor":
-            return self.corridor.excludes(x, y, labels, size)
+            return self.corridor.excludes(x, y, labels, size, stamp)
         if self.config.dynamic_filter == "velocity":
             return self.velocity.excludes(x, y)
         return False

@@ -8,6 +8,13 @@ whole corridor, the boxes from before it moved included, is excluded from the gr
 that stood at a crossing and then drove off takes its "parked car" node with it. A corridor
 is forgotten `memory_s` after its last box.
 
+What is seen in a dynamic corridor is kept out only where the mover is now (its boxes of the
+last `exclude_recent_s`): its older boxes took out the nodes mapped there when it turned
+dynamic, and what is seen there later, the mover gone, is something else that stands there.
+A track hops now and then (the LiDAR cluster of a sandwich board merges with a car driving
+off beside it, and the board's track follows the car): the corridor then starts on the board,
+and the board, seen again a second later, must not stay out of the graph for two minutes.
+
 A corridor that all lies within its own track's box, the track standing still, was no mover's:
 a 2 m barrier the LiDAR first sees in pieces (one end, then the middle, each its own cluster
 and each the same track) seems to move 1 m in a second, and is then seen whole, standing, its
@@ -67,6 +74,7 @@ class CorridorConfig:
     # a dynamic track slower than this whose box covers its whole corridor was one standing
     # thing seen in pieces: its corridor is dropped
     still_speed_mps: float = 0.3
+    exclude_recent_s: float = 1.0  # new observations are kept out of a dynamic corridor's boxes this recent
     own_extent_margin_m: float = 0.1  # box noise; small, so that no walker's path fits in its box
 
 
@@ -147,10 +155,12 @@ class CorridorFilter:
                 return True
         return False
 
-    def excludes(self, x: float, y: float, labels: Sequence[str] | None = None, size: Vec3 | None = None) -> bool:
+    def excludes(self, x: float, y: float, labels: Sequence[str] | None = None, size: Vec3 | None = None,
+                 stamp: float | None = None) -> bool:
         """Whether a node at (x, y) (with these labels and box size, if known) lies in the
-        corridor of a dynamic track that could be it."""
-        return bool(self.excluding(x, y, labels, size))
+        corridor of a dynamic track that could be it; with `stamp`, an observation made then,
+        in the part of the corridor the mover was in at most `exclude_recent_s` before."""
+        return bool(self.excluding(x, y, labels, size, stamp))
 
     def could_be(self, track_id: int, labels: Sequence[str] | None, size: Vec3 | None = None) -> bool:
         """Whether a node with these labels (and this box size) could be this track's mover."""
@@ -162,13 +172,15 @@ class CorridorFilter:
                 return False
         return labels is None or not corridor.names or self.same_kind(labels, corridor.names)
 
-    def excluding(self, x: float, y: float, labels: Sequence[str] | None = None, size: Vec3 | None = None) -> list[int]:
-        """The dynamic tracks whose corridors exclude a node at (x, y)."""
+    def excluding(self, x: float, y: float, labels: Sequence[str] | None = None, size: Vec3 | None = None,
+                  stamp: float | None = None) -> list[int]:
+        """The dynamic tracks whose corridors exclude a node at (x, y) (`excludes`)."""
         m = self.config.margin_m
+        since = -math.inf if stamp is None else stamp - self.config.exclude_recent_s
         tracks: set[int] = set()
         for key in self._grid.within(x, y, self.config.grid_m, lambda k: (self._boxes[k].center.x, self._boxes[k].center.y)):
             track_id = key[0]
-            if track_id in tracks or not inside(self._boxes[key], x, y, m):
+            if track_id in tracks or key[1] < since or not inside(self._boxes[key], x, y, m):
                 continue
             if self.could_be(track_id, labels, size):
                 tracks.add(track_id)

@@ -185,3 +185,30 @@ def test_a_walker_who_stops_keeps_the_corridor_of_the_way_it_walked():
         corridor.update(message)
     assert corridor.corridors[5].dynamic and corridor.revoked == 0
     assert corridor.excludes(1.8, 0.0)  # where it walked through
+
+
+# A sandwich board's track that hopped onto a car driving off beside it (recorded: the board's
+# LiDAR cluster merged with the car's; the board's track followed the car, the car's ended).
+# (stamp, x, y, length, width, yaw, vx, vy)
+HOPPED_TRACK = [
+    (275.3, 44.84, -118.51, 0.79, 0.49, 0.21, 0.0, 0.0), (275.4, 44.88, -118.53, 0.78, 0.47, 0.43, 0.0, 0.0),
+    (275.6, 44.03, -117.85, 1.48, 0.78, 2.47, -3.07, 2.46), (275.7, 44.02, -118.08, 2.05, 0.98, 2.7, -2.15, 1.03),
+    (275.8, 44.22, -118.37, 2.56, 1.14, 3.1, -1.07, 0.01), (275.9, 44.54, -118.73, 2.98, 1.27, -1.7, -0.08, -0.85),
+    (276.0, 44.97, -119.23, 3.28, 1.37, -1.1, 0.85, -1.71), (276.1, 45.45, -119.72, 3.56, 1.45, -0.97, 1.61, -2.33),
+    (276.2, 45.88, -120.23, 4.03, 1.52, -0.94, 2.09, -2.84), (276.3, 46.29, -120.62, 3.79, 1.25, -0.89, 2.44, -3.02),
+    (276.4, 46.41, -121.16, 3.66, 1.40, -0.99, 2.25, -3.41), (276.5, 46.56, -121.61, 3.40, 1.52, -1.04, 2.11, -3.59),
+    (276.6, 46.56, -121.97, 3.20, 1.47, -1.04, 1.78, -3.6),
+]
+
+
+def test_a_track_that_hopped_onto_a_car_keeps_out_only_where_the_car_is_now():
+    corridor = CorridorFilter()  # unnamed: it could be anything its size
+    turned = [t for m in replay(HOPPED_TRACK, 238, "") for t in corridor.update(m)]
+    assert turned == [238]
+    board = Vec3(x=0.8, y=0.57, z=1.0)
+    # the whole corridor starts on the board (what was mapped there when it turned goes)...
+    assert corridor.excludes(44.8, -118.45, ["sandwich board"], board)
+    # ...but the board seen again a second later, the car 4 m on, is the board
+    assert not corridor.excludes(44.8, -118.45, ["sandwich board"], board, stamp=277.7)
+    # while what is seen where the car is now stays out
+    assert corridor.excludes(46.56, -121.97, ["car"], Vec3(x=3.2, y=1.5, z=1.5), stamp=276.7)
