@@ -30,6 +30,7 @@ import numpy as np
 
 from services.planner.global_route import GlobalPlanner, Route
 from services.planner.local_path import GOAL_BLOCKED, LocalPlan, LocalPlanner, LocalPlannerConfig
+from services.planner.traffic import TrafficConfig, wait_before
 from services.planner.voxel_map import HashedVoxelMap, VoxelMapConfig, mark_boxes
 from shared.geometry import pose_matrix, transform_points
 from shared.messages import (
@@ -88,6 +89,8 @@ class NavigatorConfig:
     progress_ego_timeout_s: float = 1.0
     voxel: VoxelMapConfig = field(default_factory=VoxelMapConfig)
     local: LocalPlannerConfig = field(default_factory=LocalPlannerConfig)
+    # cars and cyclists: the trajectory ends before a lane one will be in (`traffic`)
+    traffic: TrafficConfig = field(default_factory=TrafficConfig)
 
 
 @dataclass
@@ -152,7 +155,7 @@ class Navigator:
         self._arrival: tuple[float, str] = (0.0, "")  # how far from the goal it stopped, and why
         self.last_map_ms = 0.0  # the last sweep's map update, wall clock (for the health report and the bench)
         self.counts: dict[str, int] = {"local_plans": 0, "local_resumed": 0, "local_failures": 0, "replans": 0,
-                                       "no_progress": 0}
+                                       "no_progress": 0, "traffic_waits": 0}
 
     # --- inputs ---------------------------------------------------------------------------
     def on_goal(self, goal: NavGoal) -> None:
@@ -268,8 +271,25 @@ class Navigator:
             if not self._plan_round(here, ahead, reason):
                 return Step(self._status(stamp), plan_message)
             return Step(self._status(stamp, remaining, reason=reason), plan_message)
-        trajectory = LocalTrajectory(stamp=stamp, goal_id=self.goal.goal_id, states=local.states, times=local.times)
-        return Step(self._status(stamp, remaining), plan_message, trajectory)
+        states, times, reason = self._yield_to_traffic(local)
+        trajectory = LocalTrajectory(stamp=stamp, goal_id=self.goal.goal_id, states=states, times=times)
+        return Step(self._status(stamp, remaining, reason=reason), plan_message, trajectory)
+
+    def _yield_to_traffic(self, local: LocalPlan) -> tuple[np.ndarray, np.ndarray, str | None]:
+        """The local path's states and times, ending before the way of a car that will be
+        there (`traffic`), and why; the path itself is kept whole for the next cycle."""
+        c = self.config
+        tracks = self._movers.tracks if self._movers is not None else []
+        stop, waited = wait_before(local.states, local.times, tracks, c.traffic, c.local.robot_radius_m,
+                                   c.local.speed_mps)
+        if stop is None:
+            return local.states, local.times, None
+        self.counts["traffic_waits"] += 1
+        states, times = local.states[: stop + 1], local.times[: stop + 1]
+        if len(states) < 2:  # stand where it is
+            states, times = np.vstack([states, states]), np.r_[times, times[-1] + c.local.dt]
+        track = next(t for t in tracks if t.track_id == waited.track_id)
+        return states, times, f"waiting for a {track.label or 'mover'} at {waited.speed:.0f} m/s to pass"
 
     def standing_movers(self) -> list:
         """The boxes of the movers that stand where they are (see `standing_speed_mps`)."""

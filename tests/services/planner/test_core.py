@@ -337,3 +337,32 @@ def test_a_robot_meant_to_stand_is_not_taken_for_held(network):
         nav.on_ego(EgoState(stamp=n * 0.1, pose=Pose(x=-55.0, y=-20.0)))
         nav.step(n * 0.1)
     assert nav.counts["no_progress"] == 1
+
+
+def test_the_trajectory_ends_before_the_lane_of_a_car_coming_and_goes_on_when_it_has_passed(network):
+    nav = navigator(network)
+    nav.on_goal(NavGoal(goal_id="road", target=Vec3(x=38.0, y=25.0), tolerance_m=2.0))
+    outs, here = drive(nav, (-55.0, -20.0), 3)
+    path = outs[-1].trajectory.states[:, :2]
+    s = np.r_[0.0, np.cumsum(np.hypot(*np.diff(path, axis=0).T))]
+    k = int(np.searchsorted(s, 4.0))
+    crossing = path[k]
+    heading = np.arctan2(*(path[k + 1] - path[k - 1])[::-1])
+    across = np.array([-np.sin(heading), np.cos(heading)])  # the lane crosses the path 4 m ahead
+
+    def coming(distance_m: float) -> MoverTracks:
+        centre = crossing - across * distance_m
+        box = Box3D(center=Vec3(x=centre[0], y=centre[1], z=0.75), size=Vec3(x=4.2, y=1.8, z=1.5),
+                    yaw=float(np.arctan2(across[1], across[0])))
+        return MoverTracks(tracks=[MoverTrack(track_id=9, label="car", box=box, velocity=Vec3(x=8 * across[0], y=8 * across[1]),
+                                              motion_state=MotionState.DYNAMIC)])
+
+    nav.on_movers(coming(25.0))  # there in about 3 s, the robot in about 3 s too
+    out = nav.step(0.4)
+    assert out.status.state == NavState.NAVIGATING and "waiting for a car" in out.status.reason
+    end = out.trajectory.states[-1, :2]
+    assert np.linalg.norm(end - here) < np.linalg.norm(crossing - here) - 1.5  # short of the lane
+    assert nav.counts["traffic_waits"] == 1
+    nav.on_movers(coming(-8.0))  # gone by
+    out = nav.step(0.5)
+    assert "waiting" not in out.status.reason and len(out.trajectory.states) > k

@@ -14,6 +14,7 @@ from services.control.core import Controller, ControllerConfig
 from services.control.mpc import MPCConfig
 from services.planner.core import Navigator, NavigatorConfig
 from services.planner.global_route import GlobalPlanner, MapRouter
+from services.planner.traffic import TrafficConfig
 from services.sim.robot import RobotState, Unicycle
 from shared.messages import (
     Box3D,
@@ -93,3 +94,52 @@ def test_without_standing_movers_on_the_grid_the_robot_is_held_in_front_of_the_c
     status, end, gap = run(network, solver, NavigatorConfig(standing_speed_mps=-1.0), seconds=25.0)
     assert status.state == NavState.NAVIGATING
     assert end[0] < CART.center.x and gap > 0.0  # in front of the cart, not through it
+
+
+def cross_a_lane(network, solver, traffic: TrafficConfig) -> tuple[NavState, float, set[str]]:
+    """The walk along y = -20 crosses a lane along x = -45, where a car at 8 m/s comes by
+    about when the robot would be in it. Returns the end state, the robot's least gap to the
+    car's box (negative: in it), and the planner's reasons."""
+    nav = Navigator(NavigatorConfig(traffic=traffic), lambda: GlobalPlanner([MapRouter(network)]), np.eye(4))
+    ctl = Controller(ControllerConfig(), solver)
+    ctl.mpc.reset()
+    body, state = Unicycle(), RobotState(x=-55.0, y=-20.0)
+    nav.on_goal(NavGoal(goal_id="across", target=Vec3(x=-35.0, y=-20.0), tolerance_m=1.0))
+    status, gaps, reasons = None, [], set()
+    for n in range(int(40.0 / DT)):
+        now = n * DT
+        car_y = -90.0 + 8.0 * now
+        box = Box3D(center=Vec3(x=-45.0, y=car_y, z=0.75), size=Vec3(x=4.2, y=1.8, z=1.5), yaw=math.pi / 2)
+        car = MoverTracks(stamp=now, tracks=[MoverTrack(track_id=9, label="car", box=box, velocity=Vec3(y=8.0),
+                                                        motion_state=MotionState.DYNAMIC)])
+        ego = EgoState(stamp=now, pose=Pose(x=state.x, y=state.y, yaw=state.yaw))
+        for service in (nav, ctl):
+            service.on_ego(ego)
+            service.on_movers(car)
+        out = nav.step(now)
+        status = out.status
+        reasons.add(status.reason)
+        ctl.on_status(status)
+        if out.trajectory is not None:
+            ctl.on_trajectory(out.trajectory)
+        if status.state == NavState.REACHED:
+            break
+        command = ctl.step(now).command
+        state = body.step(state, command.linear, command.angular, DT)
+        along, across = abs(state.y - car_y) - 2.1, abs(state.x + 45.0) - 0.9
+        gaps.append(math.hypot(max(along, 0.0), max(across, 0.0)) - body.limits.radius_m)
+    return status.state, min(gaps), reasons
+
+
+def test_the_robot_waits_at_the_kerb_for_a_car_and_then_crosses(network, solver):
+    state, gap, reasons = cross_a_lane(network, solver, TrafficConfig())
+    assert state == NavState.REACHED
+    assert gap > 0.3, f"the robot came within {gap:.2f} m of the car"
+    assert any(r.startswith("waiting for a car") for r in reasons)
+
+
+def test_without_waiting_the_barriers_alone_do_not_keep_the_car_off(network, solver):
+    """What waiting at the kerb is for: the controller's barriers see the car a second before
+    it is there, the robot in its lane, and cannot get out of the way in time."""
+    _, gap, _ = cross_a_lane(network, solver, TrafficConfig(enabled=False))
+    assert gap < 0.0

@@ -1,0 +1,119 @@
+"""Waiting at the kerb: the robot does not step into the way of a car that will be there.
+
+The controller's barriers look at movers within a few metres and two seconds: enough to step
+round a person, not to get off a road before a car at 10 m/s arrives (it is in range less than
+a second before it hits, and crossing a lane takes the robot a few seconds). So the planner
+looks further, before the robot steps off the kerb: each fast mover (`fast_mps` and more, a
+car or a cyclist, moving) sweeps a strip ahead of it, its box grown by the robot's radius and
+`margin_m`; where the robot's trajectory, continued `extend_m` straight on past its end (a road
+wider than the local path), enters a strip within `gap_s` of the mover passing there, the
+trajectory ends before it, at the last of its points that lies in no strip: the robot stands
+there until the mover has passed, and the next cycle's trajectory goes on. A robot already in
+a strip is not stopped there: getting out of the lane is the way out, the barriers' business.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from shared.messages import MotionState, MoverTrack
+
+
+@dataclass
+class TrafficConfig:
+    enabled: bool = True
+    fast_mps: float = 2.5  # faster than a walker: what the robot cannot step out of the way of
+    margin_m: float = 0.5  # kept between the robot's footprint and a mover's strip
+    gap_s: float = 1.5  # the robot is out of a strip this long before the mover gets there, or waits
+    horizon_s: float = 8.0  # movers farther away than this, in time, are not waited for
+    extend_m: float = 8.0  # the trajectory is checked this far on past its end, straight on
+
+
+@dataclass
+class Strip:
+    """A mover's way ahead: its centre, direction of travel, speed and half extents."""
+    track_id: int
+    x: float
+    y: float
+    ux: float
+    uy: float
+    speed: float
+    half_length: float
+    half_width: float
+
+    def across(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+        return np.abs((px - self.x) * self.uy - (py - self.y) * self.ux)
+
+    def along(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+        return (px - self.x) * self.ux + (py - self.y) * self.uy
+
+
+def strips(tracks: Sequence[MoverTrack], config: TrafficConfig, robot_radius_m: float) -> list[Strip]:
+    """The strips of the tracks moving at `fast_mps` or more, grown by the robot and the margin."""
+    out = []
+    grow = robot_radius_m + config.margin_m
+    for t in tracks:
+        speed = math.hypot(t.velocity.x, t.velocity.y)
+        if t.motion_state != MotionState.DYNAMIC or speed < config.fast_mps:
+            continue
+        ux, uy = t.velocity.x / speed, t.velocity.y / speed
+        c, s = math.cos(t.box.yaw), math.sin(t.box.yaw)
+        hx, hy = t.box.size.x / 2, t.box.size.y / 2
+        # the box's half extents along and across its direction of travel (a box's yaw from
+        # the tracker need not be its heading)
+        along = abs(hx * (c * ux + s * uy)) + abs(hy * (-s * ux + c * uy))
+        across = abs(hx * (c * uy - s * ux)) + abs(hy * (s * uy + c * ux))
+        out.append(Strip(t.track_id, t.box.center.x, t.box.center.y, ux, uy, speed, along + grow, across + grow))
+    return out
+
+
+def extended(states: np.ndarray, times: np.ndarray, extend_m: float, speed_mps: float) -> tuple[np.ndarray, np.ndarray]:
+    """The (N, 2) points and times of a trajectory and of its continuation straight on past its
+    end, a point every 0.2 m for `extend_m`, at `speed_mps`."""
+    xy, t = states[:, :2], times
+    if len(xy) < 2 or extend_m <= 0.0:
+        return xy, t
+    d = xy[-1] - xy[-2]
+    n = float(np.hypot(*d))
+    if n < 1e-6:
+        heading = states[-1, 3]
+        d, n = np.array([math.cos(heading), math.sin(heading)]), 1.0
+    s = np.arange(0.2, extend_m + 1e-9, 0.2)
+    more = xy[-1] + np.outer(s, d / n)
+    return np.vstack([xy, more]), np.r_[t, t[-1] + s / max(speed_mps, 1e-3)]
+
+
+def wait_before(states: np.ndarray, times: np.ndarray, tracks: Sequence[MoverTrack], config: TrafficConfig,
+                robot_radius_m: float, speed_mps: float) -> tuple[int | None, Strip | None]:
+    """Where the robot should stop for traffic: the index of the trajectory's last state to
+    keep and the mover waited for, or (None, None) to go on as planned."""
+    if not config.enabled or len(states) < 2:
+        return None, None
+    ways = strips(tracks, config, robot_radius_m)
+    if not ways:
+        return None, None
+    xy, t = extended(states, times - times[0], config.extend_m, speed_mps)
+    inside = np.zeros(len(xy), bool)  # in a strip whose mover has not passed yet
+    first, waited = len(xy), None
+    for way in ways:
+        across = way.across(xy[:, 0], xy[:, 1]) <= way.half_width
+        s = way.along(xy[:, 0], xy[:, 1])
+        ahead = s >= -way.half_length  # behind the mover's tail (and the margins) it has passed
+        arrives = (s - way.half_length) / way.speed  # when the mover's front gets to each point
+        leaves = (s + way.half_length) / way.speed  # and its tail has gone by
+        if not (across & ahead).any() or arrives[across & ahead].min() > config.horizon_s:
+            continue
+        inside |= across & ahead
+        clash = across & ahead & (t >= arrives - config.gap_s) & (t <= leaves + config.gap_s)
+        if clash.any() and (k := int(np.argmax(clash))) < first:
+            first, waited = k, way
+    if waited is None or inside[0]:
+        return None, None  # nothing in the way, or the robot is in a lane already: it gets out
+    stop = int(np.flatnonzero(~inside[:first])[-1])  # the point before it where it may stand
+    if stop >= len(states) - 1:
+        return None, None  # that lies past the trajectory's end: it can all be driven
+    return stop, waited

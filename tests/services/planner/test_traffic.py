@@ -1,0 +1,89 @@
+"""Waiting at the kerb: the trajectory ends before a lane a car will be in, and goes on once
+it has passed, when it is far enough off, or when the robot is in the lane already."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.planner.traffic import TrafficConfig, strips, wait_before
+from shared.messages import Box3D, MotionState, MoverTrack, Vec3
+
+ROBOT_RADIUS, SPEED = 0.4, 1.2
+CAR = Vec3(x=4.2, y=1.8, z=1.5)
+
+
+def trajectory(x0: float, x1: float) -> tuple[np.ndarray, np.ndarray]:
+    """Straight along +x at 1.2 m/s, a state every 0.1 s."""
+    n = int(round((x1 - x0) / (SPEED * 0.1))) + 1
+    x = np.linspace(x0, x1, n)
+    states = np.stack([x, np.zeros(n), np.zeros(n), np.zeros(n)], axis=1)
+    return states, (x - x0) / SPEED
+
+
+def car(y: float, vy: float, x: float = 4.0, motion: MotionState = MotionState.DYNAMIC, label: str = "car",
+        size: Vec3 = CAR) -> MoverTrack:
+    """A car in the lane along x = 4 (the tracker's box along its heading, +y or -y)."""
+    box = Box3D(center=Vec3(x=x, y=y, z=0.75), size=size, yaw=np.pi / 2)
+    return MoverTrack(track_id=3, label=label, box=box, velocity=Vec3(y=vy), motion_state=motion)
+
+
+def wait(states, times, *tracks, **config):
+    return wait_before(states, times, list(tracks), TrafficConfig(**config), ROBOT_RADIUS, SPEED)
+
+
+def test_the_strip_of_a_car_is_its_box_along_its_way_grown_by_the_robot_and_the_margin():
+    (way,) = strips([car(-30.0, 10.0)], TrafficConfig(), ROBOT_RADIUS)
+    assert (way.ux, way.uy) == pytest.approx((0.0, 1.0))
+    assert way.half_width == pytest.approx(0.9 + 0.4 + 0.5) and way.half_length == pytest.approx(2.1 + 0.4 + 0.5)
+    # a box whose yaw is off its heading by a quarter turn is measured along its way all the same
+    turned = car(-30.0, 10.0).model_copy(update={"box": Box3D(center=Vec3(x=4.0, y=-30.0), size=Vec3(x=1.8, y=4.2, z=1.5))})
+    (same,) = strips([turned], TrafficConfig(), ROBOT_RADIUS)
+    assert same.half_width == pytest.approx(way.half_width) and same.half_length == pytest.approx(way.half_length)
+
+
+def test_the_robot_stops_before_the_lane_of_a_car_that_will_be_there():
+    states, times = trajectory(0.0, 6.0)  # in the lane (x 2.2 .. 5.8 with the margins) from 1.8 s on
+    stop, waited = wait(states, times, car(-30.0, 10.0))  # its front there at about 2.7 s
+    assert waited is not None and waited.track_id == 3
+    assert 1.6 < states[stop, 0] < 4.0 - waited.half_width  # as near the lane as it may stand
+
+
+def test_a_car_far_enough_off_is_crossed_in_front_of_and_one_past_is_not_waited_for():
+    states, times = trajectory(0.0, 6.0)  # out of the lane at 4.8 s
+    assert wait(states, times, car(-80.0, 10.0)) == (None, None)  # there at 7.7 s: 2.9 s to spare
+    assert wait(states, times, car(-60.0, 10.0))[0] is not None  # there at 5.7 s: less than gap_s
+    assert wait(states, times, car(2.0, 10.0)) == (None, None)  # across it now, gone when the robot gets there
+    assert wait(states, times, car(6.0, 10.0)) == (None, None)  # gone by
+    assert wait(states, times, car(6.0, -10.0))[0] is not None  # the other way: coming
+
+
+def test_walkers_standing_cars_and_cars_beyond_the_horizon_are_the_controllers():
+    states, times = trajectory(0.0, 6.0)
+    assert wait(states, times, car(-3.0, 1.4, label="person", size=Vec3(x=0.6, y=0.6, z=1.7))) == (None, None)
+    assert wait(states, times, car(-3.0, 0.0, motion=MotionState.QUASI_STATIC)) == (None, None)
+    assert wait(states, times, car(-3.0, 10.0, motion=MotionState.STATIC)) == (None, None)
+    assert wait(states, times, car(-120.0, 10.0)) == (None, None)  # 12 s off
+    assert wait(states, times, car(-30.0, 10.0), enabled=False) == (None, None)
+
+
+def test_a_robot_in_the_lane_already_gets_out_of_it():
+    states, times = trajectory(3.0, 9.0)  # it starts in the lane
+    assert wait(states, times, car(-10.0, 10.0)) == (None, None)
+
+
+def test_the_way_past_the_trajectorys_end_is_looked_at_too():
+    """A short local path that ends just inside the lane: the car is there only after the
+    path's end, when the robot would still be crossing."""
+    states, times = trajectory(0.0, 3.0)  # ends at 2.5 s, 0.8 m into the lane
+    stop, waited = wait(states, times, car(-45.0, 10.0))  # its front there at 4.2 s
+    assert waited is not None and states[stop, 0] < 4.0 - waited.half_width
+    assert wait(states, times, car(-45.0, 10.0), extend_m=0.0) == (None, None)
+
+
+def test_a_robot_at_the_kerb_stands_there_till_the_car_has_gone_by():
+    states, times = trajectory(1.9, 6.0)
+    for y in (-20.0, -5.0, 0.0, 2.0):  # coming, in front of it, its tail going by
+        stop, _ = wait(states, times, car(y, 10.0))
+        assert stop is not None and states[stop, 0] < 2.2, y  # where it stands
+    assert wait(states, times, car(4.0, 10.0)) == (None, None)
