@@ -127,6 +127,12 @@ def drive(nav: Navigator, start: tuple[float, float], cycles: int, cloud=None, d
     return outs, (x, y)
 
 
+def index_ahead(path: np.ndarray, metres: float) -> int:
+    """The index of the point this far along a path."""
+    s = np.r_[0.0, np.cumsum(np.hypot(*np.diff(path, axis=0).T))]
+    return int(np.searchsorted(s, metres))
+
+
 def test_the_local_path_is_kept_while_it_is_free_and_followed(network):
     nav = navigator(network)
     nav.on_goal(NavGoal(goal_id="g4", target=Vec3(x=38.0, y=25.0), tolerance_m=2.0))
@@ -147,9 +153,7 @@ def test_an_obstacle_on_the_followed_path_makes_a_new_one_around_it(network):
     nav.on_goal(NavGoal(goal_id="g5", target=Vec3(x=38.0, y=25.0), tolerance_m=2.0))
     outs, here = drive(nav, (-55.0, -20.0), 3)
     path = outs[-1].trajectory.states[:, :2]
-    # a 1 m box appears 3 m ahead, right on the path being followed
-    s = np.r_[0.0, np.cumsum(np.hypot(*np.diff(path, axis=0).T))]
-    bx, by = path[int(np.searchsorted(s, 3.0))]
+    bx, by = path[index_ahead(path, 3.0)]  # a 1 m box appears 3 m ahead, right on the path being followed
     box = np.array([(bx + dx, by + dy, z) for dx in np.arange(-0.5, 0.51, 0.1) for dy in np.arange(-0.5, 0.51, 0.1)
                     for z in (0.4, 0.8, 1.2)])
 
@@ -272,8 +276,7 @@ def test_a_mover_standing_on_the_path_is_gone_round_one_walking_is_left_to_the_c
     nav.on_goal(NavGoal(goal_id="cart", target=Vec3(x=38.0, y=25.0), tolerance_m=2.0))
     outs, here = drive(nav, (-55.0, -20.0), 3)
     path = outs[-1].trajectory.states[:, :2]
-    s = np.r_[0.0, np.cumsum(np.hypot(*np.diff(path, axis=0).T))]
-    cx, cy = path[int(np.searchsorted(s, 4.0))]  # 4 m ahead, right on the path being followed
+    cx, cy = path[index_ahead(path, 4.0)]  # 4 m ahead, right on the path being followed
     nav.on_movers(parked(cx, cy, motion, speed))
     outs, _ = drive(nav, here, 2)
     new = outs[-1].trajectory.states[:, :2]
@@ -344,8 +347,7 @@ def test_the_trajectory_ends_before_the_lane_of_a_car_coming_and_goes_on_when_it
     nav.on_goal(NavGoal(goal_id="road", target=Vec3(x=38.0, y=25.0), tolerance_m=2.0))
     outs, here = drive(nav, (-55.0, -20.0), 3)
     path = outs[-1].trajectory.states[:, :2]
-    s = np.r_[0.0, np.cumsum(np.hypot(*np.diff(path, axis=0).T))]
-    k = int(np.searchsorted(s, 4.0))
+    k = index_ahead(path, 4.0)
     crossing = path[k]
     heading = np.arctan2(*(path[k + 1] - path[k - 1])[::-1])
     across = np.array([-np.sin(heading), np.cos(heading)])  # the lane crosses the path 4 m ahead

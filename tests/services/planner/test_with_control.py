@@ -6,6 +6,7 @@ mover's returns) planned through it and the controller's barrier held the robot 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -24,6 +25,7 @@ from shared.messages import (
     MoverTracks,
     NavGoal,
     NavState,
+    NavStatus,
     Pose,
     Vec3,
 )
@@ -48,24 +50,35 @@ def solver():
     return Controller(ControllerConfig(mpc=MPCConfig(compile="off"))).mpc
 
 
-def run(network, solver, config: NavigatorConfig, seconds: float = 40.0):
-    """10 Hz: the planner's step, then the controller's on its newest trajectory, then the base."""
+def box_gap(x: float, y: float, box: Box3D, radius_m: float) -> float:
+    """The robot's disc at (x, y) to a box's footprint (negative: in it)."""
+    c, s = math.cos(box.yaw), math.sin(box.yaw)
+    dx, dy = x - box.center.x, y - box.center.y
+    along, across = abs(c * dx + s * dy) - box.size.x / 2, abs(-s * dx + c * dy) - box.size.y / 2
+    return math.hypot(max(along, 0.0), max(across, 0.0)) - radius_m
+
+
+def closed_loop(network, solver, config: NavigatorConfig, goal: NavGoal, movers: Callable[[float], MoverTracks],
+                seconds: float = 40.0) -> tuple[NavStatus, tuple[float, float], float, set[str]]:
+    """10 Hz from (-55, -20): the planner's step, then the controller's on its newest
+    trajectory, then the base; `movers(now)` the tracks both get. Returns the last status, where
+    the robot ended, its least gap to a mover's box and the planner's reasons on the way."""
     nav = Navigator(config, lambda: GlobalPlanner([MapRouter(network)]), np.eye(4))
     ctl = Controller(ControllerConfig(), solver)
     ctl.mpc.reset()
     body, state = Unicycle(), RobotState(x=-55.0, y=-20.0)
-    cart = MoverTracks(tracks=[MoverTrack(track_id=3, label="shopping cart", box=CART,
-                                          motion_state=MotionState.QUASI_STATIC)])
-    nav.on_goal(NavGoal(goal_id="past-the-cart", target=Vec3(x=-35.0, y=-20.0), tolerance_m=1.0))
-    status, gaps = None, []
+    nav.on_goal(goal)
+    status, gaps, reasons = None, [], set()
     for n in range(int(seconds / DT)):
         now = n * DT
         ego = EgoState(stamp=now, pose=Pose(x=state.x, y=state.y, yaw=state.yaw))
+        tracks = movers(now)
         for service in (nav, ctl):
             service.on_ego(ego)
-            service.on_movers(cart)
+            service.on_movers(tracks)
         out = nav.step(now)
         status = out.status
+        reasons.add(status.reason)
         ctl.on_status(status)
         if out.trajectory is not None:
             ctl.on_trajectory(out.trajectory)
@@ -73,12 +86,17 @@ def run(network, solver, config: NavigatorConfig, seconds: float = 40.0):
             break
         command = ctl.step(now).command
         state = body.step(state, command.linear, command.angular, DT)
-        # the robot's disc to the cart's footprint
-        c, s = math.cos(CART.yaw), math.sin(CART.yaw)
-        dx, dy = state.x - CART.center.x, state.y - CART.center.y
-        along, across = abs(c * dx + s * dy) - CART.size.x / 2, abs(-s * dx + c * dy) - CART.size.y / 2
-        gaps.append(math.hypot(max(along, 0.0), max(across, 0.0)) - body.limits.radius_m)
-    return status, (state.x, state.y), min(gaps)
+        gaps.append(min(box_gap(state.x, state.y, t.box, body.limits.radius_m) for t in movers(now + DT).tracks))
+    return status, (state.x, state.y), min(gaps), reasons
+
+
+def run(network, solver, config: NavigatorConfig, seconds: float = 40.0):
+    """Past the cart parked head-on on the walk."""
+    cart = MoverTracks(tracks=[MoverTrack(track_id=3, label="shopping cart", box=CART,
+                                          motion_state=MotionState.QUASI_STATIC)])
+    goal = NavGoal(goal_id="past-the-cart", target=Vec3(x=-35.0, y=-20.0), tolerance_m=1.0)
+    status, end, gap, _ = closed_loop(network, solver, config, goal, lambda now: cart, seconds)
+    return status, end, gap
 
 
 def test_a_cart_parked_on_the_walk_is_passed_without_touching_it(network, solver):
@@ -100,35 +118,14 @@ def cross_a_lane(network, solver, traffic: TrafficConfig) -> tuple[NavState, flo
     """The walk along y = -20 crosses a lane along x = -45, where a car at 8 m/s comes by
     about when the robot would be in it. Returns the end state, the robot's least gap to the
     car's box (negative: in it), and the planner's reasons."""
-    nav = Navigator(NavigatorConfig(traffic=traffic), lambda: GlobalPlanner([MapRouter(network)]), np.eye(4))
-    ctl = Controller(ControllerConfig(), solver)
-    ctl.mpc.reset()
-    body, state = Unicycle(), RobotState(x=-55.0, y=-20.0)
-    nav.on_goal(NavGoal(goal_id="across", target=Vec3(x=-35.0, y=-20.0), tolerance_m=1.0))
-    status, gaps, reasons = None, [], set()
-    for n in range(int(40.0 / DT)):
-        now = n * DT
-        car_y = -90.0 + 8.0 * now
-        box = Box3D(center=Vec3(x=-45.0, y=car_y, z=0.75), size=Vec3(x=4.2, y=1.8, z=1.5), yaw=math.pi / 2)
-        car = MoverTracks(stamp=now, tracks=[MoverTrack(track_id=9, label="car", box=box, velocity=Vec3(y=8.0),
-                                                        motion_state=MotionState.DYNAMIC)])
-        ego = EgoState(stamp=now, pose=Pose(x=state.x, y=state.y, yaw=state.yaw))
-        for service in (nav, ctl):
-            service.on_ego(ego)
-            service.on_movers(car)
-        out = nav.step(now)
-        status = out.status
-        reasons.add(status.reason)
-        ctl.on_status(status)
-        if out.trajectory is not None:
-            ctl.on_trajectory(out.trajectory)
-        if status.state == NavState.REACHED:
-            break
-        command = ctl.step(now).command
-        state = body.step(state, command.linear, command.angular, DT)
-        along, across = abs(state.y - car_y) - 2.1, abs(state.x + 45.0) - 0.9
-        gaps.append(math.hypot(max(along, 0.0), max(across, 0.0)) - body.limits.radius_m)
-    return status.state, min(gaps), reasons
+    def car(now: float) -> MoverTracks:
+        box = Box3D(center=Vec3(x=-45.0, y=-90.0 + 8.0 * now, z=0.75), size=Vec3(x=4.2, y=1.8, z=1.5), yaw=math.pi / 2)
+        return MoverTracks(stamp=now, tracks=[MoverTrack(track_id=9, label="car", box=box, velocity=Vec3(y=8.0),
+                                                         motion_state=MotionState.DYNAMIC)])
+
+    goal = NavGoal(goal_id="across", target=Vec3(x=-35.0, y=-20.0), tolerance_m=1.0)
+    status, _, gap, reasons = closed_loop(network, solver, NavigatorConfig(traffic=traffic), goal, car)
+    return status.state, gap, reasons
 
 
 def test_the_robot_waits_at_the_kerb_for_a_car_and_then_crosses(network, solver):
