@@ -44,7 +44,7 @@ class ControllerConfig:
     ego_timeout_s: float = 0.5  # the ego estimate comes at 10 Hz; a loaded machine delays a frame or two
     robot_radius_m: float = 0.35
     safety_margin_m: float = 0.15  # d_safe = the robot's radius + the obstacle disc's + this
-    obstacle_range_m: float = 8.0  # movers farther than this from the robot are not considered
+    obstacle_range_m: float = 8.0  # movers that come no nearer than this over the horizon are not considered
     # static barriers from the LiDAR: the returns nearest the robot's next `static_horizon_s`,
     # one per `static_cell_m` cell, up to `static_points` of them, within `static_range_m`; the
     # robot keeps its radius plus `static_margin_m` from them (no more than the planner's own
@@ -221,21 +221,25 @@ class Controller:
 
     def obstacles(self, state: np.ndarray, reference: np.ndarray, now: float | None = None,
                   ground_z: float = 0.0) -> np.ndarray:
-        """(≤ max_obstacles, 5) x, y, vx, vy, d_safe: the discs of the mover tracks in range,
-        those whose prediction comes nearest to the reference first, then the static points of
+        """(≤ max_obstacles, 5) x, y, vx, vy, d_safe: the discs of the mover tracks in range
+        (now or along their prediction over the horizon), those whose prediction comes nearest to the reference first, then the static points of
         the last sweep in the slots left (at most `static_points`)."""
         c = self.config
         m = c.mpc
         rows, boxes = [], []
+        horizon_s = m.horizon * m.dt
         for track in (self._movers.tracks if self._movers is not None else []):
             b = track.box
-            if math.hypot(b.center.x - state[0], b.center.y - state[1]) > c.obstacle_range_m + max(b.size.x, b.size.y):
-                continue
-            boxes.append(b)
             if track.motion_state == MotionState.DYNAMIC or track.motion_state == MotionState.UNKNOWN:
                 vx, vy = track.velocity.x, track.velocity.y
             else:
                 vx = vy = 0.0
+            # in range now or within the horizon: a car at 10 m/s is 8 m off less than a
+            # second before it is here
+            if closest_approach((b.center.x, b.center.y), (vx, vy), horizon_s, (state[0], state[1])) \
+                    > c.obstacle_range_m + max(b.size.x, b.size.y):
+                continue
+            boxes.append(b)
             for x, y, r in footprint_discs((b.center.x, b.center.y), (b.size.x, b.size.y), b.yaw):
                 rows.append((x, y, vx, vy, c.robot_radius_m + r + c.safety_margin_m))
         movers = np.array(rows).reshape(-1, 5)
@@ -271,6 +275,15 @@ class Controller:
         chosen = order[np.sort(first)][: c.static_points]
         d = c.robot_radius_m + c.static_margin_m
         return np.array([(p[0], p[1], 0.0, 0.0, d) for p in pts[chosen]]).reshape(-1, 5)
+
+
+def closest_approach(position: tuple[float, float], velocity: tuple[float, float], seconds: float,
+                     point: tuple[float, float]) -> float:
+    """How near a mover moving on at constant velocity comes to `point` in the next `seconds`."""
+    dx, dy = point[0] - position[0], point[1] - position[1]
+    vv = velocity[0] ** 2 + velocity[1] ** 2
+    t = 0.0 if vv < 1e-12 else min(max((dx * velocity[0] + dy * velocity[1]) / vv, 0.0), seconds)
+    return math.hypot(dx - velocity[0] * t, dy - velocity[1] * t)
 
 
 def nearest_to(rows: np.ndarray, reference: np.ndarray, dt: float, keep: int) -> np.ndarray:

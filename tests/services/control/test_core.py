@@ -282,3 +282,21 @@ def test_a_wall_the_reference_runs_into_stops_the_robot_short_of_it(controller):
         gap = np.hypot(wall[:, 0] - state.x, wall[:, 1] - state.y).min()
         assert gap >= config.robot_radius_m + config.static_margin_m - 0.02, (n, gap, out.command.reason)
     assert state.x > 1.5 and abs(state.v) < 0.05  # it came up to the wall and stopped there
+
+
+def test_a_fast_car_out_of_range_now_but_not_within_the_horizon_is_an_obstacle(controller):
+    ctl = fresh(controller)
+    m = ctl.config.mpc
+    reference, _ = sample_reference(line_trajectory(0.0), 0.0, m.horizon, m.dt)
+
+    def car(y: float, vy: float) -> MoverTracks:
+        box = Box3D(center=Vec3(x=3.0, y=y, z=0.75), size=Vec3(x=4.2, y=1.8, z=1.5), yaw=math.pi / 2)
+        return MoverTracks(tracks=[MoverTrack(track_id=5, label="car", box=box, velocity=Vec3(y=vy),
+                                              motion_state=MotionState.DYNAMIC)])
+
+    ctl.on_movers(car(-18.0, 10.0))  # 18 m off, across the robot's way in 1.5 s
+    assert len(ctl.obstacles(np.zeros(3), reference)) == 3  # its three discs
+    ctl.on_movers(car(-18.0, -10.0))  # as far, driving away
+    assert len(ctl.obstacles(np.zeros(3), reference)) == 0
+    ctl.on_movers(car(-40.0, 10.0))  # coming, but 4 s off
+    assert len(ctl.obstacles(np.zeros(3), reference)) == 0

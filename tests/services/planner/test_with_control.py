@@ -135,8 +135,10 @@ def test_the_robot_waits_at_the_kerb_for_a_car_and_then_crosses(network, solver)
     assert any(r.startswith("waiting for a car") for r in reasons)
 
 
-def test_without_waiting_the_barriers_alone_do_not_keep_the_car_off(network, solver):
-    """What waiting at the kerb is for: the controller's barriers see the car a second before
-    it is there, the robot in its lane, and cannot get out of the way in time."""
-    _, gap, _ = cross_a_lane(network, solver, TrafficConfig(enabled=False))
-    assert gap < 0.0
+def test_without_waiting_the_barriers_keep_the_car_off_as_they_see_it_coming(network, solver):
+    """The controller takes a mover that comes within range over its horizon, not only one in
+    range now: seen only 8 m off (less than a second before it is there), the car hit the robot
+    in its lane in this test (0.35 m into its box) before either change."""
+    state, gap, reasons = cross_a_lane(network, solver, TrafficConfig(enabled=False))
+    assert state == NavState.REACHED and gap > 0.0
+    assert not any(r.startswith("waiting") for r in reasons)
