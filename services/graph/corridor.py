@@ -8,12 +8,15 @@ whole corridor, the boxes from before it moved included, is excluded from the gr
 that stood at a crossing and then drove off takes its "parked car" node with it. A corridor
 is forgotten `memory_s` after its last box.
 
-What is seen in a dynamic corridor is kept out only where the mover is now (its boxes of the
-last `exclude_recent_s`): its older boxes took out the nodes mapped there when it turned
-dynamic, and what is seen there later, the mover gone, is something else that stands there.
-A track hops now and then (the LiDAR cluster of a sandwich board merges with a car driving
-off beside it, and the board's track follows the car): the corridor then starts on the board,
-and the board, seen again a second later, must not stay out of the graph for two minutes.
+An unnamed corridor keeps what is seen out only where its mover is now (its boxes of the last
+`exclude_recent_s`): its older boxes took out the nodes mapped there when it turned dynamic,
+and what is seen there later, the mover gone, is something else that stands there. Unnamed
+tracks are where the LiDAR's mistakes are: a track hops now and then (the cluster of a
+sandwich board merges with a car driving off beside it, and the board's track follows the
+car), so the corridor starts on the board, which, seen again a second later, must not stay
+out of the graph for two minutes; a wall the LiDAR sees a piece of slides along as the robot
+drives past, a corridor along the ATM in it. A named corridor keeps its kind out along all
+of it (a car seen again where a car stood before it drove off, its track lost and found).
 
 A corridor that all lies within its own track's box, the track standing still, was no mover's:
 a 2 m barrier the LiDAR first sees in pieces (one end, then the middle, each its own cluster
@@ -74,7 +77,7 @@ class CorridorConfig:
     # a dynamic track slower than this whose box covers its whole corridor was one standing
     # thing seen in pieces: its corridor is dropped
     still_speed_mps: float = 0.3
-    exclude_recent_s: float = 1.0  # new observations are kept out of a dynamic corridor's boxes this recent
+    exclude_recent_s: float = 1.0  # an unnamed dynamic corridor keeps new observations out of its boxes this recent
     own_extent_margin_m: float = 0.1  # box noise; small, so that no walker's path fits in its box
 
 
@@ -158,8 +161,8 @@ class CorridorFilter:
     def excludes(self, x: float, y: float, labels: Sequence[str] | None = None, size: Vec3 | None = None,
                  stamp: float | None = None) -> bool:
         """Whether a node at (x, y) (with these labels and box size, if known) lies in the
-        corridor of a dynamic track that could be it; with `stamp`, an observation made then,
-        in the part of the corridor the mover was in at most `exclude_recent_s` before."""
+        corridor of a dynamic track that could be it; with `stamp`, an observation made then:
+        in an unnamed corridor, in its boxes of the last `exclude_recent_s` (the module's doc)."""
         return bool(self.excluding(x, y, labels, size, stamp))
 
     def could_be(self, track_id: int, labels: Sequence[str] | None, size: Vec3 | None = None) -> bool:
@@ -180,7 +183,9 @@ class CorridorFilter:
         tracks: set[int] = set()
         for key in self._grid.within(x, y, self.config.grid_m, lambda k: (self._boxes[k].center.x, self._boxes[k].center.y)):
             track_id = key[0]
-            if track_id in tracks or key[1] < since or not inside(self._boxes[key], x, y, m):
+            if track_id in tracks or not inside(self._boxes[key], x, y, m):
+                continue
+            if key[1] < since and not self.corridors[track_id].names:
                 continue
             if self.could_be(track_id, labels, size):
                 tracks.add(track_id)

@@ -212,3 +212,22 @@ def test_a_track_that_hopped_onto_a_car_keeps_out_only_where_the_car_is_now():
     assert not corridor.excludes(44.8, -118.45, ["sandwich board"], board, stamp=277.7)
     # while what is seen where the car is now stays out
     assert corridor.excludes(46.56, -121.97, ["car"], Vec3(x=3.2, y=1.5, z=1.5), stamp=276.7)
+
+
+def test_a_named_corridor_keeps_its_kind_out_along_all_of_it_but_nothing_else():
+    corridor = CorridorFilter()
+    # a car stands at the kerb for 5 s, then drives off east at 5 m/s
+    drive = [(0.1 * k, 10.0 + 5.0 * max(0.0, 0.1 * k - 5.0), 0.0, 4.2, 1.8, 0.0, 5.0 if k > 50 else 0.0, 0.0)
+             for k in range(90)]
+    assert 7 in [t for m in replay(drive, 7, "car") for t in corridor.update(m)]
+    later = 9.0 + 3.0  # three seconds after its last box, long past `exclude_recent_s`
+    # a car sighting where it stood (its detection late, or its track lost and found) is that car
+    assert corridor.excludes(10.0, 0.0, ["car"], CAR, stamp=later)
+    # a sandwich board put down there is not the car
+    assert not corridor.excludes(10.0, 0.0, ["sandwich board"], Vec3(x=0.8, y=0.6, z=1.0), stamp=later)
+    # an unnamed track of the same drive keeps out only where it is now
+    unnamed = CorridorFilter()
+    for m in replay(drive, 8, ""):
+        unnamed.update(m)
+    assert not unnamed.excludes(10.0, 0.0, ["car"], CAR, stamp=later)
+    assert unnamed.excludes(30.0, 0.0, ["car"], CAR, stamp=8.95)
