@@ -105,10 +105,11 @@ def wait_before(states: np.ndarray, times: np.ndarray, tracks: Sequence[MoverTra
         ahead = s >= -way.half_length  # behind the mover's tail (and the margins) it has passed
         arrives = (s - way.half_length) / way.speed  # when the mover's front gets to each point
         leaves = (s + way.half_length) / way.speed  # and its tail has gone by
-        if not (across & ahead).any() or arrives[across & ahead].min() > config.horizon_s:
+        in_way = across & ahead
+        if not in_way.any() or arrives[in_way].min() > config.horizon_s:
             continue
-        inside |= across & ahead
-        clash = across & ahead & (t >= arrives - config.gap_s) & (t <= leaves + config.gap_s)
+        inside |= in_way
+        clash = in_way & (t >= arrives - config.gap_s) & (t <= leaves + config.gap_s)
         if clash.any() and (k := int(np.argmax(clash))) < first:
             first, waited = k, way
     if waited is None or inside[0]:
