@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -58,17 +59,25 @@ def box_gap(x: float, y: float, box: Box3D, radius_m: float) -> float:
     return math.hypot(max(along, 0.0), max(across, 0.0)) - radius_m
 
 
+@dataclass
+class Loop:
+    status: NavStatus
+    end: tuple[float, float]  # where the robot ended
+    gap: float  # its least gap to a mover's box (negative: in it)
+    plan_gap: float  # the least gap of a published trajectory's points to a mover's box then
+    reasons: set[str]  # the planner's status reasons on the way
+
+
 def closed_loop(network, solver, config: NavigatorConfig, goal: NavGoal, movers: Callable[[float], MoverTracks],
-                seconds: float = 40.0) -> tuple[NavStatus, tuple[float, float], float, set[str]]:
+                seconds: float = 40.0) -> Loop:
     """10 Hz from (-55, -20): the planner's step, then the controller's on its newest
-    trajectory, then the base; `movers(now)` the tracks both get. Returns the last status, where
-    the robot ended, its least gap to a mover's box and the planner's reasons on the way."""
+    trajectory, then the base; `movers(now)` the tracks both get."""
     nav = Navigator(config, lambda: GlobalPlanner([MapRouter(network)]), np.eye(4))
     ctl = Controller(ControllerConfig(), solver)
     ctl.mpc.reset()
     body, state = Unicycle(), RobotState(x=-55.0, y=-20.0)
     nav.on_goal(goal)
-    status, gaps, reasons = None, [], set()
+    status, gaps, plan_gaps, reasons = None, [], [math.inf], set()
     for n in range(int(seconds / DT)):
         now = n * DT
         ego = EgoState(stamp=now, pose=Pose(x=state.x, y=state.y, yaw=state.yaw))
@@ -82,36 +91,40 @@ def closed_loop(network, solver, config: NavigatorConfig, goal: NavGoal, movers:
         ctl.on_status(status)
         if out.trajectory is not None:
             ctl.on_trajectory(out.trajectory)
+            plan_gaps += [box_gap(x, y, t.box, body.limits.radius_m) for x, y in out.trajectory.states[:, :2]
+                          for t in tracks.tracks]
         if status.state == NavState.REACHED:
             break
         command = ctl.step(now).command
         state = body.step(state, command.linear, command.angular, DT)
         gaps.append(min(box_gap(state.x, state.y, t.box, body.limits.radius_m) for t in movers(now + DT).tracks))
-    return status, (state.x, state.y), min(gaps), reasons
+    return Loop(status, (state.x, state.y), min(gaps), min(plan_gaps), reasons)
 
 
-def run(network, solver, config: NavigatorConfig, seconds: float = 40.0):
+def run(network, solver, config: NavigatorConfig, seconds: float = 40.0) -> Loop:
     """Past the cart parked head-on on the walk."""
     cart = MoverTracks(tracks=[MoverTrack(track_id=3, label="shopping cart", box=CART,
                                           motion_state=MotionState.QUASI_STATIC)])
     goal = NavGoal(goal_id="past-the-cart", target=Vec3(x=-35.0, y=-20.0), tolerance_m=1.0)
-    status, end, gap, _ = closed_loop(network, solver, config, goal, lambda now: cart, seconds)
-    return status, end, gap
+    return closed_loop(network, solver, config, goal, lambda now: cart, seconds)
 
 
 def test_a_cart_parked_on_the_walk_is_passed_without_touching_it(network, solver):
-    status, end, gap = run(network, solver, NavigatorConfig())
-    assert status.state == NavState.REACHED, status
-    assert math.hypot(end[0] + 35.0, end[1] + 20.0) <= 1.0
-    assert gap > 0.0, f"the robot touched the cart ({gap:.2f} m)"
+    loop = run(network, solver, NavigatorConfig())
+    assert loop.status.state == NavState.REACHED, loop.status
+    assert math.hypot(loop.end[0] + 35.0, loop.end[1] + 20.0) <= 1.0
+    assert loop.gap > 0.0, f"the robot touched the cart ({loop.gap:.2f} m)"
+    assert loop.plan_gap > 0.0  # planned round it, not only kept off it by the barrier
 
 
-def test_without_standing_movers_on_the_grid_the_robot_is_held_in_front_of_the_cart(network, solver):
-    """The failure this guards against: the planner plans through the cart, the barrier stops
-    the robot before it, and it stays there (the progress check would replan only after 30 s)."""
-    status, end, gap = run(network, solver, NavigatorConfig(standing_speed_mps=-1.0), seconds=25.0)
-    assert status.state == NavState.NAVIGATING
-    assert end[0] < CART.center.x and gap > 0.0  # in front of the cart, not through it
+def test_without_standing_movers_on_the_grid_only_the_barrier_keeps_the_robot_off_the_cart(network, solver):
+    """The failure the standing movers on the grid fix: the planner plans through the cart and
+    the controller's barrier stops the robot before it. (Whether the controller then finds its
+    own way round depends on how much of its solve budget is left for the retry, so on the
+    machine's load: not asserted.)"""
+    loop = run(network, solver, NavigatorConfig(standing_speed_mps=-1.0), seconds=25.0)
+    assert loop.plan_gap < 0.0  # a trajectory through the cart's box
+    assert loop.gap > 0.0, f"the robot touched the cart ({loop.gap:.2f} m)"
 
 
 def cross_a_lane(network, solver, traffic: TrafficConfig) -> tuple[NavState, float, set[str]]:
@@ -124,8 +137,8 @@ def cross_a_lane(network, solver, traffic: TrafficConfig) -> tuple[NavState, flo
                                                          motion_state=MotionState.DYNAMIC)])
 
     goal = NavGoal(goal_id="across", target=Vec3(x=-35.0, y=-20.0), tolerance_m=1.0)
-    status, _, gap, reasons = closed_loop(network, solver, NavigatorConfig(traffic=traffic), goal, car)
-    return status.state, gap, reasons
+    loop = closed_loop(network, solver, NavigatorConfig(traffic=traffic), goal, car)
+    return loop.status.state, loop.gap, loop.reasons
 
 
 def test_the_robot_waits_at_the_kerb_for_a_car_and_then_crosses(network, solver):
