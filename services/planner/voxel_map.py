@@ -74,6 +74,15 @@ class VoxelMapConfig:
     # cells) for clearing far space a sweep later
     ray_stride: int = 2
     end_margin_m: float = 0.2  # rays stop this short of their return
+    # near the sensor the rays crowd (32 x 512 of them meet in one voxel), so most of a
+    # sweep's samples fell within a few metres of it, on voxels many other rays also cross.
+    # Half the rays start at `thin_within_m`, a quarter at half that, ..., and one in
+    # 2**`thin_levels` at the sensor, drawn by a hash of their rank (so whatever order the
+    # driver gives the points in: ring by ring or column by column). On the simulator's LiDAR
+    # a fifth fewer samples (422 000 -> 325 000 a sweep); of the voxels all the rays would
+    # clear, 0.15 % wait for a later sweep (at 5 m: 303 000, 0.4 %)
+    thin_within_m: float = 4.0
+    thin_levels: int = 3  # 0: every ray from the sensor
     band_margin_m: float = 0.4  # the slice kept: the obstacle column grown by this, up and down
 
 
@@ -88,7 +97,10 @@ class HashedVoxelMap:
             raise ValueError("region_m must be a multiple of voxel_m")
         if c.ray_stride < 1:
             raise ValueError("ray_stride must be at least 1")
+        if c.thin_levels < 0 or c.thin_within_m < 0:
+            raise ValueError("thin_levels and thin_within_m must be at least 0")
         self._sweeps = 0  # sweeps inserted: which share of the rays clears this one
+        self.last_ray_samples = 0  # the points the last sweep's rays were sampled at
         # the hash: region coordinates -> a slot of one pooled array, so that a sweep's
         # updates are one vectorised operation over all the regions it touches
         self._regions: dict[tuple[int, int, int], int] = {}
@@ -107,10 +119,11 @@ class HashedVoxelMap:
         band = self._band(ground_z)
         origin = np.asarray(origin_map, dtype=np.float64).reshape(3)
         pts = np.asarray(points_map, dtype=np.float64).reshape(-1, 3)
-        pts = pts[np.isfinite(pts).all(axis=1)]
+        if not np.isfinite(pts).all():  # (one pass over the sweep; the row test only when needed)
+            pts = pts[np.isfinite(pts).all(axis=1)]
 
         offset = pts - origin
-        rng = np.linalg.norm(offset, axis=1)
+        rng = np.sqrt(np.einsum("ij,ij->i", offset, offset))
         hit_mask = ((rng <= c.max_range_m) & (pts[:, 2] >= ground_z + c.ground_clearance_m)
                     & (pts[:, 2] >= band[0]) & (pts[:, 2] < band[1]))
         # only the movers the sweep can reach matter (a robot's tracker sees only those; the
@@ -158,6 +171,7 @@ class HashedVoxelMap:
         c = self.config
         v = c.voxel_m
         step = v * c.ray_step
+        self.last_ray_samples = 0
         length = np.minimum(rng, c.max_range_m)
         ok = rng > 0
         direction = offset[ok] / rng[ok, None]
@@ -169,8 +183,9 @@ class HashedVoxelMap:
         o_vox = np.floor(origin / v).astype(np.int64)
         lo = np.minimum(ends.min(axis=0), o_vox) - 1
         hi = np.maximum(ends.max(axis=0), o_vox) + 1
+        start = self._thinned_start(len(direction))
         _, first = np.unique(np.ravel_multi_index((ends - lo).T, hi - lo + 1), return_index=True)
-        direction, length = direction[first], length[first]
+        direction, length, start = direction[first], length[first], start[first]
         # each ray's stretch inside the band (a slab in z): most of a ray that climbs a facade
         # or dives to the ground is outside it, and is never sampled
         dz = direction[:, 2]
@@ -179,11 +194,15 @@ class HashedVoxelMap:
         inside = band[0] <= origin[2] < band[1]
         flat_ray = dz == 0
         t_in = np.where(flat_ray, 0.0 if inside else np.inf, np.maximum(np.minimum(ta, tb), 0.0))
+        # from its thinned start on, each ray's samples are those it had unthinned (a shifted
+        # comb of samples would step over other voxels: a change, not a saving)
+        with np.errstate(invalid="ignore"):
+            t_in = t_in + np.where(start > t_in, np.ceil((start - t_in) / step), 0.0) * step
         t_out = np.where(flat_ray, np.inf if inside else -np.inf, np.maximum(ta, tb))
         t_end = np.minimum(length - c.end_margin_m, t_out)
         with np.errstate(invalid="ignore"):
             counts = np.where(t_end >= t_in, np.floor((t_end - t_in) / step) + 1, 0).astype(np.int64)
-        total = int(counts.sum())
+        total = self.last_ray_samples = int(counts.sum())
         if total == 0:
             return None
         # the dense window the samples fall in: the rays' xy extent, the band's z extent
@@ -191,21 +210,25 @@ class HashedVoxelMap:
         hi[2] = min(hi[2], int(math.floor(band[1] / v)) + 1)
         shape = hi - lo + 1
         # sample k of a ray lies at t_in + k * step; in voxel units relative to the window
-        # corner the coordinates are all positive, so the int cast floors. One axis at a time,
-        # in place, float32: this loop is most of a sweep's cost
-        k = (np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)).astype(np.float32)
+        # corner the coordinates are all positive, so the int cast floors, and all inside it:
+        # the window has a voxel to spare round the rays' ends and the band, far more than
+        # float32's rounding. One axis at a time, in place, float32 and int32 (the window has
+        # far fewer than 2**31 voxels): this loop is most of a sweep's cost
+        k = (np.arange(total, dtype=np.int32) - np.repeat((np.cumsum(counts) - counts).astype(np.int32), counts)
+             ).astype(np.float32)
         k += np.repeat((np.where(counts > 0, t_in, 0.0) / step).astype(np.float32), counts)
         start = (origin / v - lo).astype(np.float32)
         dv = (direction * (step / v)).astype(np.float32)
-        flat = np.zeros(total, dtype=np.int64)
+        flat = np.zeros(total, dtype=np.int32)
         coord = np.empty(total, dtype=np.float32)
+        cell = np.empty(total, dtype=np.int32)
         for a in range(3):
             np.multiply(np.repeat(dv[:, a], counts), k, out=coord)
             coord += start[a]
-            np.clip(coord, 0, shape[a] - 1, out=coord)  # float32 rounding at the far end
             flat *= shape[a]
-            flat += coord.astype(np.int64)
-        del k, coord
+            np.copyto(cell, coord, casting="unsafe")  # truncates: floors, the coordinates being positive
+            flat += cell
+        del k, coord, cell
         # dedupe in a dense window around the sensor (cheaper than sorting millions of samples)
         window = np.zeros(int(np.prod(shape)), dtype=bool)
         window[flat] = True
@@ -214,10 +237,24 @@ class HashedVoxelMap:
             window[np.ravel_multi_index((hits[within] - lo).T, shape)] = False
         return window.reshape(shape), lo
 
+    def _thinned_start(self, count: int) -> np.ndarray:
+        """Where the clearing of each of `count` rays starts: at `thin_within_m`, halved for
+        every power of two up to 2**`thin_levels` a hash of its rank is a multiple of; at the
+        sensor for multiples of 2**`thin_levels`."""
+        c = self.config
+        if c.thin_levels == 0:
+            return np.zeros(count)
+        # Knuth's multiplicative hash: consecutive ranks spread over the bits kept
+        rank = ((np.arange(count, dtype=np.uint64) * np.uint64(2654435761)) >> np.uint64(8)) & np.uint64(0xFFFFFF)
+        start = np.full(count, c.thin_within_m)
+        for level in range(1, c.thin_levels + 1):
+            start[rank % np.uint64(1 << level) == 0] = c.thin_within_m / (1 << level) if level < c.thin_levels else 0.0
+        return start
+
     def _miss(self, window: np.ndarray, lo: np.ndarray) -> None:
         """Subtract `miss` from the voxels set in the dense block whose corner is `lo`, region
         by region (only regions that exist: free space alone creates nothing)."""
-        s, miss = self.side, self.config.miss
+        s, miss = self.side, np.float32(self.config.miss)
         hi = lo + np.array(window.shape) - 1
         r_lo, r_hi = lo // s, hi // s
         for key, slot in self._regions.items():
@@ -229,8 +266,8 @@ class HashedVoxelMap:
             w = window[g0[0] - lo[0]:g1[0] - lo[0], g0[1] - lo[1]:g1[1] - lo[1], g0[2] - lo[2]:g1[2] - lo[2]]
             block = self._pool[slot, g0[0] - base[0]:g1[0] - base[0], g0[1] - base[1]:g1[1] - base[1],
                                g0[2] - base[2]:g1[2] - base[2]]
-            np.subtract(block, miss, out=block, where=w)
-            np.maximum(block, 0.0, out=block)
+            # (a masked subtract, `where=w`, on these strided views took four times as long)
+            np.maximum(block - w * miss, 0.0, out=block)
 
     def _allocate(self, key: tuple[int, int, int]) -> int:
         if not self._spare:

@@ -27,10 +27,11 @@ def beams(n_az: int = 640, n_el: int = 32) -> np.ndarray:
     return np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], axis=-1).reshape(-1, 3)
 
 
-def sweep(origin: np.ndarray, ped_y: float | None, max_range: float = 30.0) -> np.ndarray:
+def sweep(origin: np.ndarray, ped_y: float | None, max_range: float = 30.0,
+          beams_: np.ndarray | None = None) -> np.ndarray:
     """Ray-cast returns of a scene: flat ground at z=0, a wall at x=WALL_X (|y| <= WALL_Y,
     z <= WALL_TOP), and optionally a pedestrian cylinder standing at (PED_X, ped_y)."""
-    d = beams()
+    d = beams() if beams_ is None else beams_
     t = np.full(len(d), np.inf)
     with np.errstate(divide="ignore", invalid="ignore"):
         tg = np.where(d[:, 2] < 0, -origin[2] / d[:, 2], np.inf)
@@ -230,3 +231,29 @@ def test_each_sweep_clears_with_its_share_of_the_rays() -> None:
 def test_ray_stride_must_be_positive() -> None:
     with pytest.raises(ValueError, match="ray_stride"):
         HashedVoxelMap(VoxelMapConfig(ray_stride=0))
+
+
+def cleared_by_one_sweep(config: VoxelMapConfig, beams_: np.ndarray) -> tuple[set, int]:
+    """The voxels the rays of one sweep of the scene (the wall, no pedestrian) clear, and the
+    samples it took."""
+    m = HashedVoxelMap(config)
+    points = sweep(ORIGIN, None, beams_=beams_)
+    offset = points - ORIGIN
+    window, lo = m._rays(ORIGIN, offset, np.linalg.norm(offset, axis=1), np.empty((0, 3), np.int64), m._band(0.0))
+    return {tuple(v) for v in np.argwhere(window) + lo}, m.last_ray_samples
+
+
+@pytest.mark.parametrize("columns", [640, 1024, 2048])
+@pytest.mark.parametrize("order", ["ring by ring", "column by column"])
+def test_thinning_the_rays_near_the_sensor_clears_nearly_all_that_every_ray_does(columns, order):
+    """Rays are thinned where they crowd, near the sensor: the voxels they clear are a subset
+    of those every ray clears, all but a sliver of them, for far fewer samples, whatever the
+    LiDAR's resolution and the order of its points."""
+    directions = beams(columns)  # column by column
+    if order == "ring by ring":
+        directions = directions.reshape(columns, 32, 3).transpose(1, 0, 2).reshape(-1, 3)
+    every, samples_every = cleared_by_one_sweep(VoxelMapConfig(thin_levels=0), directions)
+    thinned, samples_thinned = cleared_by_one_sweep(VoxelMapConfig(), directions)
+    assert thinned <= every
+    assert len(thinned) >= 0.98 * len(every), (len(thinned), len(every))
+    assert samples_thinned <= 0.85 * samples_every
