@@ -172,7 +172,8 @@ async def main(ctx: ServiceContext) -> None:
             for name, message in output.messages.items():
                 sensor_pubs[name].put(message)
             truth_robot_pub.put(output.truth_robot)
-            truth_agents_pub.put(output.truth_agents)
+            if truth_agents_pub.has_subscribers:  # the whole crowd, for a viewer: built only for one
+                truth_agents_pub.put(output.truth_agents)
         if stamp - last_info >= options.info_period_s:
             for publisher, make in info_pubs:
                 publisher.put(make(stamp))

@@ -14,6 +14,7 @@ it only on `causalnav/sim/truth/...`.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Hashable
@@ -92,12 +93,18 @@ class StepOutput:
     stamp: float
     messages: dict[str, Any]  # KeySpace attribute name → message (only the sensors due now)
     truth_robot: EgoState
-    truth_agents: MoverTracks
+    agents: tuple  # the crowd as it stood at `stamp` (`agent_rows`); `truth_agents` as tracks
     new_contacts: set
     timings_ms: dict[str, float]
     # what lies behind each camera detection (aligned with messages["camera_detections"]),
     # for scoring perception; never published
     detection_truth: list | None = None
+
+    @functools.cached_property
+    def truth_agents(self) -> MoverTracks:
+        """Every agent as a track, built only when asked for: a few hundred messages a tick
+        were a tenth of the simulator's time, for a topic nobody listened to but a viewer."""
+        return agent_tracks(self.agents, self.stamp)
 
 
 class Simulation:
@@ -230,7 +237,7 @@ class Simulation:
         messages["imu"] = self.imu.measure(stamp, self.state.yaw, self.state.v, self.state.omega, accel, c.dt, self.rng_nav)
         messages["wheel_odometry"] = self.odometry.measure(stamp, self.state.v, self.state.omega, self.rng_nav)
         timings["tick_ms"] = (time.perf_counter() - started) * 1e3
-        return StepOutput(self.tick, stamp, messages, self.truth_robot(stamp), self.truth_agents(stamp), new_contacts, timings, detection_truth)
+        return StepOutput(self.tick, stamp, messages, self.truth_robot(stamp), agent_rows(self.crowd.agents), new_contacts, timings, detection_truth)
 
     def map_info(self, stamp: float) -> MapInfo:
         f = self.world.frame
@@ -265,17 +272,27 @@ class Simulation:
         return str(obstacle_id)
 
     def truth_agents(self, stamp: float) -> MoverTracks:
-        tracks = []
-        for a in self.crowd.agents:
-            shape, dims = MOVER_SHAPES.get(a.label, ("cylinder", (a.radius, a.height)))
-            size = Vec3(x=2 * dims[0], y=2 * dims[0], z=dims[1]) if shape == "cylinder" else Vec3(x=dims[0], y=dims[1], z=dims[2])
-            state = MotionState.DYNAMIC if a.moving else (MotionState.QUASI_STATIC if a.kind is not AgentKind.PEDESTRIAN else MotionState.STATIC)
-            tracks.append(MoverTrack(
-                track_id=a.id, label=a.label,
-                box=Box3D(center=Vec3(x=a.x, y=a.y, z=size.z / 2), size=size, yaw=a.yaw),
-                velocity=Vec3(x=a.vx, y=a.vy), motion_state=state,
-            ))
-        return MoverTracks(stamp=stamp, tracks=tracks)
+        return agent_tracks(agent_rows(self.crowd.agents), stamp)
+
+
+def agent_rows(agents) -> tuple:
+    """What a truth track needs of each agent, copied now (the agents move on)."""
+    return tuple((a.id, a.label, a.radius, a.height, a.x, a.y, a.yaw, a.vx, a.vy, a.kind) for a in agents)
+
+
+def agent_tracks(rows: tuple, stamp: float) -> MoverTracks:
+    tracks = []
+    for track_id, label, radius, height, x, y, yaw, vx, vy, kind in rows:
+        shape, dims = MOVER_SHAPES.get(label, ("cylinder", (radius, height)))
+        size = Vec3(x=2 * dims[0], y=2 * dims[0], z=dims[1]) if shape == "cylinder" else Vec3(x=dims[0], y=dims[1], z=dims[2])
+        moving = vx != 0.0 or vy != 0.0
+        state = MotionState.DYNAMIC if moving else (MotionState.QUASI_STATIC if kind is not AgentKind.PEDESTRIAN else MotionState.STATIC)
+        tracks.append(MoverTrack(
+            track_id=track_id, label=label,
+            box=Box3D(center=Vec3(x=x, y=y, z=size.z / 2), size=size, yaw=yaw),
+            velocity=Vec3(x=vx, y=vy), motion_state=state,
+        ))
+    return MoverTracks(stamp=stamp, tracks=tracks)
 
 
 def _node_xy_of(*networks):

@@ -46,6 +46,17 @@ def test_a_step_publishes_every_sensor_stamped_with_sim_time(campus):
     assert set(out.timings_ms) >= {"tick_ms", "lidar_ms", "camera_ms", "agents_ms"}
 
 
+def test_the_truth_of_a_tick_is_the_crowd_as_it_stood_then_however_late_it_is_asked_for(campus):
+    """The tracks are built only when asked for, from what each agent was at that tick."""
+    sim = Simulation(campus, config(), seed=4, start=START)
+    outs = run(sim, 10)
+    now = [(a.id, a.x, a.y) for a in sim.crowd.agents]
+    first = [(t.track_id, t.box.center.x, t.box.center.y) for t in outs[0].truth_agents.tracks]
+    assert outs[0].truth_agents.stamp == outs[0].stamp
+    assert len(first) == len(now) and first != now  # the walkers moved on since
+    assert first == [(t.track_id, t.box.center.x, t.box.center.y) for t in outs[0].truth_agents.tracks]
+
+
 def test_same_seed_same_run(campus):
     a = run(Simulation(campus, config(), seed=4, start=START), 15, 1.0, 0.2)
     b = run(Simulation(campus, config(), seed=4, start=START), 15, 1.0, 0.2)
