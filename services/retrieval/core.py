@@ -41,6 +41,7 @@ answers out.
 from __future__ import annotations
 
 import difflib
+import functools
 import math
 import time
 from collections.abc import Mapping
@@ -278,8 +279,22 @@ class Speller:
         self.query = query
         self._padded = f" {query.replace(',', ' ')} "
         self._matcher = difflib.SequenceMatcher(None, "", query, autojunk=False)
+        self._known: dict[str, float] = {}
+
+    @classmethod
+    @functools.lru_cache(maxsize=16)
+    def of(cls, query: str) -> Speller:
+        """The speller of a query asked before, with what it has spelled: an active goal is
+        asked again every few seconds, and spelling every name of a level was a quarter of it."""
+        return cls(query)
 
     def __call__(self, name: str) -> float:
+        known = self._known.get(name)
+        if known is None:
+            known = self._known[name] = self._spell(name)
+        return known
+
+    def _spell(self, name: str) -> float:
         query = self.query
         if not query or not name:
             return 0.0
@@ -451,7 +466,7 @@ class Retriever:
         if not model.is_llm:
             # a sentence embedding knows words, not proper names ("Kasvimuseo" scores like any
             # Finnish word): a building whose name is spelled in the query scores by spelling
-            speller = Speller(name_key(query))
+            speller = Speller.of(name_key(query))
             for c in candidates:
                 node_id = c.id.split("\0", 1)[0]
                 if view.nodes[node_id].kind in NAMED and not c.id.endswith(f"\0{KIND}"):  # names, not kinds

@@ -181,7 +181,8 @@ class SpatialResolver:
             return Anchor(text, None, text, 0.0)
         scores = await self.retriever._score(view, text, ids, model)
         self.retriever._account(answer, scores)
-        best = max(ids, key=lambda n: (scores.scores.get(n, 0.0), -ids.index(n)))
+        # the best score, the first in id order on a tie (by position: ids.index() made it quadratic)
+        best = max(enumerate(ids), key=lambda item: (scores.scores.get(item[1], 0.0), -item[0]))[1]
         ranked = sorted(ids, key=lambda n: -scores.scores.get(n, 0.0))[:5]
         self._trace(answer, f"anchor {text!r}", ids, ranked, scores, view)
         return Anchor(text, best, view.nodes[best].label, scores.scores.get(best, 0.0))

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from services.retrieval.core import RetrievalConfig, Retriever
+from services.retrieval.core import RetrievalConfig, Retriever, Speller
 from shared.llm import EmbeddedModel
 from shared.messages import (
     NodeKind,
@@ -109,3 +109,13 @@ async def test_a_name_the_detector_gave_once_does_not_outrank_a_thing_seen_for_m
     # every node as sure: the one-off name, exactly the words asked for and nearer, wins
     trusting = RetrievalConfig(evidence_observations=0.0)
     assert best(await ask(view, model, "find the potted plant", trusting, location=robot)).node_id == "object/once"
+
+
+def test_a_query_asked_again_is_spelled_against_the_names_once_with_the_same_scores():
+    names = ["kansalliskirjasto", "kansallisteatteri", "Ateneum", "Synsam Erottaja", "erottaja", ""]
+    query = "kansalliskirjasto, the national library"
+    fresh = [Speller(query)(n) for n in names]
+    speller = Speller.of(query)
+    assert Speller.of(query) is speller and Speller.of("another query") is not speller
+    assert [speller(n) for n in names] == fresh == [speller(n) for n in names]
+    assert fresh[0] > 0.9 > fresh[2] and fresh[-1] == 0.0
