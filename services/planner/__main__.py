@@ -67,6 +67,7 @@ async def main(ctx: ServiceContext) -> None:
     # what the planner decided, in the log: each route (which router, how long), each replan
     # around a blocked way and each goal's end; not every cycle's status
     last_state, replans = None, 0
+    waits, waiting = 0, False  # waits at the kerb: each logged as it begins
     ctx.mark_ready()
     while True:
         for goal in inbox.take_all("goal"):
@@ -84,6 +85,10 @@ async def main(ctx: ServiceContext) -> None:
         if out.plan is not None:
             plans.put(out.plan)
             ctx.log.info("goal %s: route of %.0f m over the %s", out.plan.goal_id, out.plan.length_m, out.plan.source)
+        if nav.counts["traffic_waits"] != waits and not waiting:  # a wait at the kerb begins
+            ctx.log.info("goal %s: %s", out.status.goal_id, out.status.reason)
+        waiting = nav.counts["traffic_waits"] != waits
+        waits = nav.counts["traffic_waits"]
         if nav.counts["replans"] != replans:
             replans = nav.counts["replans"]
             ctx.log.info("goal %s: the way ahead is blocked (%s), planning around it", out.status.goal_id,
