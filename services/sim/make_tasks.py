@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import shapely
 from shapely.geometry import Point
 from shapely.ops import nearest_points
 
@@ -36,6 +37,9 @@ NEAR_M = 30.0  # "the bench by the library": within this of the library's outlin
 AMBIGUOUS_M = (10.0, 40.0)  # another of the kind this far away: the description would not tell them apart
 # the kinds of the crowd's quasi-static things (scooters, carts): one may stand anywhere on the
 # paths at any time, so "go to the scooter" never says which one the task means
+# a start no nearer a road's centreline: the robot is put there with the crowd already
+# moving, and a start on a crossing can have a car on it (which brakes for nothing)
+ROAD_CLEARANCE_M = 4.0
 ROAMING = frozenset(c.name for label, *_ in QUASI_STATIC_TYPES if (c := category_for_text(label)))
 
 
@@ -44,7 +48,8 @@ def candidates_from_world(world: World, max_starts: int = 400, seed: int = 0,
     """Targets and starts; with `area_m`, only those within that many metres of the map frame's
     origin (where the simulator's robot starts): a task area, as the paper's campus, that an
     exploration can cover. An object of a `roaming` kind (what the crowd parks and moves) is a
-    target only with a building to name it by."""
+    target only with a building to name it by. No start lies within `ROAD_CLEARANCE_M` of a
+    road."""
     walk = world.walk_network.largest_component()
 
     def inside(x: float, y: float) -> bool:
@@ -96,7 +101,13 @@ def candidates_from_world(world: World, max_starts: int = 400, seed: int = 0,
         aliases = tuple(v for k, v in b.names.items() if v != b.name)
         targets.append(TargetCandidate(id=b.id, label=b.names.get("name:en", b.name), kind="building", category=b.kind,
                                        xy=(gx, gy), lat=float(lat), lon=float(lon), aliases=aliases))
-    nodes = [n for n in walk.graph.nodes if inside(*walk.node_xy(n))]
+    roads = shapely.STRtree([shapely.LineString([world.road_network.node_xy(a), world.road_network.node_xy(b)])
+                             for a, b in world.road_network.graph.edges()])
+
+    def off_the_road(x: float, y: float) -> bool:
+        return not len(roads.query(Point(x, y), predicate="dwithin", distance=ROAD_CLEARANCE_M))
+
+    nodes = [n for n in walk.graph.nodes if inside(*walk.node_xy(n)) and off_the_road(*walk.node_xy(n))]
     rng = np.random.default_rng(seed)
     picked = rng.choice(len(nodes), size=min(max_starts, len(nodes)), replace=False)
     starts = []

@@ -94,3 +94,19 @@ def test_a_kind_the_crowd_parks_anywhere_is_a_target_only_by_a_building():
     kept = candidates_from_world(world, area_m=150.0).targets
     assert not [t for t in kept if t.category in ROAMING and t.near is None]
     assert not unanchored & {t.id for t in kept}
+
+
+def test_no_task_starts_the_robot_on_a_road(campus_file):
+    """A start on a crossing can have a car on it as the robot is put there."""
+    import shapely
+    from shapely.geometry import Point
+
+    from services.sim.make_tasks import ROAD_CLEARANCE_M
+
+    world = load_world(campus_file, seed=0, synthetic_density=0.0)
+    roads = shapely.union_all([shapely.LineString([world.road_network.node_xy(a), world.road_network.node_xy(b)])
+                               for a, b in world.road_network.graph.edges()])
+    walk = world.walk_network.largest_component()
+    assert any(roads.distance(Point(walk.node_xy(n))) < ROAD_CLEARANCE_M for n in walk.graph.nodes)  # there are such
+    starts = candidates_from_world(world).starts
+    assert starts and all(roads.distance(Point(s.xy)) >= ROAD_CLEARANCE_M for s in starts)
