@@ -19,6 +19,7 @@ import time
 from services.planner.config import PlannerSettings
 from services.planner.core import Navigator
 from services.planner.global_route import Approach, GlobalPlanner, MapRouter, TrajectoryRouter
+from services.planner.kerbside import Kerbside, centrelines
 from shared.graph_replica import GraphReplica, follow_graph
 from shared.messages import (
     EgoState,
@@ -50,7 +51,9 @@ async def main(ctx: ServiceContext) -> None:
         return GlobalPlanner([TrajectoryRouter(dict(replica.nodes), list(replica.edges.values())), MapRouter(network)])
 
     approach = Approach([b.footprint for b in world.buildings])
-    nav = Navigator(options.navigator, make_planner, T_base_lidar, approach)
+    kerbside = Kerbside(centrelines(world.road_network), [b.footprint for b in world.buildings],
+                        options.navigator.kerbside)
+    nav = Navigator(options.navigator, make_planner, T_base_lidar, approach, kerbside)
     ctx.log.info("map %s: %.0f km of footpaths", world.source or "default",
                  sum(d["length_m"] for _, _, d in network.graph.edges(data=True)) / 1000)
     inbox = Inbox(ctx)

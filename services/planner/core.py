@@ -24,11 +24,12 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from services.planner.global_route import GlobalPlanner, Route
+from services.planner.global_route import GlobalPlanner, Route, polyline_length
+from services.planner.kerbside import KerbsideConfig
 from services.planner.local_path import GOAL_BLOCKED, LocalPlan, LocalPlanner, LocalPlannerConfig
 from services.planner.traffic import TrafficConfig, wait_before
 from services.planner.voxel_map import HashedVoxelMap, VoxelMapConfig, mark_boxes
@@ -91,6 +92,9 @@ class NavigatorConfig:
     local: LocalPlannerConfig = field(default_factory=LocalPlannerConfig)
     # cars and cyclists: the trajectory ends before a lane one will be in (`traffic`)
     traffic: TrafficConfig = field(default_factory=TrafficConfig)
+    # along a street shared with cars, the route keeps to its side (`kerbside`; the service
+    # builds it from the map's roads and buildings)
+    kerbside: KerbsideConfig = field(default_factory=KerbsideConfig)
 
 
 @dataclass
@@ -126,11 +130,15 @@ def point_at(points: np.ndarray, s: float) -> np.ndarray:
 
 class Navigator:
     def __init__(self, config: NavigatorConfig, make_planner: Callable[[], GlobalPlanner], T_base_lidar: np.ndarray,
-                 approach: Callable[..., tuple[tuple[float, float], bool]] | None = None) -> None:
+                 approach: Callable[..., tuple[tuple[float, float], bool]] | None = None,
+                 kerbside: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
         self.config = config
         self.make_planner = make_planner
         # where to stop for a target (`global_route.Approach`: outside the building it is in)
         self.approach = approach or (lambda xy, toward=None: (xy, False))
+        # the route along a street shared with cars moved to its side (`kerbside.Kerbside`)
+        self.kerbside = kerbside
+        self._network_route: np.ndarray | None = None  # the route as the router gave it (to block ways on)
         self.T_base_lidar = np.asarray(T_base_lidar, float)
         self.map = HashedVoxelMap(config.voxel)
         self.local = LocalPlanner(config.local)
@@ -219,6 +227,10 @@ class Navigator:
             if self.route is None:
                 self._finish(NavState.FAILED, "no route to the goal on the driven trajectory or the map")
                 return Step(self._status(stamp))
+            self._network_route = self.route.waypoints
+            if self.kerbside is not None:
+                moved = self.kerbside(self.route.waypoints)
+                self.route = replace(self.route, waypoints=moved, length_m=polyline_length(moved))
             waypoints = np.c_[self.route.waypoints, np.full(len(self.route.waypoints), ego.pose.z)]
             plan_message = GlobalPlan(stamp=stamp, goal_id=self.goal.goal_id, waypoints=waypoints,
                                       source=self.route.source, length_m=self.route.length_m)
@@ -303,6 +315,13 @@ class Navigator:
         if self._replans >= self.config.max_replans:
             self._finish(NavState.FAILED, f"the way is blocked: {reason}")
             return False
+        if self._network_route is not None and self.route is not None and self.route.waypoints is not self._network_route:
+            # the routers block the ways they gave: the stretch of the route as they gave it
+            # (a route moved to the kerbside runs metres off the network's edges)
+            share = polyline_length(self._network_route) / max(self.route.length_m, 1e-9)
+            a = point_at(self._network_route, progress_along(self.route.waypoints, here)[0] * share)
+            b = point_at(self._network_route, progress_along(self.route.waypoints, tuple(ahead))[0] * share)
+            here, ahead = (float(a[0]), float(a[1])), b
         self._planner.block(here, (float(ahead[0]), float(ahead[1])))
         self.route, self._failures, self._local, self._progress = None, 0, None, None
         self._replans += 1

@@ -368,3 +368,22 @@ def test_the_trajectory_ends_before_the_lane_of_a_car_coming_and_goes_on_when_it
     nav.on_movers(coming(-8.0))  # gone by
     out = nav.step(0.5)
     assert "waiting" not in out.status.reason and len(out.trajectory.states) > k
+
+
+def test_down_a_street_shared_with_cars_the_route_keeps_to_its_side_and_a_block_still_finds_its_way(tmp_path):
+    """The residential street B-D is walkable and driven: the plan runs 2.5 m to its right,
+    and a way found blocked is blocked on the network's edges, which lie in the road."""
+    from services.planner.kerbside import Kerbside, centrelines
+
+    world = load_world(write_campus(tmp_path), seed=0, synthetic_density=0, origin=(CAMPUS.lat0, CAMPUS.lon0))
+    kerb = Kerbside(centrelines(world.road_network), [b.footprint for b in world.buildings])
+    routers = [MapRouter(world.walk_network)]
+    nav = Navigator(NavigatorConfig(), lambda: GlobalPlanner(routers), LIDAR, kerbside=kerb)
+    nav.on_goal(NavGoal(goal_id="south", target=Vec3(x=40.0, y=-50.0), tolerance_m=1.0))
+    outs, here = drive(nav, (40.0, -21.0), 3)
+    plan = next(o.plan for o in outs if o.plan is not None).waypoints[:, :2]
+    middle = plan[(plan[:, 1] < -28.0) & (plan[:, 1] > -43.0)]
+    assert len(middle) and np.allclose(middle[:, 0], 40.0 - 2.5)  # heading -y: its right is -x
+    # blocked between two points of the moved route, 2.5 m off the street's edge
+    nav._plan_round(tuple(middle[0]), middle[-1], "a test")
+    assert routers[0].network.graph.number_of_edges() == world.walk_network.graph.number_of_edges() - 1
