@@ -16,6 +16,7 @@ from services.control.core import Controller, ControllerConfig
 from services.control.mpc import MPCConfig
 from services.planner.core import Navigator, NavigatorConfig
 from services.planner.global_route import GlobalPlanner, MapRouter
+from services.planner.kerbside import Kerbside, centrelines
 from services.planner.traffic import TrafficConfig
 from services.sim.robot import RobotState, Unicycle
 from shared.messages import (
@@ -40,9 +41,13 @@ CART = Box3D(center=Vec3(x=-45.0, y=-20.0, z=0.5), size=Vec3(x=1.0, y=0.6, z=1.0
 
 
 @pytest.fixture(scope="module")
-def network(tmp_path_factory):
-    world = load_world(write_campus(tmp_path_factory.mktemp("campus")), seed=0, synthetic_density=0,
-                       origin=(CAMPUS.lat0, CAMPUS.lon0))
+def world(tmp_path_factory):
+    return load_world(write_campus(tmp_path_factory.mktemp("campus")), seed=0, synthetic_density=0,
+                      origin=(CAMPUS.lat0, CAMPUS.lon0))
+
+
+@pytest.fixture(scope="module")
+def network(world):
     return world.walk_network
 
 
@@ -66,18 +71,20 @@ class Loop:
     gap: float  # its least gap to a mover's box (negative: in it)
     plan_gap: float  # the least gap of a published trajectory's points to a mover's box then
     reasons: set[str]  # the planner's status reasons on the way
+    path: list[tuple[float, float]]  # where the robot was, each cycle
 
 
 def closed_loop(network, solver, config: NavigatorConfig, goal: NavGoal, movers: Callable[[float], MoverTracks],
-                seconds: float = 40.0) -> Loop:
-    """10 Hz from (-55, -20): the planner's step, then the controller's on its newest
+                seconds: float = 40.0, start: tuple[float, float, float] = (-55.0, -20.0, 0.0),
+                kerbside: Kerbside | None = None) -> Loop:
+    """10 Hz from `start` (x, y, yaw): the planner's step, then the controller's on its newest
     trajectory, then the base; `movers(now)` the tracks both get."""
-    nav = Navigator(config, lambda: GlobalPlanner([MapRouter(network)]), np.eye(4))
+    nav = Navigator(config, lambda: GlobalPlanner([MapRouter(network)]), np.eye(4), kerbside=kerbside)
     ctl = Controller(ControllerConfig(), solver)
     ctl.mpc.reset()
-    body, state = Unicycle(), RobotState(x=-55.0, y=-20.0)
+    body, state = Unicycle(), RobotState(x=start[0], y=start[1], yaw=start[2])
     nav.on_goal(goal)
-    status, gaps, plan_gaps, reasons = None, [], [math.inf], set()
+    status, gaps, plan_gaps, reasons, path = None, [], [math.inf], set(), []
     for n in range(int(seconds / DT)):
         now = n * DT
         ego = EgoState(stamp=now, pose=Pose(x=state.x, y=state.y, yaw=state.yaw))
@@ -97,8 +104,9 @@ def closed_loop(network, solver, config: NavigatorConfig, goal: NavGoal, movers:
             break
         command = ctl.step(now).command
         state = body.step(state, command.linear, command.angular, DT)
+        path.append((state.x, state.y))
         gaps.append(min(box_gap(state.x, state.y, t.box, body.limits.radius_m) for t in movers(now + DT).tracks))
-    return Loop(status, (state.x, state.y), min(gaps), min(plan_gaps), reasons)
+    return Loop(status, (state.x, state.y), min(gaps), min(plan_gaps), reasons, path)
 
 
 def run(network, solver, config: NavigatorConfig, seconds: float = 40.0) -> Loop:
@@ -155,3 +163,22 @@ def test_without_waiting_the_barriers_keep_the_car_off_as_they_see_it_coming(net
     state, gap, reasons = cross_a_lane(network, solver, TrafficConfig(enabled=False))
     assert state == NavState.REACHED and gap > 0.0
     assert not any(r.startswith("waiting") for r in reasons)
+
+
+def test_down_a_street_shared_with_cars_the_robot_keeps_to_its_side_as_a_car_comes_head_on(world, solver):
+    """The residential street from (40, -20) to (40, -50) is walked and driven; a car at 6 m/s
+    comes up its centreline towards the robot while it walks down it. The route keeps 2.5 m to
+    the robot's right: the car passes it by, well clear."""
+    def car(now: float) -> MoverTracks:
+        box = Box3D(center=Vec3(x=40.0, y=-90.0 + 6.0 * now, z=0.75), size=Vec3(x=4.2, y=1.8, z=1.5), yaw=math.pi / 2)
+        return MoverTracks(stamp=now, tracks=[MoverTrack(track_id=9, label="car", box=box, velocity=Vec3(y=6.0),
+                                                         motion_state=MotionState.DYNAMIC)])
+
+    kerb = Kerbside(centrelines(world.road_network), [b.footprint for b in world.buildings])
+    goal = NavGoal(goal_id="down-the-street", target=Vec3(x=40.0, y=-50.0), tolerance_m=1.0)
+    loop = closed_loop(world.walk_network, solver, NavigatorConfig(), goal, car, seconds=45.0,
+                       start=(34.0, -20.0, 0.0), kerbside=kerb)
+    assert loop.status.state == NavState.REACHED, loop.status
+    assert loop.gap > 0.8, f"the robot came within {loop.gap:.2f} m of the car"
+    down_the_street = [x for x, y in loop.path if -42.0 < y < -25.0]  # (it eases back to the goal, in the road)
+    assert down_the_street and max(down_the_street) < 38.3  # at the side (x 37.5, or farther from the car), not in the lane
