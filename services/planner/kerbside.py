@@ -41,12 +41,8 @@ class KerbsideConfig:
 
 
 def centrelines(network) -> list[shapely.LineString]:
-    """A road network's edges as lines (their own geometry where the map gives one)."""
-    lines = []
-    for a, b, data in network.graph.edges(data=True):
-        line = data.get("geometry")
-        lines.append(line if line is not None else shapely.LineString([network.node_xy(a), network.node_xy(b)]))
-    return lines
+    """A road network's (`shared.world.WalkNetwork`) edges as lines."""
+    return [data["geometry"] for _, _, data in network.edges()]
 
 
 class Kerbside:

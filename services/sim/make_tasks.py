@@ -16,7 +16,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import shapely
 from shapely.geometry import Point
 from shapely.ops import nearest_points
 
@@ -101,11 +100,8 @@ def candidates_from_world(world: World, max_starts: int = 400, seed: int = 0,
         aliases = tuple(v for k, v in b.names.items() if v != b.name)
         targets.append(TargetCandidate(id=b.id, label=b.names.get("name:en", b.name), kind="building", category=b.kind,
                                        xy=(gx, gy), lat=float(lat), lon=float(lon), aliases=aliases))
-    roads = shapely.STRtree([shapely.LineString([world.road_network.node_xy(a), world.road_network.node_xy(b)])
-                             for a, b in world.road_network.graph.edges()])
-
     def off_the_road(x: float, y: float) -> bool:
-        return not len(roads.query(Point(x, y), predicate="dwithin", distance=ROAD_CLEARANCE_M))
+        return world.road_network.distance_to(Point(x, y)) >= ROAD_CLEARANCE_M
 
     nodes = [n for n in walk.graph.nodes if inside(*walk.node_xy(n)) and off_the_road(*walk.node_xy(n))]
     rng = np.random.default_rng(seed)
