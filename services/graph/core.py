@@ -68,6 +68,21 @@ ELEVATED_M = 1.0  # an object box's bottom this far above the ground: it does no
 
 
 @dataclass(frozen=True)
+class Removal:
+    """An object node the graph removed: when, which, where, and why (`reason` is the count's
+    name, `detail` the evidence)."""
+
+    stamp: float
+    node_id: str
+    label: str
+    reason: str
+    x: float
+    y: float
+    observations: int
+    detail: str = ""
+
+
+@dataclass(frozen=True)
 class MapBuilding:
     """A building of the offline map, as the graph takes it (see `buildings_from_world`)."""
 
@@ -110,6 +125,8 @@ def buildings_from_world(world) -> list[MapBuilding]:
 
 
 class EmbodiedGraph:
+    KEEP_REMOVALS = 256  # `removals` not drained by a shell stays this long
+
     def __init__(self, config: GraphCoreConfig, embedder: Embedder, frame: EnuFrame,
                  buildings: Sequence[MapBuilding] = (), knowledge: MapKnowledge | None = None,
                  priors: Sequence[MapObjectPrior] = ()) -> None:
@@ -153,6 +170,9 @@ class EmbodiedGraph:
         self._restored_objects: set[str] = set()
         self._edges_added: dict[EdgeKey, GraphEdge] = {}
         self._edges_removed: set[EdgeKey] = set()
+        # object nodes removed since the shell last looked, with why: an object that a goal
+        # names and the graph no longer has is the first thing to look for in a failed run
+        self.removals: list[Removal] = []
         self._publish_buildings()
         self.seed_priors(priors)
 
@@ -229,7 +249,7 @@ class EmbodiedGraph:
             candidates = {n.id: self._extent(n, ego.pose.z) for n in self.associator.around(ego.pose.x, ego.pose.y, r)}
             occluders = [t.box for t in self._movers.tracks]
             for node_id in self.window.frame(message.stamp, ego.pose, candidates, observed, occluders):
-                self._remove_object(node_id, "objects_unseen")
+                self._remove_object(node_id, "objects_unseen", message.stamp, self.window.verdicts.get(node_id, ""))
 
     def on_message(self, message) -> None:
         """Any of perception's outputs, by its type (others are ignored)."""
@@ -335,10 +355,15 @@ class EmbodiedGraph:
         seen[4] += y
         self._touched.add(place_id)
 
-    def _remove_object(self, node_id: str, reason: str) -> None:
-        if self.associator.remove(node_id) is None:
+    def _remove_object(self, node_id: str, reason: str, stamp: float, detail: str = "") -> None:
+        node = self.associator.remove(node_id)
+        if node is None:
             return
         self.counts[reason] += 1
+        self.removals.append(Removal(stamp=stamp, node_id=node_id, label=node.label, reason=reason,
+                                     x=float(node.position[0]), y=float(node.position[1]),
+                                     observations=node.observations, detail=detail))
+        del self.removals[:-self.KEEP_REMOVALS]
         self.hierarchy.remove_object(node_id)
         self.window.forget(node_id)
         self._restored_objects.discard(node_id)
@@ -391,7 +416,8 @@ class EmbodiedGraph:
             if node.observations > 0 and there_first:
                 self.counts["objects_kept_before_mover"] += 1
                 continue
-            self._remove_object(node_id, "objects_dynamic")
+            self._remove_object(node_id, "objects_dynamic", self._movers.stamp,
+                                f"in the corridor of track {track_id} from {since:.1f} s")
 
     def _same_kind(self, labels, names) -> bool:
         """Whether any of a node's labels means what any of a mover's names means."""

@@ -158,6 +158,8 @@ class TemporalWindow:
         self._records: dict[str, _Record] = {}
         self._history: dict[str, list[int]] = {}  # node id -> [seen, missed] (the module's doc)
         self._last_stamp = -math.inf
+        # why each node of the last frame's removals went: its misses, their span, its history
+        self.verdicts: dict[str, str] = {}
 
     def set_camera(self, info: CameraInfo, T_base_lidar: np.ndarray) -> None:
         self.view = CameraView(info, T_base_lidar)
@@ -211,6 +213,7 @@ class TemporalWindow:
         if stamp < self._last_stamp:
             self._records.clear()
         self._last_stamp = stamp
+        self.verdicts = {}
         expected = self.expected(pose, candidates, occluders)
         for node_id in observed:
             record = self._records.pop(node_id, None)
@@ -232,8 +235,11 @@ class TemporalWindow:
             if (
                 stamp - record.first >= c.window_s
                 and record.misses >= c.min_misses
-                and self.miss_chance(node_id, record.misses) <= c.max_miss_chance
+                and (chance := self.miss_chance(node_id, record.misses)) <= c.max_miss_chance
             ):
+                seen, missed = self.history(node_id)
+                self.verdicts[node_id] = (f"{record.misses} misses over {stamp - record.first:.1f} s, "
+                                          f"seen {seen} / missed {missed} before, chance {chance:.2g}")
                 removed.append(node_id)
                 del self._records[node_id]
                 self._history.pop(node_id, None)

@@ -240,7 +240,8 @@ def test_a_removed_object_takes_its_edges_and_its_cluster_with_it():
     drive_past_benches(graph)
     victims = [n.id for n in graph.nodes.values() if n.kind == NodeKind.OBJECT and n.position.x > 13.0]
     for node_id in victims:
-        graph._remove_object(node_id, "objects_removed_by_test")
+        graph._remove_object(node_id, "objects_removed_by_test", 20.5, "a test")
+    assert [(r.node_id, r.reason, r.stamp) for r in graph.removals] == [(v, "objects_removed_by_test", 20.5) for v in victims]
     delta = graph.cycle(21.0)
     assert set(victims) <= set(delta.removed_nodes)
     assert not any(k[0] in victims or k[1] in victims for k in graph.edges)

@@ -70,7 +70,10 @@ def test_an_object_taken_away_is_removed_after_the_window_and_not_before():
         assert tw.frame(k / 10, ORIGIN, candidates, set()) == []
     assert tw.pending == {"bin": (0.0, 50)}
     assert tw.frame(5.0, ORIGIN, candidates, set()) == ["bin"]
+    assert tw.verdicts["bin"].startswith("51 misses over 5.0 s, seen 0 / missed 0 before")
     assert tw.pending == {}
+    tw.frame(5.1, ORIGIN, {}, set())
+    assert tw.verdicts == {}  # a frame's verdicts are its own
 
 
 def test_the_window_also_needs_enough_frames():
