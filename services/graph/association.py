@@ -80,23 +80,15 @@ class ObjectAssociator:
         return node
 
     # --- eq. 5 ----------------------------------------------------------------------------
+    def match(self, obs: ObjectObservation) -> ObjectNode | None:
+        """The node an observation would update (eq. 5), or None: it would be a new node.
+        Changes nothing."""
+        return self._match(obs, self._observation_embedding(obs))
+
     def observe(self, obs: ObjectObservation, stamp: float) -> tuple[ObjectNode, bool]:
         """Insert or update; returns the node and whether it is new."""
-        x, y = obs.position.x, obs.position.y
-        labels = obs.labels or [obs.label]
-        embedding = self._embedding(Counter({label: 1 for label in labels}))
-        candidates = self.near(x, y)
-        hinted = self._track_node.get(obs.track_id)
-        best = None
-        for node in candidates:
-            similarity = float(node.embedding @ embedding)
-            if similarity < self.config.min_similarity:
-                continue
-            if node.id == hinted:
-                best = node
-                break
-            if best is None or math.hypot(node.position[0] - x, node.position[1] - y) < math.hypot(best.position[0] - x, best.position[1] - y):
-                best = node
+        embedding = self._observation_embedding(obs)
+        best = self._match(obs, embedding)
         if best is None:
             node = self._insert(obs, stamp, embedding)
             self._track_node[obs.track_id] = node.id
@@ -104,6 +96,23 @@ class ObjectAssociator:
         self._update(best, obs, stamp)
         self._track_node[obs.track_id] = best.id
         return best, False
+
+    def _observation_embedding(self, obs: ObjectObservation) -> np.ndarray:
+        return self._embedding(Counter({label: 1 for label in obs.labels or [obs.label]}))
+
+    def _match(self, obs: ObjectObservation, embedding: np.ndarray) -> ObjectNode | None:
+        x, y = obs.position.x, obs.position.y
+        hinted = self._track_node.get(obs.track_id)
+        best = None
+        for node in self.near(x, y):
+            similarity = float(node.embedding @ embedding)
+            if similarity < self.config.min_similarity:
+                continue
+            if node.id == hinted:
+                return node
+            if best is None or math.hypot(node.position[0] - x, node.position[1] - y) < math.hypot(best.position[0] - x, best.position[1] - y):
+                best = node
+        return best
 
     def _embedding(self, labels: Counter) -> np.ndarray:
         # only the proportions matter: a node seen as "bench" 5 times or 50 has one embedding

@@ -56,6 +56,7 @@ from shared.messages import (
     MotionState,
     MoverTracks,
     NodeKind,
+    ObjectObservation,
     ObjectObservations,
     Vec3,
 )
@@ -221,16 +222,23 @@ class EmbodiedGraph:
         judge the nodes the camera should have seen."""
         c = self.config
         observed: set[str] = set()
+        # nodes that an observation the graph does not use still vouches for: too few LiDAR
+        # points to place it, or inside a mover's corridor (a cart pushed past the stroller
+        # makes the stroller's own detections look like the cart's). Something of the node's
+        # kind was detected where it stands, so the frame is no evidence that it is gone
+        vouched: set[str] = set()
         ego = self._ego_at(message.stamp)
         for obs in message.observations:
             if obs.points < c.min_points or obs.score < c.min_score:
                 self.counts["observations_weak"] += 1
+                self._vouch(obs, vouched)
                 continue
             if ego is not None and math.hypot(obs.position.x - ego.pose.x, obs.position.y - ego.pose.y) > c.max_range_m:
                 self.counts["observations_far"] += 1
                 continue
             if self._dynamic(obs.position.x, obs.position.y, obs.labels or [obs.label], obs.box.size, message.stamp):
                 self.counts["observations_dynamic"] += 1
+                self._vouch(obs, vouched)
                 continue
             place = self.places.match(obs.position.x, obs.position.y, obs.labels or [obs.label])
             if place is not None:
@@ -248,7 +256,7 @@ class EmbodiedGraph:
             r = c.window.max_range_m + 2.0
             candidates = {n.id: self._extent(n, ego.pose.z) for n in self.associator.around(ego.pose.x, ego.pose.y, r)}
             occluders = [t.box for t in self._movers.tracks]
-            for node_id in self.window.frame(message.stamp, ego.pose, candidates, observed, occluders):
+            for node_id in self.window.frame(message.stamp, ego.pose, candidates, observed, occluders, vouched):
                 self._remove_object(node_id, "objects_unseen", message.stamp, self.window.verdicts.get(node_id, ""))
 
     def on_message(self, message) -> None:
@@ -354,6 +362,12 @@ class EmbodiedGraph:
         seen[3] += x
         seen[4] += y
         self._touched.add(place_id)
+
+    def _vouch(self, obs: ObjectObservation, vouched: set[str]) -> None:
+        node = self.associator.match(obs)
+        if node is not None:
+            vouched.add(node.id)
+            self.counts["objects_vouched"] += 1
 
     def _remove_object(self, node_id: str, reason: str, stamp: float, detail: str = "") -> None:
         node = self.associator.remove(node_id)

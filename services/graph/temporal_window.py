@@ -49,6 +49,13 @@ counts above, while one seen once in forty expected frames needs about sixty mis
 history travels with the node (`seen_when_expected`, `missed_when_expected` in its
 attributes), so a graph restored tomorrow still knows which of its objects are hard to see.
 
+**Vouched for.** A detection the graph does not use can still say a node is there: one with
+too few LiDAR points to place, or one inside a mover's corridor (a trolley pushed past a
+stroller: the stroller's own detections there look like the trolley's, and the corridor filter
+drops them). The graph passes the nodes such detections would have updated as `excused`: that
+frame neither sees nor misses them. Counted as misses, a trolley's passing deleted a stroller
+seen in every frame.
+
 Pure: a camera, poses, candidates and what was observed in; node ids to remove out. All
 candidates of a frame are judged at once (numpy for the projection and the angular spans, one
 vectorised STRtree query for the buildings): a few tenths of a millisecond for 50.
@@ -203,10 +210,12 @@ class TemporalWindow:
         candidates: Mapping[str, tuple[np.ndarray, np.ndarray]],
         observed: set[str],
         occluders: Sequence[Box3D] = (),
+        excused: set[str] = frozenset(),
     ) -> list[str]:
         """One processed camera frame (`stamp` its capture time, `pose` the robot's then,
-        `observed` the node ids its observations were associated with). Returns the ids to
-        remove, in candidate order; their records are dropped."""
+        `observed` the node ids its observations were associated with, `excused` those that
+        something detected there vouches for without being used: neither seen nor missed).
+        Returns the ids to remove, in candidate order; their records are dropped."""
         if self.view is None:
             return []
         c = self.config
@@ -225,7 +234,7 @@ class TemporalWindow:
                 history[1] += record.misses if record is not None else 0
         removed = []
         for node_id in candidates:
-            if node_id not in expected or node_id in observed:
+            if node_id not in expected or node_id in observed or node_id in excused:
                 continue
             record = self._records.get(node_id)
             if record is None or stamp - record.last > c.window_s:

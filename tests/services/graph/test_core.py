@@ -335,3 +335,42 @@ def test_an_object_off_the_ground_is_judged_by_its_own_box_not_grown_to_the_grou
     centre, size = EmbodiedGraph._extent(graph.associator.nodes[ids["security camera"]], 0.0)
     np.testing.assert_allclose(centre, (7.0, -1.0, 3.15))
     np.testing.assert_allclose(size, (0.3, 0.3, 0.3))
+
+
+def trolley_past_the_stroller(stroller_seen_after: bool) -> EmbodiedGraph:
+    """The robot stands at the origin looking east; a stroller stands at (6, 0), seen every
+    frame for 4 s. Then a shopping trolley (a track the camera names "trolley", a word near
+    enough to "stroller" to be its kind) is pushed north past it: from t = 4 at (6, -4), over
+    the stroller at about t = 7, on beyond. Its corridor covers the stroller, so from then on
+    the stroller's detections there look like the trolley's."""
+    from services.sim.sensors.camera import Camera
+    from services.sim.sensors.lidar import default_T_base_lidar
+
+    graph = EmbodiedGraph(GraphCoreConfig(), default_embedder(), FRAME, [])
+    graph.on_camera_info(Camera().info(), default_T_base_lidar())
+    history: list[StampedBox] = []
+    for n in range(140):
+        t = n * 0.1
+        graph.on_ego(EgoState(stamp=t, pose=Pose()))
+        if t >= 4.0:
+            box = Box3D(center=Vec3(x=6.3, y=-4.0 + 1.3 * (t - 4.0), z=0.5), size=Vec3(x=0.9, y=0.6, z=1.0))
+            history = (history + [StampedBox(stamp=t, box=box)])[-20:]
+            graph.on_movers(MoverTracks(stamp=t, tracks=[MoverTrack(
+                track_id=5, label="trolley", box=box, velocity=Vec3(y=1.3), history=list(history),
+                motion_state=MotionState.DYNAMIC)]))
+        seen = t < 4.0 or stroller_seen_after
+        graph.on_objects(ObjectObservations(stamp=t, observations=[obs("stroller", 6.0, 0.0, 1, (0.9, 0.6, 1.0))] if seen else []))
+        if n % 10 == 9:
+            graph.cycle(t)
+    return graph
+
+
+def test_a_stroller_detected_inside_a_trolleys_corridor_is_not_missed_and_stays():
+    graph = trolley_past_the_stroller(stroller_seen_after=True)
+    assert graph.counts["observations_dynamic"] > 20  # its detections were the trolley's, to the filter
+    assert graph.counts["objects_vouched"] == graph.counts["observations_dynamic"]
+    assert object_labels(graph) == ["stroller"] and graph.counts["objects_unseen"] == 0
+    # and when it is really gone (nothing detected there once the trolley has passed), it goes
+    gone = trolley_past_the_stroller(stroller_seen_after=False)
+    assert object_labels(gone) == [] and gone.counts["objects_unseen"] == 1
+    assert [r.label for r in gone.removals] == ["stroller"]
