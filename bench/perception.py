@@ -41,7 +41,7 @@ from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any
 
-import services.sim  # noqa: F401  (first: the simulator's thread settings precede numpy)
+import services.sim  # noqa: F401  (first: the services' thread settings precede numpy)
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 

@@ -36,7 +36,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-import services.sim  # noqa: F401  (first: the simulator's thread settings precede numpy)
+import services.sim  # noqa: F401  (first: the services' thread settings precede numpy)
 import numpy as np
 import shapely
 

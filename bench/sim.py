@@ -24,7 +24,7 @@ import traceback
 from pathlib import Path
 from typing import Any
 
-import services.sim  # noqa: F401  (first: the simulator's thread settings precede numpy)
+import services.sim  # noqa: F401  (first: the services' thread settings precede numpy)
 import numpy as np
 
 V_CRUISE = 1.2  # m/s
