@@ -31,7 +31,7 @@ import numpy as np
 from services.planner.global_route import GlobalPlanner, Route, polyline_length
 from services.planner.kerbside import KerbsideConfig
 from services.planner.local_path import GOAL_BLOCKED, LocalPlan, LocalPlanner, LocalPlannerConfig
-from services.planner.traffic import TrafficConfig, wait_before
+from services.planner.traffic import Standing, TrafficConfig, wait_before
 from services.planner.voxel_map import HashedVoxelMap, VoxelMapConfig, mark_boxes
 from shared.geometry import pose_matrix, transform_points
 from shared.messages import (
@@ -138,6 +138,9 @@ class Navigator:
         self.approach = approach or (lambda xy, toward=None: (xy, False))
         # the route along a street shared with cars moved to its side (`kerbside.Kerbside`)
         self.kerbside = kerbside
+        # which points lie in a road (the kerbside's road lines): where a car standing at a
+        # junction may drive off (`traffic`)
+        self._in_road = getattr(kerbside, "in_road", None)
         self._network_route: np.ndarray | None = None  # the route as the router gave it (to block ways on)
         self.T_base_lidar = np.asarray(T_base_lidar, float)
         self.map = HashedVoxelMap(config.voxel)
@@ -293,7 +296,7 @@ class Navigator:
         c = self.config
         tracks = self._movers.tracks if self._movers is not None else []
         stop, waited = wait_before(local.states, local.times, tracks, c.traffic, c.local.robot_radius_m,
-                                   c.local.speed_mps)
+                                   c.local.speed_mps, self._in_road)
         if stop is None:
             return local.states, local.times, None
         self.counts["traffic_waits"] += 1
@@ -301,6 +304,8 @@ class Navigator:
         if len(states) < 2:  # stand where it is
             states, times = np.vstack([states, states]), np.r_[times, times[-1] + c.local.dt]
         track = next(t for t in tracks if t.track_id == waited.track_id)
+        if isinstance(waited, Standing):
+            return states, times, f"waiting for a {track.label or 'vehicle'} standing in the road to go"
         return states, times, f"waiting for a {track.label or 'mover'} at {waited.speed:.0f} m/s to pass"
 
     def standing_movers(self) -> list:

@@ -54,6 +54,15 @@ class Kerbside:
         self.footprints = list(footprints)
         self.building_tree = shapely.STRtree(self.footprints) if self.footprints else None
 
+    def in_road(self, points: np.ndarray, within_m: float) -> np.ndarray:
+        """Which of (N, 2) points lie within `within_m` of a road's centreline (bool (N,))."""
+        points = np.asarray(points, float).reshape(-1, 2)
+        inside = np.zeros(len(points), bool)
+        if self.road_tree is not None and len(points):
+            hits = self.road_tree.query(shapely.points(points), predicate="dwithin", distance=within_m)
+            inside[hits[0]] = True
+        return inside
+
     def __call__(self, waypoints: np.ndarray) -> np.ndarray:
         """The route with its stretches along roads moved to the side; (N, 2) in and out."""
         c = self.config

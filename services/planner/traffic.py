@@ -10,12 +10,22 @@ wider than the local path), enters a strip within `gap_s` of the mover passing t
 trajectory ends before it, at the last of its points that lies in no strip: the robot stands
 there until the mover has passed, and the next cycle's trajectory goes on. A robot already in
 a strip is not stopped there: getting out of the lane is the way out, the barriers' business.
+
+**A car standing in the road** after it has moved (quasi-static: stopped at a junction, in a
+queue) has no strip, and drives off at its full speed the moment it goes, into any of the
+junction's roads: a robot crossing the side road right beside it is hit before the tracker
+has seen it move (a car stopped at the junction node with the robot's crossing 1.5 m off,
+twice in one task). So, where the planner knows the roads (`in_road`), the road within
+`stopped_reach_m` of such a vehicle (a mover at least `vehicle_length_m` long; the half-plane
+ahead of it when its recent boxes show which way it came, else all round) counts as its way
+until it has gone: the robot waits at the kerb, and walks on along the kerb, which is not in
+the road.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +41,12 @@ class TrafficConfig:
     gap_s: float = 1.5  # the robot is out of a strip this long before the mover gets there, or waits
     horizon_s: float = 8.0  # movers farther away than this, in time, are not waited for
     extend_m: float = 8.0  # the trajectory is checked this far on past its end, straight on
+    # a vehicle standing in the road after it has moved: the road this far round it is its way
+    stopped_vehicles: bool = True
+    stopped_reach_m: float = 8.0  # about 1.3 s at the simulator's 6 m/s, from a standing start
+    vehicle_length_m: float = 2.5  # a mover's box this long (its larger side) is a vehicle's
+    # a point this near a road's centreline is in the road; the kerbside route keeps 2.5 m off
+    in_road_m: float = 1.75
 
 
 @dataclass
@@ -50,6 +66,44 @@ class Strip:
 
     def along(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
         return (px - self.x) * self.ux + (py - self.y) * self.uy
+
+
+@dataclass
+class Standing:
+    """A vehicle standing in the road after it has moved, and the way it came (None: unknown)."""
+    track_id: int
+    x: float
+    y: float
+    heading: tuple[float, float] | None
+    reach: float  # its reach from its centre, its own half length included
+    speed: float = 0.0
+
+    def covers(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+        dx, dy = px - self.x, py - self.y
+        near = np.hypot(dx, dy) <= self.reach
+        if self.heading is None:
+            return near
+        # ahead of its middle, and beside it: it turns out of a junction, it does not reverse
+        return near & (dx * self.heading[0] + dy * self.heading[1] >= 0.0)
+
+
+def standing_vehicles(tracks: Sequence[MoverTrack], config: TrafficConfig, robot_radius_m: float) -> list[Standing]:
+    """The vehicles that stand now (slower than `fast_mps`) after they have moved."""
+    out = []
+    for t in tracks:
+        side = max(t.box.size.x, t.box.size.y)
+        if (t.motion_state != MotionState.QUASI_STATIC or side < config.vehicle_length_m
+                or math.hypot(t.velocity.x, t.velocity.y) >= config.fast_mps):
+            continue
+        heading = None
+        if len(t.history) >= 2:  # which way it came: its recent boxes, oldest first
+            dx = t.history[-1].box.center.x - t.history[0].box.center.x
+            dy = t.history[-1].box.center.y - t.history[0].box.center.y
+            if (n := math.hypot(dx, dy)) >= 1.0:
+                heading = (dx / n, dy / n)
+        out.append(Standing(t.track_id, t.box.center.x, t.box.center.y, heading,
+                            config.stopped_reach_m + side / 2 + robot_radius_m))
+    return out
 
 
 def strips(tracks: Sequence[MoverTrack], config: TrafficConfig, robot_radius_m: float) -> list[Strip]:
@@ -88,17 +142,33 @@ def extended(states: np.ndarray, times: np.ndarray, extend_m: float, speed_mps: 
 
 
 def wait_before(states: np.ndarray, times: np.ndarray, tracks: Sequence[MoverTrack], config: TrafficConfig,
-                robot_radius_m: float, speed_mps: float) -> tuple[int | None, Strip | None]:
+                robot_radius_m: float, speed_mps: float,
+                in_road: Callable[[np.ndarray, float], np.ndarray] | None = None,
+                ) -> tuple[int | None, Strip | Standing | None]:
     """Where the robot should stop for traffic: the index of the trajectory's last state to
-    keep and the mover waited for, or (None, None) to go on as planned."""
+    keep and the mover waited for, or (None, None) to go on as planned. `in_road(points,
+    within_m)` says which points lie in a road (without it, standing vehicles are not judged)."""
     if not config.enabled or len(states) < 2:
         return None, None
     ways = strips(tracks, config, robot_radius_m)
-    if not ways:
+    standing = standing_vehicles(tracks, config, robot_radius_m) if config.stopped_vehicles and in_road else []
+    if not ways and not standing:
         return None, None
     xy, t = extended(states, times - times[0], config.extend_m, speed_mps)
     inside = np.zeros(len(xy), bool)  # in a strip whose mover has not passed yet
     first, waited = len(xy), None
+    if standing:
+        road = None
+        for car in standing:
+            covered = car.covers(xy[:, 0], xy[:, 1])
+            if not covered.any():
+                continue
+            if road is None:
+                road = in_road(xy, config.in_road_m)
+            covered &= road
+            inside |= covered  # it may go any moment: every covered point is a clash
+            if covered.any() and (k := int(np.argmax(covered))) < first:
+                first, waited = k, car
     for way in ways:
         across = way.across(xy[:, 0], xy[:, 1]) <= way.half_width
         s = way.along(xy[:, 0], xy[:, 1])

@@ -4,6 +4,8 @@ a wall on the way is gone around."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -20,6 +22,7 @@ from shared.messages import (
     NavState,
     PointCloud,
     Pose,
+    StampedBox,
     Vec3,
 )
 from shared.world import load_world
@@ -387,3 +390,32 @@ def test_down_a_street_shared_with_cars_the_route_keeps_to_its_side_and_a_block_
     # blocked between two points of the moved route, 2.5 m off the street's edge
     nav._plan_round(tuple(middle[0]), middle[-1], "a test")
     assert routers[0].network.graph.number_of_edges() == world.walk_network.graph.number_of_edges() - 1
+
+
+def test_a_car_standing_at_the_end_of_the_street_is_waited_for_before_the_road_and_not_after_it_goes(tmp_path):
+    """The walk along y = -20 passes B, where the street B-D meets it; a car that came up the
+    street stands 7 m short of B (a junction's stop) and may drive off any moment. The
+    trajectory ends before the road; once the car drives away south, it goes on."""
+    from services.planner.kerbside import Kerbside, centrelines
+
+    world = load_world(write_campus(tmp_path), seed=0, synthetic_density=0, origin=(CAMPUS.lat0, CAMPUS.lon0))
+    kerb = Kerbside(centrelines(world.road_network), [b.footprint for b in world.buildings])
+    nav = Navigator(NavigatorConfig(), lambda: GlobalPlanner([MapRouter(world.walk_network)]), LIDAR, kerbside=kerb)
+    nav.on_goal(NavGoal(goal_id="past-b", target=Vec3(x=40.0, y=10.0), tolerance_m=1.0))
+    outs, here = drive(nav, (34.0, -20.0), 3)
+    assert outs[-1].trajectory.states[-1, 0] > 38.5  # free: the trajectory runs on into the road at B
+
+    def car(y: float, vy: float, motion: MotionState) -> MoverTracks:
+        box = Box3D(center=Vec3(x=40.0, y=y, z=0.75), size=Vec3(x=4.2, y=1.8, z=1.5), yaw=math.pi / 2)
+        came = [StampedBox(stamp=0.1 * k, box=box.model_copy(update={"center": Vec3(x=40.0, y=y - 4.0 + 0.4 * k, z=0.75)}))
+                for k in range(11)]
+        return MoverTracks(tracks=[MoverTrack(track_id=4, label="car", box=box, velocity=Vec3(y=vy), history=came,
+                                              motion_state=motion)])
+
+    nav.on_movers(car(-27.0, 0.0, MotionState.QUASI_STATIC))
+    out = nav.step(0.4)
+    assert out.status.reason == "waiting for a car standing in the road to go"
+    assert out.trajectory.states[-1, 0] < 40.0 - 1.75  # short of the road
+    nav.on_movers(car(-40.0, -6.0, MotionState.DYNAMIC))  # gone off down the street, away
+    out = nav.step(0.5)
+    assert "waiting" not in (out.status.reason or "") and out.trajectory.states[-1, 0] > 38.5

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.planner.traffic import TrafficConfig, strips, wait_before
-from shared.messages import Box3D, MotionState, MoverTrack, Vec3
+from services.planner.traffic import Standing, TrafficConfig, strips, wait_before
+from shared.messages import Box3D, MotionState, MoverTrack, StampedBox, Vec3
 
 ROBOT_RADIUS, SPEED = 0.4, 1.2
 CAR = Vec3(x=4.2, y=1.8, z=1.5)
@@ -28,8 +28,8 @@ def car(y: float, vy: float, x: float = 4.0, motion: MotionState = MotionState.D
     return MoverTrack(track_id=3, label=label, box=box, velocity=Vec3(y=vy), motion_state=motion)
 
 
-def wait(states, times, *tracks, **config):
-    return wait_before(states, times, list(tracks), TrafficConfig(**config), ROBOT_RADIUS, SPEED)
+def wait(states, times, *tracks, in_road=None, **config):
+    return wait_before(states, times, list(tracks), TrafficConfig(**config), ROBOT_RADIUS, SPEED, in_road)
 
 
 def test_the_strip_of_a_car_is_its_box_along_its_way_grown_by_the_robot_and_the_margin():
@@ -87,3 +87,51 @@ def test_a_robot_at_the_kerb_stands_there_till_the_car_has_gone_by():
         stop, _ = wait(states, times, car(y, 10.0))
         assert stop is not None and states[stop, 0] < 2.2, y  # where it stands
     assert wait(states, times, car(4.0, 10.0)) == (None, None)
+
+
+def lane_along_x4(points: np.ndarray, within_m: float) -> np.ndarray:
+    """A road whose centreline is x = 4 (the lane the trajectories cross)."""
+    return np.abs(np.asarray(points)[:, 0] - 4.0) <= within_m
+
+
+def came_north_and_stopped(y: float, x: float = 4.0, size: Vec3 = CAR) -> MoverTrack:
+    """A car that drove north up the lane and stands at (x, y) now (a junction's stop)."""
+    track = car(y, 0.0, x=x, motion=MotionState.QUASI_STATIC, size=size)
+    history = [StampedBox(stamp=k * 0.1, box=track.box.model_copy(update={"center": Vec3(x=x, y=y - 4.0 + 0.4 * k, z=0.75)}))
+               for k in range(11)]
+    return track.model_copy(update={"history": history})
+
+
+def test_a_car_standing_in_the_road_ahead_of_the_crossing_is_waited_for_at_the_kerb():
+    """It may drive off at full speed any moment, into the crossing a metre away: no strip
+    says so (it is not moving), its reach in the road does."""
+    states, times = trajectory(0.0, 6.0)  # crosses the lane x = 4 (2.25 .. 5.75 in the road)
+    standing = came_north_and_stopped(-3.0)  # 3 m short of the crossing, facing it
+    assert wait(states, times, standing) == (None, None)  # without knowing the road: the barriers'
+    stop, waited = wait(states, times, standing, in_road=lane_along_x4)
+    assert isinstance(waited, Standing) and waited.track_id == 3
+    assert states[stop, 0] < 4.0 - 1.75  # at the kerb, out of the road
+    assert states[stop, 0] > 1.5  # and no farther back than that
+
+
+def test_a_standing_car_is_not_waited_for_behind_it_far_off_or_when_it_is_no_vehicle():
+    states, times = trajectory(0.0, 6.0)
+    assert wait(states, times, came_north_and_stopped(3.0), in_road=lane_along_x4) == (None, None)  # past the crossing
+    assert wait(states, times, came_north_and_stopped(-14.0), in_road=lane_along_x4) == (None, None)  # beyond its reach
+    walker = came_north_and_stopped(-3.0, size=Vec3(x=0.6, y=0.6, z=1.7))
+    assert wait(states, times, walker, in_road=lane_along_x4) == (None, None)  # a person pausing
+    parked = car(-3.0, 0.0, motion=MotionState.STATIC)  # never seen to move: parked
+    assert wait(states, times, parked, in_road=lane_along_x4) == (None, None)
+    assert wait(states, times, came_north_and_stopped(-3.0), in_road=lane_along_x4, stopped_vehicles=False) == (None, None)
+
+
+def test_a_standing_car_whose_way_is_unknown_covers_the_road_all_round_and_the_kerb_is_walked_on():
+    states, times = trajectory(0.0, 6.0)
+    no_history = car(7.0, 0.0, motion=MotionState.QUASI_STATIC)  # 7 m past the crossing, way unknown
+    stop, waited = wait(states, times, no_history, in_road=lane_along_x4)
+    assert isinstance(waited, Standing) and states[stop, 0] < 2.25
+    # along the kerb (x = 1.5, 2.5 m beside the centreline) nothing is in the road
+    along = np.stack([np.full(40, 1.5), np.linspace(-8.0, 8.0, 40), np.full(40, np.pi / 2), np.zeros(40)], axis=1)
+    assert wait(along, np.linspace(0.0, 13.0, 40), no_history, in_road=lane_along_x4) == (None, None)
+    # and a robot in the road already gets out of it
+    assert wait(*trajectory(3.0, 9.0), came_north_and_stopped(-3.0), in_road=lane_along_x4) == (None, None)
