@@ -257,7 +257,11 @@ class EmbodiedGraph:
             candidates = {n.id: self._extent(n, ego.pose.z) for n in self.associator.around(ego.pose.x, ego.pose.y, r)}
             occluders = [t.box for t in self._movers.tracks]
             for node_id in self.window.frame(message.stamp, ego.pose, candidates, observed, occluders, vouched):
-                self._remove_object(node_id, "objects_unseen", message.stamp, self.window.verdicts.get(node_id, ""))
+                (x, y, _), size = candidates[node_id]
+                where = (f"the robot at {ego.pose.x:.1f} {ego.pose.y:.1f}, {math.hypot(x - ego.pose.x, y - ego.pose.y):.1f} m "
+                         f"off, the node judged {size[2]:.2f} m tall")
+                self._remove_object(node_id, "objects_unseen", message.stamp,
+                                    f"{self.window.verdicts.get(node_id, '')}; {where}")
 
     def on_message(self, message) -> None:
         """Any of perception's outputs, by its type (others are ignored)."""
