@@ -174,7 +174,8 @@ async def main(ctx: ServiceContext) -> None:
             delta = core.cycle(now)
             cycle_ms = (time.perf_counter() - t) * 1e3
             for gone in core.removals:
-                ctx.log.info("removed %s (%s, at %.1f %.1f, %d observations) at %.1f s: %s, %s", gone.node_id,
+                ctx.log.info("%s %s (%s, at %.1f %.1f, %d observations) at %.1f s: %s, %s",
+                             "took back" if gone.reason == "objects_taken_back" else "removed", gone.node_id,
                              gone.label, gone.x, gone.y, gone.observations, gone.stamp, gone.reason, gone.detail)
             core.removals.clear()
             if delta is not None:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -84,6 +85,20 @@ class ObjectAssociator:
         """The node an observation would update (eq. 5), or None: it would be a new node.
         Changes nothing."""
         return self._match(obs, self._observation_embedding(obs))
+
+    def revive(self, obs: ObjectObservation, gone: Iterable[ObjectNode]) -> ObjectNode | None:
+        """Of `gone` (nodes removed before), the nearest that `obs` would have updated (eq. 5's
+        gate and labels), put back as it was; None if none."""
+        embedding = self._observation_embedding(obs)
+        x, y = obs.position.x, obs.position.y
+        best, best_d = None, math.inf
+        for node in gone:
+            d = math.hypot(node.position[0] - x, node.position[1] - y)
+            if d <= self.config.gate_m and d < best_d and float(node.embedding @ embedding) >= self.config.min_similarity:
+                best, best_d = node, d
+        if best is not None:
+            self.restore(best)
+        return best
 
     def observe(self, obs: ObjectObservation, stamp: float) -> tuple[ObjectNode, bool]:
         """Insert or update; returns the node and whether it is new."""

@@ -34,6 +34,9 @@ class GraphCoreConfig(BaseModel):
                                 "thin and the mover tracker does not reach them, so nothing could keep a far car out")
     ego_match_s: float = Field(0.25, gt=0, description="a camera frame takes the ego state this close in time")
     temporal_window: bool = Field(True, description="remove objects that should have been seen and were not")
+    undo_removal_s: float = Field(
+        120.0, ge=0, description="an object seen again where the temporal window removed one of its kind this "
+                                 "recently was removed by mistake: that node comes back as it was (0: never)")
     association: AssociationConfig = Field(default_factory=AssociationConfig)
     corridor: CorridorConfig = Field(default_factory=CorridorConfig)
     velocity: VelocityConfig = Field(default_factory=VelocityConfig)

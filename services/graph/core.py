@@ -174,6 +174,9 @@ class EmbodiedGraph:
         # object nodes removed since the shell last looked, with why: an object that a goal
         # names and the graph no longer has is the first thing to look for in a failed run
         self.removals: list[Removal] = []
+        # objects the temporal window removed lately, kept to be put back if seen again
+        # (`undo_removal_s`): node, detection history, when
+        self._unseen_lately: dict[str, tuple[ObjectNode, tuple[int, int], float, bool]] = {}
         self._publish_buildings()
         self.seed_priors(priors)
 
@@ -245,6 +248,8 @@ class EmbodiedGraph:
                 self._confirm_place(place.id, place.xy, obs.position.x, obs.position.y, message.stamp)
                 self.counts["places_confirmed"] += 1
                 continue
+            if self._unseen_lately and self.associator.match(obs) is None:
+                self._take_back(obs, message.stamp)
             node, new = self.associator.observe(obs, message.stamp)
             self.counts["objects_inserted" if new else "objects_updated"] += 1
             observed.add(node.id)
@@ -260,6 +265,10 @@ class EmbodiedGraph:
                 (x, y, _), size = candidates[node_id]
                 where = (f"the robot at {ego.pose.x:.1f} {ego.pose.y:.1f}, {math.hypot(x - ego.pose.x, y - ego.pose.y):.1f} m "
                          f"off, the node judged {size[2]:.2f} m tall")
+                node = self.associator.nodes.get(node_id)
+                if node is not None and c.undo_removal_s > 0:
+                    self._unseen_lately[node_id] = (node, self.window.histories.get(node_id, (0, 0)), message.stamp,
+                                                    node_id in self._restored_objects)
                 self._remove_object(node_id, "objects_unseen", message.stamp,
                                     f"{self.window.verdicts.get(node_id, '')}; {where}")
 
@@ -366,6 +375,29 @@ class EmbodiedGraph:
         seen[3] += x
         seen[4] += y
         self._touched.add(place_id)
+
+    def _take_back(self, obs: ObjectObservation, stamp: float) -> None:
+        """An observation that would start a new node where the temporal window removed one of
+        its kind a moment ago: the misses were a passing failure to see it (the stroller,
+        seen 146 times, removed after 16 misses in a row and seen again 3 s later, came back
+        as a new node with one label, and the goal naming it went elsewhere). That node comes
+        back with its id, labels, observations and detection history, and is updated."""
+        horizon = stamp - self.config.undo_removal_s
+        for node_id in [k for k, (_, _, when, _) in self._unseen_lately.items() if when < horizon or when > stamp]:
+            del self._unseen_lately[node_id]  # too long ago (or a clock that went back)
+        node = self.associator.revive(obs, (n for n, _, _, _ in self._unseen_lately.values()))
+        if node is None:
+            return
+        _, (seen, missed), _, restored = self._unseen_lately.pop(node.id)
+        if restored:
+            self._restored_objects.add(node.id)  # there before any mover of this run, as before
+        self.window.seed(node.id, seen, missed)
+        self._removed.discard(node.id)
+        self._touch_object(node)
+        self.counts["objects_taken_back"] += 1
+        self.removals.append(Removal(stamp=stamp, node_id=node.id, label=node.label, reason="objects_taken_back",
+                                     x=float(node.position[0]), y=float(node.position[1]),
+                                     observations=node.observations, detail="seen again where it was removed"))
 
     def _vouch(self, obs: ObjectObservation, vouched: set[str]) -> None:
         node = self.associator.match(obs)

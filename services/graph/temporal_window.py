@@ -165,8 +165,10 @@ class TemporalWindow:
         self._records: dict[str, _Record] = {}
         self._history: dict[str, list[int]] = {}  # node id -> [seen, missed] (the module's doc)
         self._last_stamp = -math.inf
-        # why each node of the last frame's removals went: its misses, their span, its history
+        # why each node of the last frame's removals went: its misses, their span, its history;
+        # and that history itself (seen, missed), which leaves the window with the node
         self.verdicts: dict[str, str] = {}
+        self.histories: dict[str, tuple[int, int]] = {}
 
     def set_camera(self, info: CameraInfo, T_base_lidar: np.ndarray) -> None:
         self.view = CameraView(info, T_base_lidar)
@@ -222,7 +224,7 @@ class TemporalWindow:
         if stamp < self._last_stamp:
             self._records.clear()
         self._last_stamp = stamp
-        self.verdicts = {}
+        self.verdicts, self.histories = {}, {}
         expected = self.expected(pose, candidates, occluders)
         for node_id in observed:
             record = self._records.pop(node_id, None)
@@ -247,6 +249,7 @@ class TemporalWindow:
                 and (chance := self.miss_chance(node_id, record.misses)) <= c.max_miss_chance
             ):
                 seen, missed = self.history(node_id)
+                self.histories[node_id] = (seen, missed)
                 self.verdicts[node_id] = (f"{record.misses} misses over {stamp - record.first:.1f} s, "
                                           f"seen {seen} / missed {missed} before, chance {chance:.2g}")
                 removed.append(node_id)

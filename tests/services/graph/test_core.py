@@ -374,3 +374,36 @@ def test_a_stroller_detected_inside_a_trolleys_corridor_is_not_missed_and_stays(
     gone = trolley_past_the_stroller(stroller_seen_after=False)
     assert object_labels(gone) == [] and gone.counts["objects_unseen"] == 1
     assert [r.label for r in gone.removals] == ["stroller"]
+
+
+def stroller_missed_then_seen_again(**config) -> EmbodiedGraph:
+    """A stroller 6 m ahead is seen for 4 s (as "stroller" and "baby carriage"), missed for 2 s while in
+    plain view, then seen again from t = 7 s."""
+    from services.sim.sensors.camera import Camera
+    from services.sim.sensors.lidar import default_T_base_lidar
+
+    graph = EmbodiedGraph(GraphCoreConfig(**config), default_embedder(), FRAME, [])
+    graph.on_camera_info(Camera().info(), default_T_base_lidar())
+    for n in range(100):
+        t = n * 0.1
+        graph.on_ego(EgoState(stamp=t, pose=Pose()))
+        seen = t < 4.0 or t >= 7.0
+        label = "baby carriage" if n % 2 else "stroller"
+        graph.on_objects(ObjectObservations(stamp=t, observations=[obs(label, 6.0, 0.0, 1, (0.9, 0.6, 1.0))] if seen else []))
+        if n % 10 == 9:
+            graph.cycle(t)
+    return graph
+
+
+def test_an_object_seen_again_where_the_window_removed_it_comes_back_as_it_was():
+    graph = stroller_missed_then_seen_again()
+    assert graph.counts["objects_unseen"] == 1 and graph.counts["objects_taken_back"] == 1
+    (node,) = [n for n in graph.nodes.values() if n.kind == NodeKind.OBJECT]
+    assert node.id == "object/1" and node.observations == 40 + 30  # its sightings before and after
+    assert set(node.attributes["labels"]) == {"stroller", "baby carriage"}
+    assert graph.window.history("object/1")[0] > 30  # its detection history came back with it
+    assert [r.reason for r in graph.removals] == ["objects_unseen", "objects_taken_back"]
+    # without the undo, the same sightings make a new node, its history lost
+    again = stroller_missed_then_seen_again(undo_removal_s=0.0)
+    (fresh,) = [n for n in again.nodes.values() if n.kind == NodeKind.OBJECT]
+    assert fresh.id == "object/2" and fresh.observations == 30
