@@ -128,6 +128,12 @@ def point_at(points: np.ndarray, s: float) -> np.ndarray:
     return points[k] + u * (points[k + 1] - points[k])
 
 
+def _a(label: str | None, unnamed: str) -> str:
+    """A track's label with its article: "a car", "an e-scooter"; `unnamed` for an unnamed one."""
+    name = label if label and label != "unknown" else unnamed
+    return f"{'an' if name[:1].lower() in 'aeiou' else 'a'} {name}"
+
+
 class Navigator:
     def __init__(self, config: NavigatorConfig, make_planner: Callable[[], GlobalPlanner], T_base_lidar: np.ndarray,
                  approach: Callable[..., tuple[tuple[float, float], bool]] | None = None,
@@ -305,8 +311,8 @@ class Navigator:
             states, times = np.vstack([states, states]), np.r_[times, times[-1] + c.local.dt]
         track = next(t for t in tracks if t.track_id == waited.track_id)
         if isinstance(waited, Standing):
-            return states, times, f"waiting for a {track.label or 'vehicle'} standing in the road to go"
-        return states, times, f"waiting for a {track.label or 'mover'} at {waited.speed:.0f} m/s to pass"
+            return states, times, f"waiting for {_a(track.label, 'vehicle')} standing in the road to go"
+        return states, times, f"waiting for {_a(track.label, 'mover')} at {waited.speed:.0f} m/s to pass"
 
     def standing_movers(self) -> list:
         """The boxes of the movers that stand where they are (see `standing_speed_mps`)."""
