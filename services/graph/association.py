@@ -86,10 +86,9 @@ class ObjectAssociator:
         Changes nothing."""
         return self._match(obs, self._observation_embedding(obs))
 
-    def revive(self, obs: ObjectObservation, gone: Iterable[ObjectNode]) -> ObjectNode | None:
+    def _revive(self, obs: ObjectObservation, embedding: np.ndarray, gone: Iterable[ObjectNode]) -> ObjectNode | None:
         """Of `gone` (nodes removed before), the nearest that `obs` would have updated (eq. 5's
         gate and labels), put back as it was; None if none."""
-        embedding = self._observation_embedding(obs)
         x, y = obs.position.x, obs.position.y
         best, best_d = None, math.inf
         for node in gone:
@@ -100,10 +99,13 @@ class ObjectAssociator:
             self.restore(best)
         return best
 
-    def observe(self, obs: ObjectObservation, stamp: float) -> tuple[ObjectNode, bool]:
-        """Insert or update; returns the node and whether it is new."""
+    def observe(self, obs: ObjectObservation, stamp: float, gone: Iterable[ObjectNode] = ()) -> tuple[ObjectNode, bool]:
+        """Insert or update; returns the node and whether it is new. An observation that
+        matches no node but one of `gone` (removed before) puts that one back and updates it."""
         embedding = self._observation_embedding(obs)
         best = self._match(obs, embedding)
+        if best is None:
+            best = self._revive(obs, embedding, gone)
         if best is None:
             node = self._insert(obs, stamp, embedding)
             self._track_node[obs.track_id] = node.id

@@ -248,9 +248,9 @@ class EmbodiedGraph:
                 self._confirm_place(place.id, place.xy, obs.position.x, obs.position.y, message.stamp)
                 self.counts["places_confirmed"] += 1
                 continue
-            if self._unseen_lately and self.associator.match(obs) is None:
-                self._take_back(obs, message.stamp)
-            node, new = self.associator.observe(obs, message.stamp)
+            node, new = self.associator.observe(obs, message.stamp, self._gone_lately(message.stamp))
+            if not new and node.id in self._unseen_lately:
+                self._took_back(node, message.stamp)
             self.counts["objects_inserted" if new else "objects_updated"] += 1
             observed.add(node.id)
             self._touch_object(node)
@@ -376,24 +376,27 @@ class EmbodiedGraph:
         seen[4] += y
         self._touched.add(place_id)
 
-    def _take_back(self, obs: ObjectObservation, stamp: float) -> None:
-        """An observation that would start a new node where the temporal window removed one of
-        its kind a moment ago: the misses were a passing failure to see it (the stroller,
-        seen 146 times, removed after 16 misses in a row and seen again 3 s later, came back
-        as a new node with one label, and the goal naming it went elsewhere). That node comes
-        back with its id, labels, observations and detection history, and is updated."""
+    def _gone_lately(self, stamp: float) -> list[ObjectNode]:
+        """The objects the temporal window removed in the last `undo_removal_s`: an observation
+        of one of them, where it was, takes its removal back (`_took_back`)."""
+        if not self._unseen_lately:
+            return []
         horizon = stamp - self.config.undo_removal_s
         for node_id in [k for k, (_, _, when, _) in self._unseen_lately.items() if when < horizon or when > stamp]:
             del self._unseen_lately[node_id]  # too long ago (or a clock that went back)
-        node = self.associator.revive(obs, (n for n, _, _, _ in self._unseen_lately.values()))
-        if node is None:
-            return
+        return [node for node, _, _, _ in self._unseen_lately.values()]
+
+    def _took_back(self, node: ObjectNode, stamp: float) -> None:
+        """The association put back a node the temporal window removed a moment ago: the
+        misses were a passing failure to see it (the stroller, seen 146 times, removed after 16
+        misses in a row and seen again 3 s later, came back as a new node with one label, and
+        the goal naming it went elsewhere). It keeps its id, labels, observations and
+        detection history."""
         _, (seen, missed), _, restored = self._unseen_lately.pop(node.id)
         if restored:
             self._restored_objects.add(node.id)  # there before any mover of this run, as before
         self.window.seed(node.id, seen, missed)
         self._removed.discard(node.id)
-        self._touch_object(node)
         self.counts["objects_taken_back"] += 1
         self.removals.append(Removal(stamp=stamp, node_id=node.id, label=node.label, reason="objects_taken_back",
                                      x=float(node.position[0]), y=float(node.position[1]),
