@@ -45,7 +45,7 @@ from services.planner.core import Navigator, NavigatorConfig
 from services.planner.global_route import GlobalPlanner, MapRouter
 from services.perception.config import PerceptionOptions
 from services.perception.pipeline import Perception
-from services.planner.voxel_map import NaiveVoxelMap
+from services.planner.voxel_map import NaiveVoxelMap, warm_up
 from services.sim.autopilot import follow, long_route, start_state
 from services.sim.core import Simulation, SimulationConfig
 from shared.geometry import pose_matrix, transform_points
@@ -100,6 +100,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     search_ms: list[float] = []
     produced = navigating = 0
     ghost_hashed = ghost_naive = 0
+    warm_up()  # as the service does before its first sweep: no compiling inside a cycle
     started = time.perf_counter()
     try:
         for n, out in enumerate(follow(sim, route, speed=1.3), start=1):

@@ -20,6 +20,7 @@ from services.planner.config import PlannerSettings
 from services.planner.core import Navigator
 from services.planner.global_route import Approach, GlobalPlanner, MapRouter, TrajectoryRouter
 from services.planner.kerbside import Kerbside, centrelines
+from services.planner.voxel_map import warm_up
 from shared.graph_replica import GraphReplica, follow_graph
 from shared.messages import (
     EgoState,
@@ -71,6 +72,7 @@ async def main(ctx: ServiceContext) -> None:
     # around a blocked way and each goal's end; not every cycle's status
     last_state, replans = None, 0
     waits, waiting = 0, False  # waits at the kerb: each logged as it begins
+    await asyncio.to_thread(warm_up)  # the map's compiled kernels, before the first sweep
     ctx.mark_ready()
     while True:
         for goal in inbox.take_all("goal"):

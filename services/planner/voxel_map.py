@@ -19,7 +19,8 @@ origin to every `ray_stride`-th return (a different share each sweep), truncated
 `max_range_m`, sampled every `voxel_m * ray_step` and stopping `end_margin_m` short of the
 return so a wall seen at a grazing angle does not erode itself; returns sharing an end voxel share one ray, and the samples are deduplicated in a
 dense block around the sensor, which is then applied region by region as block operations,
-so a sweep costs O(samples), with no sort of them.
+so a sweep costs O(samples), with no sort of them. The per-ray and per-sample loops are
+compiled (numba, `warm_up` before the first sweep); the rest is numpy.
 
 What moves leaves no trail:
   * returns inside the box (grown by `mover_margin_m`) of any mover track that is not STATIC
@@ -43,10 +44,126 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from shared.geometry import in_boxes
 from shared.messages import Box3D, MotionState, MoverTracks
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _one_ray_per_end_voxel(offset: np.ndarray, rng: np.ndarray, origin: np.ndarray, max_range_m: float,
+                           voxel_m: float, thin_within_m: float, thin_levels: int):
+    """The rays to trace: of the returns at `offset` (from the sensor, `rng` long) the first
+    to end in each voxel, as (unit direction (M, 3), length (M,), where its clearing starts
+    (M,)), and the voxel box (lo, hi) holding their ends and the sensor, a voxel to spare.
+
+    A ray is truncated at `max_range_m`. Clearing starts at `thin_within_m`, halved for every
+    power of two up to 2**`thin_levels` that a hash of the ray's rank (among the returns)
+    is a multiple of, and at the sensor for multiples of 2**`thin_levels`: near the sensor
+    the rays crowd, so most of them need not start there. The end voxels are told apart by a
+    small open-addressing hash set of their packed coordinates (one pass, no sort)."""
+    n = len(rng)
+    direction = np.empty((n, 3))
+    length = np.empty(n)
+    start = np.empty(n)
+    lo = np.empty(3, np.int64)
+    hi = np.empty(3, np.int64)
+    for a in range(3):
+        lo[a] = hi[a] = np.int64(math.floor(origin[a] / voxel_m))
+    bits = 1
+    while (1 << bits) < 2 * n:
+        bits += 1
+    size = 1 << bits
+    table = np.full(size, -1, np.int64)
+    rank = kept = 0
+    for i in range(n):
+        if not rng[i] > 0:
+            continue
+        d0, d1, d2 = offset[i, 0] / rng[i], offset[i, 1] / rng[i], offset[i, 2] / rng[i]
+        reach = min(rng[i], max_range_m)
+        e0 = np.int64(math.floor((origin[0] + d0 * reach) / voxel_m))
+        e1 = np.int64(math.floor((origin[1] + d1 * reach) / voxel_m))
+        e2 = np.int64(math.floor((origin[2] + d2 * reach) / voxel_m))
+        lo[0], lo[1], lo[2] = min(lo[0], e0), min(lo[1], e1), min(lo[2], e2)
+        hi[0], hi[1], hi[2] = max(hi[0], e0), max(hi[1], e1), max(hi[2], e2)
+        # Knuth's multiplicative hash of the rank: consecutive ranks spread over the bits kept
+        hashed = ((np.uint64(rank) * np.uint64(2654435761)) >> np.uint64(8)) & np.uint64(0xFFFFFF)
+        rank += 1
+        key = (((e0 + _KEY_OFFSET) << (2 * _KEY_BITS)) | ((e1 + _KEY_OFFSET) << _KEY_BITS)) | (e2 + _KEY_OFFSET)
+        # Fibonacci hashing: the product's top bits depend on all of the key's
+        slot = np.int64((np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(64 - bits))
+        while table[slot] != -1 and table[slot] != key:
+            slot = (slot + 1) & (size - 1)
+        if table[slot] == key:
+            continue
+        table[slot] = key
+        begin = thin_within_m if thin_levels > 0 else 0.0
+        for level in range(1, thin_levels + 1):
+            if hashed % np.uint64(1 << level) == 0:
+                begin = thin_within_m / (1 << level) if level < thin_levels else 0.0
+        direction[kept, 0], direction[kept, 1], direction[kept, 2] = d0, d1, d2
+        length[kept], start[kept] = reach, begin
+        kept += 1
+    return direction[:kept], length[:kept], start[:kept], lo - 1, hi + 1
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _trace_rays(window: np.ndarray, shape: np.ndarray, corner: np.ndarray, origin: np.ndarray,
+                direction: np.ndarray, length: np.ndarray, start: np.ndarray, band_lo: float,
+                band_hi: float, step: float, voxel_m: float, end_margin_m: float) -> int:
+    """Set `window` (flat, C order of `shape`; `corner` the sensor's place in it, in voxels)
+    at every sample of every ray, and return how many samples there were.
+
+    A ray (unit `direction`, `length` to its return) is sampled every `step` along its stretch
+    inside the band [`band_lo`, `band_hi`) (a slab in z: most of a ray that climbs a facade or
+    dives to the ground is outside it, and is never sampled), from `start` on (thinned near
+    the sensor: from there, the samples it had unthinned; a shifted comb of samples would
+    step over other voxels, a change and not a saving) to `end_margin_m` short of its return.
+
+    Compiled (numba), without the GIL: a sweep's few hundred thousand samples never become
+    arrays. The positions are float32, in voxel units relative to the window's corner, all
+    positive (so the int cast floors) and all inside it: the window has a voxel to spare round
+    the rays' ends and the band, far more than float32's rounding."""
+    s1, s2 = shape[1], shape[2]
+    inside = band_lo <= origin[2] < band_hi
+    scale = step / voxel_m
+    total = 0
+    for r in range(len(length)):
+        dz = direction[r, 2]
+        if dz == 0.0:
+            t_in, t_out = (0.0, np.inf) if inside else (np.inf, -np.inf)
+        else:
+            ta, tb = (band_lo - origin[2]) / dz, (band_hi - origin[2]) / dz
+            t_in, t_out = max(min(ta, tb), 0.0), max(ta, tb)
+        if start[r] > t_in:
+            t_in = t_in + math.ceil((start[r] - t_in) / step) * step
+        t_end = min(length[r] - end_margin_m, t_out)
+        if not t_end >= t_in:
+            continue
+        count = int(math.floor((t_end - t_in) / step)) + 1
+        total += count
+        first = np.float32(t_in / step)
+        dx = np.float32(direction[r, 0] * scale)
+        dy = np.float32(direction[r, 1] * scale)
+        dzs = np.float32(dz * scale)
+        for k in range(count):
+            t = np.float32(k) + first
+            window[(int(dx * t + corner[0]) * s1 + int(dy * t + corner[1])) * s2 + int(dzs * t + corner[2])] = True
+    return total
+
+
+@numba.njit(cache=True, nogil=True)
+def _subtract_where(block: np.ndarray, mask: np.ndarray, amount: np.float32) -> None:
+    """`block` less `amount` where `mask` is set, floored at 0, in place (strided views of a
+    region and of the sweep's window; numpy's masked forms of it copy both)."""
+    for i in range(block.shape[0]):
+        for j in range(block.shape[1]):
+            for k in range(block.shape[2]):
+                if mask[i, j, k]:
+                    level = block[i, j, k] - amount
+                    block[i, j, k] = level if level > 0 else np.float32(0.0)
+
 
 _KEY_OFFSET = 1 << 20  # region coordinates are packed into one int64, 21 bits each
 _KEY_BITS = 21
@@ -84,6 +201,15 @@ class VoxelMapConfig:
     thin_within_m: float = 4.0
     thin_levels: int = 3  # 0: every ray from the sensor
     band_margin_m: float = 0.4  # the slice kept: the obstacle column grown by this, up and down
+
+
+def warm_up() -> None:
+    """Compile the map's kernels now (from numba's cache when it has them: a few tenths of a
+    second; else about two seconds), not in the first sweep's cycle."""
+    ring = np.array([(5.0, 0.0, 0.5), (0.0, 5.0, 0.5), (-5.0, 0.0, 1.0)])
+    local_map = HashedVoxelMap()
+    for _ in range(2):  # the second clears in the regions the first made
+        local_map.insert(ring, (0.0, 0.0, 1.0), 0.0)
 
 
 class HashedVoxelMap:
@@ -172,84 +298,25 @@ class HashedVoxelMap:
         v = c.voxel_m
         step = v * c.ray_step
         self.last_ray_samples = 0
-        length = np.minimum(rng, c.max_range_m)
-        ok = rng > 0
-        direction = offset[ok] / rng[ok, None]
-        length = length[ok]
+        # one ray per end voxel: returns that share a voxel clear (almost) the same voxels
+        direction, length, start, lo, hi = _one_ray_per_end_voxel(
+            offset, rng, origin, c.max_range_m, v, c.thin_within_m, c.thin_levels)
         if len(length) == 0:
             return None
-        # one ray per end voxel: returns that share a voxel clear (almost) the same voxels
-        ends = np.floor((origin + direction * length[:, None]) / v).astype(np.int64)
-        o_vox = np.floor(origin / v).astype(np.int64)
-        lo = np.minimum(ends.min(axis=0), o_vox) - 1
-        hi = np.maximum(ends.max(axis=0), o_vox) + 1
-        start = self._thinned_start(len(direction))
-        _, first = np.unique(np.ravel_multi_index((ends - lo).T, hi - lo + 1), return_index=True)
-        direction, length, start = direction[first], length[first], start[first]
-        # each ray's stretch inside the band (a slab in z): most of a ray that climbs a facade
-        # or dives to the ground is outside it, and is never sampled
-        dz = direction[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ta, tb = (band[0] - origin[2]) / dz, (band[1] - origin[2]) / dz
-        inside = band[0] <= origin[2] < band[1]
-        flat_ray = dz == 0
-        t_in = np.where(flat_ray, 0.0 if inside else np.inf, np.maximum(np.minimum(ta, tb), 0.0))
-        # from its thinned start on, each ray's samples are those it had unthinned (a shifted
-        # comb of samples would step over other voxels: a change, not a saving)
-        with np.errstate(invalid="ignore"):
-            t_in = t_in + np.where(start > t_in, np.ceil((start - t_in) / step), 0.0) * step
-        t_out = np.where(flat_ray, np.inf if inside else -np.inf, np.maximum(ta, tb))
-        t_end = np.minimum(length - c.end_margin_m, t_out)
-        with np.errstate(invalid="ignore"):
-            counts = np.where(t_end >= t_in, np.floor((t_end - t_in) / step) + 1, 0).astype(np.int64)
-        total = self.last_ray_samples = int(counts.sum())
-        if total == 0:
-            return None
-        # the dense window the samples fall in: the rays' xy extent, the band's z extent
+        # the dense window the samples can fall in: the rays' xy extent, the band's z extent
         lo[2] = max(lo[2], int(math.floor(band[0] / v)) - 1)
         hi[2] = min(hi[2], int(math.floor(band[1] / v)) + 1)
         shape = hi - lo + 1
-        # sample k of a ray lies at t_in + k * step; in voxel units relative to the window
-        # corner the coordinates are all positive, so the int cast floors, and all inside it:
-        # the window has a voxel to spare round the rays' ends and the band, far more than
-        # float32's rounding. One axis at a time, in place, float32 and int32 (the window has
-        # far fewer than 2**31 voxels): this loop is most of a sweep's cost
-        k = (np.arange(total, dtype=np.int32) - np.repeat((np.cumsum(counts) - counts).astype(np.int32), counts)
-             ).astype(np.float32)
-        k += np.repeat((np.where(counts > 0, t_in, 0.0) / step).astype(np.float32), counts)
-        start = (origin / v - lo).astype(np.float32)
-        dv = (direction * (step / v)).astype(np.float32)
-        flat = np.zeros(total, dtype=np.int32)
-        coord = np.empty(total, dtype=np.float32)
-        cell = np.empty(total, dtype=np.int32)
-        for a in range(3):
-            np.multiply(np.repeat(dv[:, a], counts), k, out=coord)
-            coord += start[a]
-            flat *= shape[a]
-            np.copyto(cell, coord, casting="unsafe")  # truncates: floors, the coordinates being positive
-            flat += cell
-        del k, coord, cell
-        # dedupe in a dense window around the sensor (cheaper than sorting millions of samples)
         window = np.zeros(int(np.prod(shape)), dtype=bool)
-        window[flat] = True
+        total = self.last_ray_samples = _trace_rays(
+            window, shape.astype(np.int64), (origin / v - lo).astype(np.float32), origin, direction, length, start,
+            band[0], band[1], step, v, c.end_margin_m)
+        if total == 0:
+            return None
         if len(hits):
             within = np.all((hits >= lo) & (hits <= hi), axis=1)
             window[np.ravel_multi_index((hits[within] - lo).T, shape)] = False
         return window.reshape(shape), lo
-
-    def _thinned_start(self, count: int) -> np.ndarray:
-        """Where the clearing of each of `count` rays starts: at `thin_within_m`, halved for
-        every power of two up to 2**`thin_levels` a hash of its rank is a multiple of; at the
-        sensor for multiples of 2**`thin_levels`."""
-        c = self.config
-        if c.thin_levels == 0:
-            return np.zeros(count)
-        # Knuth's multiplicative hash: consecutive ranks spread over the bits kept
-        rank = ((np.arange(count, dtype=np.uint64) * np.uint64(2654435761)) >> np.uint64(8)) & np.uint64(0xFFFFFF)
-        start = np.full(count, c.thin_within_m)
-        for level in range(1, c.thin_levels + 1):
-            start[rank % np.uint64(1 << level) == 0] = c.thin_within_m / (1 << level) if level < c.thin_levels else 0.0
-        return start
 
     def _miss(self, window: np.ndarray, lo: np.ndarray) -> None:
         """Subtract `miss` from the voxels set in the dense block whose corner is `lo`, region
@@ -266,8 +333,7 @@ class HashedVoxelMap:
             w = window[g0[0] - lo[0]:g1[0] - lo[0], g0[1] - lo[1]:g1[1] - lo[1], g0[2] - lo[2]:g1[2] - lo[2]]
             block = self._pool[slot, g0[0] - base[0]:g1[0] - base[0], g0[1] - base[1]:g1[1] - base[1],
                                g0[2] - base[2]:g1[2] - base[2]]
-            # (a masked subtract, `where=w`, on these strided views took four times as long)
-            np.maximum(block - w * miss, 0.0, out=block)
+            _subtract_where(block, w, miss)
 
     def _allocate(self, key: tuple[int, int, int]) -> int:
         if not self._spare:

@@ -257,3 +257,62 @@ def test_thinning_the_rays_near_the_sensor_clears_nearly_all_that_every_ray_does
     assert thinned <= every
     assert len(thinned) >= 0.98 * len(every), (len(thinned), len(every))
     assert samples_thinned <= 0.85 * samples_every
+
+
+def reference_rays(config: VoxelMapConfig, origin: np.ndarray, offset: np.ndarray, band: tuple[float, float]):
+    """What `_rays` marks, spelled out one ray at a time with numpy's unique and plain loops:
+    the first return in each end voxel, clearing from its thinned start to `end_margin_m`
+    short of its return, within the band, every `voxel_m * ray_step`."""
+    v, step = config.voxel_m, config.voxel_m * config.ray_step
+    rng = np.linalg.norm(offset, axis=1)
+    ok = rng > 0
+    direction, length = offset[ok] / rng[ok, None], np.minimum(rng[ok], config.max_range_m)
+    ends = np.floor((origin + direction * length[:, None]) / v).astype(np.int64)
+    starts = []
+    for rank in range(len(direction)):
+        hashed = ((rank * 2654435761) >> 8) & 0xFFFFFF
+        start = config.thin_within_m if config.thin_levels > 0 else 0.0
+        for level in range(1, config.thin_levels + 1):
+            if hashed % (1 << level) == 0:
+                start = config.thin_within_m / (1 << level) if level < config.thin_levels else 0.0
+        starts.append(start)
+    _, first = np.unique(ends, axis=0, return_index=True)
+    marked = set()
+    for r in first:
+        d = direction[r]
+        if d[2] == 0:
+            t_in, t_out = (0.0, math.inf) if band[0] <= origin[2] < band[1] else (math.inf, -math.inf)
+        else:
+            ta, tb = (band[0] - origin[2]) / d[2], (band[1] - origin[2]) / d[2]
+            t_in, t_out = max(min(ta, tb), 0.0), max(ta, tb)
+        if starts[r] > t_in:
+            t_in += math.ceil((starts[r] - t_in) / step) * step
+        t_end = min(length[r] - config.end_margin_m, t_out)
+        k = 0
+        while t_end >= t_in and k <= math.floor((t_end - t_in) / step):
+            marked.add(tuple(np.floor((origin + d * (t_in + k * step)) / v).astype(int)))
+            k += 1
+    return marked
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("thin_levels", [0, 3])
+def test_the_compiled_ray_tracing_marks_what_each_ray_passes(seed: int, thin_levels: int) -> None:
+    """The kernels (numba) against the rule written out: the same end-voxel choice, thinning,
+    band and margins. Float32 positions in the kernel may put a sample on the other side of a
+    voxel face the float64 reference computes exactly: a handful of voxels at most."""
+    rng = np.random.default_rng(seed)
+    origin = np.array([3.3, -1.7, 0.9])
+    # a crowded scene: the wall sweep, clutter near the sensor (rays that share end voxels)
+    # and returns far off and above the band (truncated, climbing a facade)
+    points = np.concatenate([sweep(origin, 0.5), origin + rng.uniform(-2.0, 2.0, (400, 3)),
+                             origin + rng.normal(0.0, 25.0, (300, 3)), origin + [[0.0, 0.0, 0.0]]])
+    config = VoxelMapConfig(thin_levels=thin_levels)
+    m = HashedVoxelMap(config)
+    offset = points - origin
+    band = m._band(0.0)
+    window, lo = m._rays(origin, offset, np.linalg.norm(offset, axis=1), np.empty((0, 3), np.int64), band)
+    got = {tuple(v) for v in np.argwhere(window) + lo}
+    want = reference_rays(config, origin, offset, band)
+    assert len(want) > 5000
+    assert len(got ^ want) <= 0.001 * len(want), (len(got - want), len(want - got))
