@@ -271,7 +271,9 @@ class Controller:
         gap = np.min(np.hypot(pts[:, None, 0] - ahead[None, :, 0], pts[:, None, 1] - ahead[None, :, 1]), axis=1)
         cells = np.floor(pts[:, :2] / c.static_cell_m).astype(np.int64)
         order = np.argsort(gap)
-        _, first = np.unique(cells[order], axis=0, return_index=True)
+        # each cell as one int64 (x in the high half): np.unique on rows is ten times slower
+        cells = cells[order]
+        _, first = np.unique((cells[:, 0] << 32) + (cells[:, 1] & 0xFFFFFFFF), return_index=True)
         chosen = order[np.sort(first)][: c.static_points]
         d = c.robot_radius_m + c.static_margin_m
         return np.array([(p[0], p[1], 0.0, 0.0, d) for p in pts[chosen]]).reshape(-1, 5)
