@@ -105,18 +105,19 @@ class Step:
 
 
 def progress_along(points: np.ndarray, xy: tuple[float, float]) -> tuple[float, float]:
-    """(distance along the polyline of the point nearest to xy, distance to it)."""
-    best = (0.0, math.inf)
-    along = 0.0
-    for p, q in zip(points[:-1], points[1:], strict=True):
-        d = q - p
-        length = float(np.hypot(*d))
-        u = 0.0 if length < 1e-9 else float(np.clip(np.dot(np.asarray(xy) - p, d) / length**2, 0.0, 1.0))
-        gap = float(np.hypot(*(p + u * d - np.asarray(xy))))
-        if gap < best[1]:
-            best = (along + u * length, gap)
-        along += length
-    return best
+    """(distance along the polyline of the point nearest to xy, distance to it); of equally
+    near points, the first along it."""
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) < 2:
+        return (0.0, math.inf)
+    p, d = points[:-1], np.diff(points, axis=0)
+    length = np.hypot(d[:, 0], d[:, 1])
+    rel = np.asarray(xy, dtype=np.float64) - p
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.where(length < 1e-9, 0.0, np.clip((rel[:, 0] * d[:, 0] + rel[:, 1] * d[:, 1]) / length**2, 0.0, 1.0))
+    gap = np.hypot(p[:, 0] + u * d[:, 0] - xy[0], p[:, 1] + u * d[:, 1] - xy[1])
+    k = int(np.argmin(gap))
+    return (float(np.sum(length[:k]) + u[k] * length[k]), float(gap[k]))
 
 
 def point_at(points: np.ndarray, s: float) -> np.ndarray:
