@@ -106,8 +106,8 @@ class CorridorFilter:
         for track in tracks.tracks:
             corridor = self.corridors.setdefault(track.track_id, Corridor())
             newest = corridor.boxes[-1].stamp if corridor.boxes else -math.inf
-            new = [b for b in track.history if b.stamp > newest] or (
-                [] if track.history else [StampedBox(stamp=tracks.stamp, box=track.box)])
+            new = track.boxes(after=newest) or (
+                [] if len(track.history) else [StampedBox(stamp=tracks.stamp, box=track.box)])
             corridor.boxes.extend(new)
             if corridor.dynamic:
                 self._index(track.track_id, new)

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from shared.messages import Box3D, MotionState, MoverTrack, MoverTracks, StampedBox, Vec3
+from shared.messages import Box3D, MotionState, MoverTrack, MoverTracks, Vec3
 
 
 @dataclass(frozen=True)
@@ -67,7 +67,7 @@ class Track:
     has_moved: bool = False
     _fast: int = 0
     _slow: int = 0
-    history: deque = field(default_factory=deque)
+    history: deque = field(default_factory=deque)  # rows of messages.HISTORY_COLUMNS
 
     @property
     def speed(self) -> float:
@@ -143,7 +143,7 @@ class MoverTracker:
                     unmatched.discard(int(col))
         for i in sorted(unmatched):
             self.tracks.append(self._start(detections[i], stamp))
-        self.tracks = [t for t in self.tracks if stamp - t.history[-1].stamp <= c.max_missed_s]
+        self.tracks = [t for t in self.tracks if stamp - t.history[-1][0] <= c.max_missed_s]
         return self.message(stamp)
 
     def name_near(self, x: float, y: float, label: str, within_m: float) -> bool:
@@ -169,7 +169,8 @@ class MoverTracker:
         return track
 
     def _seen(self, track: Track, stamp: float) -> None:
-        track.history.append(StampedBox(stamp=stamp, box=self._box(track)))
+        x, y, _, _ = track.state
+        track.history.append((stamp, float(x), float(y), float(track.z), *map(float, track.size[:3]), float(track.yaw)))
 
     @staticmethod
     def _box(track: Track) -> Box3D:
@@ -184,9 +185,9 @@ class MoverTracker:
             MoverTrack(
                 track_id=t.id, label=t.label, box=self._box(t),
                 velocity=Vec3(x=float(t.state[2]), y=float(t.state[3])),
-                motion_state=t.motion, history=list(t.history),
+                motion_state=t.motion, history=np.array(t.history, dtype=np.float64),
             )
             for t in self.tracks
-            if t.hits >= self.config.confirm_hits and t.history[-1].stamp == stamp
+            if t.hits >= self.config.confirm_hits and t.history[-1][0] == stamp
         ]
         return MoverTracks(stamp=stamp, tracks=tracks)

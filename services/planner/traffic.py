@@ -97,8 +97,7 @@ def standing_vehicles(tracks: Sequence[MoverTrack], config: TrafficConfig, robot
             continue
         heading = None
         if len(t.history) >= 2:  # which way it came: its recent boxes, oldest first
-            dx = t.history[-1].box.center.x - t.history[0].box.center.x
-            dy = t.history[-1].box.center.y - t.history[0].box.center.y
+            dx, dy = (float(d) for d in t.history[-1, 1:3] - t.history[0, 1:3])
             if (n := math.hypot(dx, dy)) >= 1.0:
                 heading = (dx / n, dy / n)
         out.append(Standing(t.track_id, t.box.center.x, t.box.center.y, heading,

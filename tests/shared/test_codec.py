@@ -212,3 +212,19 @@ def test_summarize_replaces_arrays_with_their_shape():
     out = summarize(PointCloud(stamp=2.0, points=np.array([[1, 2, 3], [4, 5, 6]], np.float32)))
     assert out["points"] == {"array": {"shape": [2, 3], "dtype": "<f4", "min": 1.0, "max": 6.0}}
     assert out["stamp"] == 2.0
+
+
+def test_a_tracks_history_travels_as_one_array_and_gives_its_boxes_back():
+    from shared.messages import Box3D, MoverTrack, MoverTracks, StampedBox, Vec3
+
+    boxes = [StampedBox(stamp=0.1 * k, box=Box3D(center=Vec3(x=k, y=2.0 * k, z=0.8), size=Vec3(x=0.6, y=0.5, z=1.7),
+                                                 yaw=0.1 * k)) for k in range(5)]
+    track = MoverTrack(track_id=7, box=boxes[-1].box, history=boxes)  # StampedBoxes, as a producer keeps them
+    assert track.history.shape == (5, 8) and track.history.dtype == np.float64
+    back = decode(encode(MoverTracks(stamp=0.4, tracks=[track])), MoverTracks).tracks[0]
+    assert isinstance(back.history, np.ndarray) and not back.history.flags.writeable  # a view into the payload
+    assert back.boxes() == boxes
+    assert back.boxes(after=0.25) == boxes[3:]
+    assert MoverTrack(track_id=1, box=Box3D()).history.shape == (0, 8)
+    with pytest.raises(ValueError, match="shape"):
+        MoverTrack(track_id=1, box=Box3D(), history=np.zeros((3, 7)))

@@ -43,7 +43,8 @@ def test_two_people_crossing_keep_their_ids_and_velocities():
     assert east.track_id != north.track_id
     assert east.motion_state == north.motion_state == MotionState.DYNAMIC
     assert 5 <= len(east.history) <= TrackerConfig().history  # boxes, oldest first
-    assert east.history[0].stamp < east.history[-1].stamp
+    assert east.history[0, 0] < east.history[-1, 0]
+    assert east.boxes()[-1].box.center.x == pytest.approx(east.history[-1, 1])
 
 
 def test_a_pole_is_static_and_noise_does_not_make_it_move():

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from services.planner.traffic import Standing, TrafficConfig, strips, wait_before
-from shared.messages import Box3D, MotionState, MoverTrack, StampedBox, Vec3
+from shared.messages import Box3D, MotionState, MoverTrack, StampedBox, Vec3, history_rows
 
 ROBOT_RADIUS, SPEED = 0.4, 1.2
 CAR = Vec3(x=4.2, y=1.8, z=1.5)
@@ -99,7 +99,7 @@ def came_north_and_stopped(y: float, x: float = 4.0, size: Vec3 = CAR) -> MoverT
     track = car(y, 0.0, x=x, motion=MotionState.QUASI_STATIC, size=size)
     history = [StampedBox(stamp=k * 0.1, box=track.box.model_copy(update={"center": Vec3(x=x, y=y - 4.0 + 0.4 * k, z=0.75)}))
                for k in range(11)]
-    return track.model_copy(update={"history": history})
+    return track.model_copy(update={"history": history_rows(history)})
 
 
 def test_a_car_standing_in_the_road_ahead_of_the_crossing_is_waited_for_at_the_kerb():
