@@ -130,6 +130,9 @@ class ServiceSettings(BaseSettings):
     clock: ClockSettings = Field(default_factory=ClockSettings)
     health_period_s: float = Field(1.0, gt=0)
     log_level: str = "INFO"
+    niceness: int = Field(
+        0, ge=0, le=19, description="added to the process's niceness when the service starts (no privilege "
+                                    "needed): a service off the sensor-to-command loop yields the cores to those on it")
 
     @classmethod
     def settings_customise_sources(

@@ -175,6 +175,8 @@ async def serve(name: str, main: Callable[[ServiceContext], Awaitable[Any]], set
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
 
+    if settings.niceness:
+        os.nice(settings.niceness)
     bus = Bus(settings.zenoh, settings.bus)
     await bus.open()
     clock: Clock = SimClock() if settings.clock.source == "sim" else WallClock()
@@ -188,7 +190,8 @@ async def serve(name: str, main: Callable[[ServiceContext], Awaitable[Any]], set
         ctx.spawn(_health_loop(ctx, settings.health_period_s), "health")
         ctx.spawn(_lag_loop(ctx, settings.health_period_s), "loop-lag")
         main_task = ctx.spawn(main(ctx), "main")
-        log.info("%s up (robot %s, zenoh %s)", name, settings.robot, bus.zid)
+        log.info("%s up (robot %s, zenoh %s%s)", name, settings.robot, bus.zid,
+                 f", niceness +{settings.niceness}" if settings.niceness else "")
         stopper = asyncio.ensure_future(stop.wait())
         done, _ = await asyncio.wait({stopper, ctx._failure, main_task}, return_when=asyncio.FIRST_COMPLETED)
         if ctx._failure in done:

@@ -36,6 +36,9 @@ class PerceptionOptions(BaseModel):
                           "and tracks go out without waiting for the registration; false: wait for it")
     odometry_runner: Literal["inline", "thread", "process"] = Field(
         "process", description="where kiss-icp runs: a child process runs it beside the mover pipeline (same result, less latency)")
+    odometry_niceness: int = Field(
+        0, ge=0, le=19, description="added to the kiss-icp child process's niceness: its increment is fused at the "
+                                    "next sweep, so it can let this sweep's tracking go first")
     keep_up: bool = Field(
         True, description="when behind, take the newest sweep and camera frame, counting the stale ones dropped "
                           "(real time); false: every message in order (lockstep runs)")

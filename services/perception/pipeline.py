@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing
+import os
 import time
 from collections import Counter, deque
 from collections.abc import Callable
@@ -84,8 +85,10 @@ class _Done:
 _WORKER_ODOMETRY: LidarOdometry | None = None
 
 
-def _start_worker(config: Any, T_base_lidar: np.ndarray) -> None:
+def _start_worker(config: Any, T_base_lidar: np.ndarray, niceness: int = 0) -> None:
     global _WORKER_ODOMETRY
+    if niceness:
+        os.nice(niceness)
     _WORKER_ODOMETRY = LidarOdometry(config, T_base_lidar)
 
 
@@ -111,14 +114,15 @@ class OdometryRunner:
     is copied to it (~1 ms).
     The same sweeps give the same increments in every mode."""
 
-    def __init__(self, mode: str, config: Any, T_base_lidar: np.ndarray, timer: Callable[[], float] | None) -> None:
+    def __init__(self, mode: str, config: Any, T_base_lidar: np.ndarray, timer: Callable[[], float] | None,
+                 niceness: int = 0) -> None:
         self.mode, self.timed = mode, timer is not None
         self.counts: dict[str, int] = {}
         self.worker_cpu_s = 0.0  # the child process's CPU seconds, as of its latest registration
         self._local = LidarOdometry(config, T_base_lidar) if mode != "process" else None
         if mode == "process":
             self._pool: Any = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
-                                                  initializer=_start_worker, initargs=(config, T_base_lidar))
+                                                  initializer=_start_worker, initargs=(config, T_base_lidar, niceness))
             self._pool.submit(int).result()  # start it now (a second or two), not on the first sweep
         elif mode == "thread":
             self._pool = ThreadPoolExecutor(1, "lidar-odometry")
@@ -192,7 +196,8 @@ class Perception:
         o = self.options
         self.T_base_lidar = np.asarray(self.T_base_lidar, np.float64)
         self.ego = EgoEstimator(self.frame, o.ego)
-        self.odometry = OdometryRunner(o.odometry_runner, o.odometry, self.T_base_lidar, self.timer) if o.lidar_odometry else None
+        self.odometry = (OdometryRunner(o.odometry_runner, o.odometry, self.T_base_lidar, self.timer, o.odometry_niceness)
+                         if o.lidar_odometry else None)
         self._sweeps_seen = 0  # which sweeps kiss-icp registers (`odometry_every`)
         self._registration: _Registration | None = None  # the sweep whose increment is to be fused
         self.movers = MoverTracker(o.movers)

@@ -61,3 +61,23 @@ def test_a_service_with_a_bad_config_says_why_and_exits(tmp_path):
     assert result.returncode == 2 and time.monotonic() - started < 30
     assert "Traceback" not in result.stderr
     assert "health_period_s" in result.stderr
+
+
+async def test_a_service_started_with_a_niceness_runs_at_it(hub_env, make_bus):
+    """`niceness` (here from the environment) is added to the process's own as it starts: a
+    service off the sensor-to-command loop can yield the cores."""
+    import os
+
+    robot = f"s{free_port()}"
+    env = {**hub_env, "CAUSALNAV_ROBOT": robot, "CAUSALNAV_HEALTH_PERIOD_S": "0.2", "CAUSALNAV_NICENESS": "4"}
+    bus = await make_bus()
+    health = bus.subscribe(f"causalnav/{robot}/graph/health", Health)
+    process = spawn([sys.executable, "-m", "services.graph"], env=env)
+    try:
+        await health.recv(timeout=20)
+        assert os.getpriority(os.PRIO_PROCESS, process.pid) == os.getpriority(os.PRIO_PROCESS, 0) + 4
+    finally:
+        code = stop(process)
+    output = process.stdout.read()
+    assert code == 0, output
+    assert "niceness +4" in output

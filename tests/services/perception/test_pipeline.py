@@ -130,6 +130,21 @@ def test_odometry_in_a_process_or_a_thread_gives_the_same_result_as_inline(drive
     assert run("process") == inline
 
 
+def test_the_odometry_process_runs_at_the_niceness_it_is_given():
+    """Its increment is fused at the next sweep, so it can let this sweep's tracking go first."""
+    import os
+
+    from services.perception.lidar_odometry import LidarOdometryConfig
+    from services.perception.pipeline import OdometryRunner
+
+    runner = OdometryRunner("process", LidarOdometryConfig(), np.eye(4), None, niceness=3)
+    try:
+        (pid,) = runner._pool._processes
+        assert os.getpriority(os.PRIO_PROCESS, pid) == os.getpriority(os.PRIO_PROCESS, 0) + 3
+    finally:
+        runner.close()
+
+
 def test_every_sweep_can_go_to_the_odometry(drive):
     world, sim, outs = drive
     perception = perception_for(world, sim, odometry_runner="inline", odometry_every=1)
