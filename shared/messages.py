@@ -280,6 +280,9 @@ _history_array = array_validator("float64", (None, len(HISTORY_COLUMNS)))
 def _validate_history(value: Any) -> np.ndarray:
     if isinstance(value, np.ndarray):
         return _history_array(value)
+    value = list(value)
+    if value and not isinstance(value[0], StampedBox | dict):
+        return _history_array(np.asarray(value, dtype=np.float64))  # rows, as JSON carries them
     return history_rows(value)  # StampedBoxes: what a producer keeps
 
 

@@ -50,6 +50,9 @@ import numpy as np
 from shared.geometry import in_boxes
 from shared.messages import Box3D, MotionState, MoverTracks
 
+_KEY_OFFSET = 1 << 20  # voxel coordinates (within ±2**20) are packed into one int64, 21 bits each
+_KEY_BITS = 21
+
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _one_ray_per_end_voxel(offset: np.ndarray, rng: np.ndarray, origin: np.ndarray, max_range_m: float,
@@ -164,9 +167,6 @@ def _subtract_where(block: np.ndarray, mask: np.ndarray, amount: np.float32) -> 
                     level = block[i, j, k] - amount
                     block[i, j, k] = level if level > 0 else np.float32(0.0)
 
-
-_KEY_OFFSET = 1 << 20  # region coordinates are packed into one int64, 21 bits each
-_KEY_BITS = 21
 
 
 @dataclass

@@ -225,6 +225,7 @@ def test_a_tracks_history_travels_as_one_array_and_gives_its_boxes_back():
     assert isinstance(back.history, np.ndarray) and not back.history.flags.writeable  # a view into the payload
     assert back.boxes() == boxes
     assert back.boxes(after=0.25) == boxes[3:]
+    assert MoverTrack.model_validate_json(track.model_dump_json()).boxes() == boxes  # rows in JSON
     assert MoverTrack(track_id=1, box=Box3D()).history.shape == (0, 8)
     with pytest.raises(ValueError, match="shape"):
         MoverTrack(track_id=1, box=Box3D(), history=np.zeros((3, 7)))
