@@ -221,6 +221,9 @@ async def main(ctx: ServiceContext) -> None:
             fresh = stamp - command.stamp <= options.cmd_stale_s
             output = await asyncio.to_thread(sim.step, command.linear if fresh else 0.0, command.angular if fresh else 0.0)
 
+        for obstacle in sorted(output.new_contacts, key=repr):
+            ctx.log.warning("contact with %s; command v %.2f w %.2f (%s)", sim.contact_report(obstacle),
+                            command.linear, command.angular, command.reason or "tracking")
         if options.lockstep:
             arrived = command_back if tracks_back is None else await tracks_back
             timeouts += arrived is None

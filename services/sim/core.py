@@ -271,6 +271,28 @@ class Simulation:
             return agent.label if agent.kind is AgentKind.QUASI_STATIC else agent.kind.value
         return str(obstacle_id)
 
+    def contact_report(self, obstacle_id: Hashable) -> str:
+        """A contact as it began, in words for the log: what, where, and for a mover how it
+        came (its speed and heading, where it was in the robot's frame, the closing speed),
+        so that a contact in a long run can be told apart as run into or run over."""
+        s = self.state
+        what = self.describe(obstacle_id)
+        text = f"{what} at ({s.x:.2f}, {s.y:.2f}), robot v {s.v:.2f} m/s heading {math.degrees(s.yaw):.0f} deg"
+        kind, key = obstacle_id if isinstance(obstacle_id, tuple) and len(obstacle_id) == 2 else ("", obstacle_id)
+        agent = next((a for a in self.crowd.agents if a.id == key), None) if kind == "agent" else None
+        if agent is None:
+            return text
+        dx, dy = agent.x - s.x, agent.y - s.y
+        c, sn = math.cos(s.yaw), math.sin(s.yaw)
+        ahead, left = c * dx + sn * dy, -sn * dx + c * dy
+        rvx, rvy = agent.vx - s.v * c, agent.vy - s.v * sn
+        gap = math.hypot(dx, dy)
+        closing = -(dx * rvx + dy * rvy) / gap if gap > 1e-9 else 0.0
+        speed = math.hypot(agent.vx, agent.vy)
+        heading = f"heading {math.degrees(math.atan2(agent.vy, agent.vx)):.0f} deg" if speed > 0 else "standing"
+        return (f"{text}; the {what} {agent.id} at {speed:.1f} m/s {heading}, {ahead:+.2f} m ahead and {left:+.2f} m "
+                f"to the left of the robot, closing at {closing:.1f} m/s")
+
     def truth_agents(self, stamp: float) -> MoverTracks:
         return agent_tracks(agent_rows(self.crowd.agents), stamp)
 

@@ -113,6 +113,20 @@ def test_a_contact_says_what_it_was_with(campus):
     assert sim.describe(("agent", kinds["quasi_static"].id)) == kinds["quasi_static"].label  # "parked car", ...
 
 
+def test_a_contact_report_says_how_a_mover_came(campus):
+    sim = Simulation(campus, config(pedestrians=0, vehicles=1, quasi_static=0), seed=3, start=RobotState(0.0, 0.0, 0.0, 1.0, 0.0))
+    car = sim.crowd.agents[0]
+    # the car 1.5 m behind the robot and 0.5 m to its left, driving the robot's way at 6 m/s
+    car.x, car.y, car.vx, car.vy = -1.5, 0.5, 6.0, 0.0
+    report = sim.contact_report(("agent", car.id))
+    assert report.startswith("vehicle at (0.00, 0.00), robot v 1.00 m/s heading 0 deg")
+    assert "6.0 m/s heading 0 deg, -1.50 m ahead and +0.50 m to the left" in report
+    assert report.endswith(f"closing at {5.0 * 1.5 / np.hypot(1.5, 0.5):.1f} m/s")
+    car.vx = 0.0
+    assert "standing" in sim.contact_report(("agent", car.id))
+    assert sim.contact_report(("building", campus.building("Main Hall").id)).startswith("building at (0.00, 0.00)")
+
+
 def test_lidar_sees_the_building_in_front(campus):
     sim = Simulation(campus, config(pedestrians=0, vehicles=0, quasi_static=0), seed=3, start=RobotState(-35.0, -15.0, np.pi / 2, 0.0, 0.0))
     points = sim.step(0.0, 0.0).messages["lidar"].points
