@@ -71,7 +71,7 @@ async def main(ctx: ServiceContext) -> None:
     # what the planner decided, in the log: each route (which router, how long), each replan
     # around a blocked way and each goal's end; not every cycle's status
     last_state, replans = None, 0
-    waits, waiting = 0, False  # waits at the kerb: each logged as it begins
+    waits, waiting = 0, False  # waits at the kerb and steps out of a lane: each logged as it begins
     await asyncio.to_thread(warm_up)  # the map's compiled kernels, before the first sweep
     ctx.mark_ready()
     while True:
@@ -90,10 +90,11 @@ async def main(ctx: ServiceContext) -> None:
         if out.plan is not None:
             plans.put(out.plan)
             ctx.log.info("goal %s: route of %.0f m over the %s", out.plan.goal_id, out.plan.length_m, out.plan.source)
-        if nav.counts["traffic_waits"] != waits and not waiting:  # a wait at the kerb begins
+        # a wait at the kerb, or a step out of a lane, begins
+        if nav.counts["traffic_waits"] + nav.counts["lane_exits"] != waits and not waiting:
             ctx.log.info("goal %s: %s", out.status.goal_id, out.status.reason)
-        waiting = nav.counts["traffic_waits"] != waits
-        waits = nav.counts["traffic_waits"]
+        waiting = nav.counts["traffic_waits"] + nav.counts["lane_exits"] != waits
+        waits = nav.counts["traffic_waits"] + nav.counts["lane_exits"]
         if nav.counts["replans"] != replans:
             replans = nav.counts["replans"]
             ctx.log.info("goal %s: the way ahead is blocked (%s), planning around it", out.status.goal_id,

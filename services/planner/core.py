@@ -31,7 +31,7 @@ import numpy as np
 from services.planner.global_route import GlobalPlanner, Route, polyline_length
 from services.planner.kerbside import KerbsideConfig
 from services.planner.local_path import GOAL_BLOCKED, LocalPlan, LocalPlanner, LocalPlannerConfig
-from services.planner.traffic import Standing, TrafficConfig, wait_before
+from services.planner.traffic import Standing, TrafficConfig, wait_before, ways_out
 from services.planner.voxel_map import HashedVoxelMap, VoxelMapConfig, mark_boxes
 from shared.geometry import pose_matrix, transform_points
 from shared.messages import (
@@ -173,7 +173,7 @@ class Navigator:
         self._arrival: tuple[float, str] = (0.0, "")  # how far from the goal it stopped, and why
         self.last_map_ms = 0.0  # the last sweep's map update, wall clock (for the health report and the bench)
         self.counts: dict[str, int] = {"local_plans": 0, "local_resumed": 0, "local_failures": 0, "replans": 0,
-                                       "no_progress": 0, "traffic_waits": 0}
+                                       "no_progress": 0, "traffic_waits": 0, "lane_exits": 0}
 
     # --- inputs ---------------------------------------------------------------------------
     def on_goal(self, goal: NavGoal) -> None:
@@ -293,18 +293,27 @@ class Navigator:
             if not self._plan_round(here, ahead, reason):
                 return Step(self._status(stamp), plan_message)
             return Step(self._status(stamp, remaining, reason=reason), plan_message)
-        states, times, reason = self._yield_to_traffic(local)
+        states, times, reason = self._yield_to_traffic(local, grid.T, origin, here, ego.pose.z)
         trajectory = LocalTrajectory(stamp=stamp, goal_id=self.goal.goal_id, states=states, times=times)
         return Step(self._status(stamp, remaining, reason=reason), plan_message, trajectory)
 
-    def _yield_to_traffic(self, local: LocalPlan) -> tuple[np.ndarray, np.ndarray, str | None]:
+    def _yield_to_traffic(self, local: LocalPlan, grid: np.ndarray, origin: tuple[float, float],
+                          here: tuple[float, float], z: float) -> tuple[np.ndarray, np.ndarray, str | None]:
         """The local path's states and times, ending before the way of a car that will be
-        there (`traffic`), and why; the path itself is kept whole for the next cycle."""
+        there (`traffic`), or, the robot in such a way already, a step out of it; and why. The
+        local path itself is kept whole for the next cycle."""
         c = self.config
         tracks = self._movers.tracks if self._movers is not None else []
         stop, waited = wait_before(local.states, local.times, tracks, c.traffic, c.local.robot_radius_m,
                                    c.local.speed_mps, self._in_road)
         if stop is None:
+            points, coming = ways_out(here, tracks, c.traffic, c.local.robot_radius_m)
+            for point in points:
+                out = self.local.straight(grid, origin, c.cell_m, here, point, z)
+                if out.ok:
+                    self.counts["lane_exits"] += 1
+                    track = next(t for t in tracks if t.track_id == coming.track_id)
+                    return out.states, out.times, f"stepping out of the way of {_a(track.label, 'mover')} at {coming.speed:.0f} m/s"
             return local.states, local.times, None
         self.counts["traffic_waits"] += 1
         states, times = local.states[: stop + 1], local.times[: stop + 1]

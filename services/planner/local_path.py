@@ -272,6 +272,17 @@ class LocalPlanner:
             return LocalPlan(None, None, path, name, round(solve_ms, 2), reason="the trajectory leaves free space")
         return LocalPlan(states, times, path, name, round(solve_ms, 2), smoothed, curve=curve)
 
+    def straight(self, grid: np.ndarray, origin: tuple[float, float], cell_m: float, start: tuple[float, float],
+                 goal: tuple[float, float], z: float = 0.0) -> LocalPlan:
+        """The straight line from start to a goal a few metres off (a step out of a car's way),
+        when it is free; else the search's plan (`plan`)."""
+        c = self.config
+        curve = densify(np.array([start, goal], float), c.sample_step_m)
+        if FreeSpace(grid, origin, cell_m, c.robot_radius_m).free_points(curve).all():
+            states, times = stamp(curve, z, c)
+            return LocalPlan(states, times, curve[[0, -1]], "straight", 0.0, curve=curve)
+        return self.plan(grid, origin, cell_m, start, goal, z)
+
     def resume(self, previous: LocalPlan, grid: np.ndarray, origin: tuple[float, float], cell_m: float,
                here: tuple[float, float], z: float = 0.0) -> tuple[LocalPlan | None, str]:
         """The rest of an earlier plan, from the robot's nearest point on it, stamped afresh —

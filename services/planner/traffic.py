@@ -20,6 +20,14 @@ twice in one task). So, where the planner knows the roads (`in_road`), the road 
 ahead of it when its recent boxes show which way it came, else all round) counts as its way
 until it has gone: the robot waits at the kerb, and walks on along the kerb, which is not in
 the road.
+
+**A robot in the lane already** (walking down a street with no room at its side, a long
+diagonal across a square the cars drive through, a crossing it is halfway over) with a fast
+mover coming that gets to it within `clear_within_s`: the barriers alone step it aside only
+once the car is inside their two-second horizon, half a metre from its box at best. So the
+planner gives it `ways_out`: the nearest points beside the strip (`clear_extra_m` past its
+edge, on the side the robot is on, then the other), outside every strip that comes soon, and
+the robot goes there and waits as at the kerb.
 """
 
 from __future__ import annotations
@@ -47,6 +55,11 @@ class TrafficConfig:
     vehicle_length_m: float = 2.5  # a mover's box this long (its larger side) is a vehicle's
     # a point this near a road's centreline is in the road; the kerbside route keeps 2.5 m off
     in_road_m: float = 1.75
+    # a robot in a strip whose mover gets to it this soon steps out of it: turning and 2 m
+    # sideways take it about 3 s, and a car's track is a second or so old when it is trusted
+    clear_lane: bool = True
+    clear_within_s: float = 6.0
+    clear_extra_m: float = 0.3  # past the strip's edge
 
 
 @dataclass
@@ -66,6 +79,16 @@ class Strip:
 
     def along(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
         return (px - self.x) * self.ux + (py - self.y) * self.uy
+
+    def right_of(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+        """How far to the right of the mover's line of travel (negative: to its left)."""
+        return (px - self.x) * self.uy - (py - self.y) * self.ux
+
+    def comes_within(self, px: np.ndarray, py: np.ndarray, seconds: float) -> np.ndarray:
+        """Which points it covers, its front there within `seconds` (or alongside them now)."""
+        s = self.along(px, py)
+        return ((self.across(px, py) <= self.half_width) & (s >= -self.half_length)
+                & ((s - self.half_length) / self.speed <= seconds))
 
 
 @dataclass
@@ -187,3 +210,30 @@ def wait_before(states: np.ndarray, times: np.ndarray, tracks: Sequence[MoverTra
     if stop >= len(states) - 1:
         return None, None  # that lies past the trajectory's end: it can all be driven
     return stop, waited
+
+
+def ways_out(xy: tuple[float, float], tracks: Sequence[MoverTrack], config: TrafficConfig,
+             robot_radius_m: float) -> tuple[list[tuple[float, float]], Strip | None]:
+    """A robot in the way of a fast mover that gets to it within `clear_within_s`: the points
+    to step out to, nearest first (beside the strip of the soonest such mover, the robot's side
+    first), each outside every strip whose mover comes within that time; ([], None) when the
+    robot is in no such way (or `clear_lane` is off)."""
+    if not (config.enabled and config.clear_lane):
+        return [], None
+    x, y = np.array([xy[0]]), np.array([xy[1]])
+    ways = strips(tracks, config, robot_radius_m)
+    coming = [w for w in ways if w.comes_within(x, y, config.clear_within_s)[0]]
+    if not coming:
+        return [], None
+    soonest = min(coming, key=lambda w: float(w.along(x, y)[0]) / w.speed)
+    right = float(soonest.right_of(x, y)[0])
+    first = 1.0 if right >= 0.0 else -1.0
+    points = []
+    for side in (first, -first):
+        shift = side * (soonest.half_width + config.clear_extra_m) - right
+        points.append((xy[0] + soonest.uy * shift, xy[1] - soonest.ux * shift))
+    px, py = np.array([p[0] for p in points]), np.array([p[1] for p in points])
+    clear = np.ones(len(points), bool)
+    for w in ways:  # not out of one car's way into another's
+        clear &= ~w.comes_within(px, py, config.clear_within_s)
+    return [p for p, ok in zip(points, clear, strict=True) if ok], soonest

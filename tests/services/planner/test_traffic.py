@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.planner.traffic import Standing, TrafficConfig, strips, wait_before
+from services.planner.traffic import Standing, TrafficConfig, strips, wait_before, ways_out
 from shared.messages import Box3D, MotionState, MoverTrack, StampedBox, Vec3, history_rows
 
 ROBOT_RADIUS, SPEED = 0.4, 1.2
@@ -70,6 +70,42 @@ def test_walkers_standing_cars_and_cars_beyond_the_horizon_are_the_controllers()
 def test_a_robot_in_the_lane_already_gets_out_of_it():
     states, times = trajectory(3.0, 9.0)  # it starts in the lane
     assert wait(states, times, car(-10.0, 10.0)) == (None, None)
+
+
+def out_of(xy, *tracks, **config):
+    return ways_out(xy, list(tracks), TrafficConfig(**config), ROBOT_RADIUS)
+
+
+def test_a_robot_in_the_lane_is_given_the_points_beside_it_its_own_side_first():
+    # the lane along x = 4, its strip x 2.2 .. 5.8; the robot 0.5 m right of the car's line
+    # (east of a car driving north), the car 20 m behind it at 6 m/s: there in about 2.8 s
+    points, coming = out_of((4.5, 0.0), car(-20.0, 6.0))
+    assert coming is not None and coming.track_id == 3
+    (x1, y1), (x2, y2) = points
+    assert (x1, y1) == pytest.approx((4.0 + 1.8 + 0.3, 0.0))  # beside the strip, to the right
+    assert (x2, y2) == pytest.approx((4.0 - 1.8 - 0.3, 0.0))  # the far side after it
+    # a car driving south: its right is the west, and the robot is to its left now
+    points, _ = out_of((4.5, 0.0), car(20.0, -6.0))
+    assert points[0] == pytest.approx((6.1, 0.0))
+
+
+def test_no_way_out_is_asked_for_a_car_not_coming_soon_gone_by_or_beside_the_robot():
+    assert out_of((4.0, 0.0), car(-45.0, 6.0)) == ([], None)  # there in 7 s
+    assert out_of((4.0, 0.0), car(-45.0, 6.0), clear_within_s=8.0)[0]  # a longer horizon takes it
+    assert out_of((4.0, 0.0), car(6.0, 6.0)) == ([], None)  # its tail past the robot and the margins
+    assert out_of((1.0, 0.0), car(-20.0, 6.0)) == ([], None)  # beside the lane already
+    assert out_of((4.0, 0.0), car(-20.0, 1.4, label="person", size=Vec3(x=0.6, y=0.6, z=1.7))) == ([], None)
+    assert out_of((4.0, 0.0), car(-20.0, 6.0), clear_lane=False) == ([], None)
+    assert out_of((4.0, 0.0), car(-20.0, 6.0), enabled=False) == ([], None)
+
+
+def test_a_way_out_does_not_lead_into_the_lane_of_another_car():
+    other = car(-20.0, 6.0, x=7.5).model_copy(update={"track_id": 4})  # the next lane east, x 5.7 .. 9.3
+    points, coming = out_of((4.5, 0.0), car(-20.0, 6.0), other)
+    assert coming.track_id == 3 and points == [pytest.approx((4.0 - 2.1, 0.0))]  # only the west side
+    # both sides in a lane of a car coming soon: none
+    third = car(-20.0, 6.0, x=0.5).model_copy(update={"track_id": 5})
+    assert out_of((4.5, 0.0), car(-20.0, 6.0), other, third)[0] == []
 
 
 def test_the_way_past_the_trajectorys_end_is_looked_at_too():

@@ -182,3 +182,22 @@ def test_down_a_street_shared_with_cars_the_robot_keeps_to_its_side_as_a_car_com
     assert loop.gap > 0.8, f"the robot came within {loop.gap:.2f} m of the car"
     down_the_street = [x for x, y in loop.path if -42.0 < y < -25.0]  # (it eases back to the goal, in the road)
     assert down_the_street and max(down_the_street) < 38.3  # at the side (x 37.5, or farther from the car), not in the lane
+
+
+def test_in_the_lane_with_a_car_coming_from_behind_the_robot_steps_out_of_its_way(world, solver):
+    """Down the same street without the kerbside route (a street too narrow for it, a square
+    crossed on the diagonal): the robot walks on the centreline and a car comes from 29 m
+    behind it at 6 m/s. It steps beside the car's way and waits there as at a kerb (the
+    barriers alone kept it 0.37 to 0.46 m from the car's box in this test, stepping aside only
+    when the car was within their two seconds)."""
+    def car(now: float) -> MoverTracks:
+        box = Box3D(center=Vec3(x=40.0, y=5.0 - 6.0 * now, z=0.75), size=Vec3(x=4.2, y=1.8, z=1.5), yaw=math.pi / 2)
+        return MoverTracks(stamp=now, tracks=[MoverTrack(track_id=9, label="car", box=box, velocity=Vec3(y=-6.0),
+                                                         motion_state=MotionState.DYNAMIC)])
+
+    goal = NavGoal(goal_id="down-the-street", target=Vec3(x=40.0, y=-50.0), tolerance_m=1.0)
+    loop = closed_loop(world.walk_network, solver, NavigatorConfig(), goal, car, seconds=45.0,
+                       start=(40.0, -24.0, -math.pi / 2))
+    assert loop.status.state == NavState.REACHED, loop.status
+    assert "stepping out of the way of a car at 6 m/s" in loop.reasons
+    assert loop.gap > 1.0, f"the robot came within {loop.gap:.2f} m of the car"
