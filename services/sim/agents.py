@@ -45,6 +45,10 @@ class CrowdConfig:
     quasi_static_dwell_s: tuple[float, float] = (60.0, 600.0)
     quasi_static_move_m: tuple[float, float] = (5.0, 25.0)
     quasi_static_speed: float = 1.0
+    # a robot placed for an episode gets this much room from every mover's footprint: a crowd
+    # spawned afresh can put a car on a task's start (a crossing), or one a second off it
+    start_clearance_m: float = 2.0
+    vehicle_start_clearance_m: float = 12.0  # 2 s at the cars' 6 m/s
 
 
 @dataclass
@@ -175,6 +179,31 @@ class Crowd:
         agent.wait_s = float(self.rng.uniform(*c.quasi_static_dwell_s))
         agent.node = start
         return agent
+
+    def clear_around(self, x: float, y: float, rng: np.random.Generator, max_tries: int = 20) -> int:
+        """Spawn afresh (from `rng`: the others keep the places the crowd's own stream gave them) every agent
+        within its start clearance (`start_clearance_m`, vehicles `vehicle_start_clearance_m`)
+        of (x, y), keeping its id, label and shape; returns how many were moved."""
+        c = self.config
+        spawn = {AgentKind.PEDESTRIAN: self._spawn_pedestrian, AgentKind.VEHICLE: self._spawn_vehicle,
+                 AgentKind.QUASI_STATIC: self._spawn_quasi_static}
+        own, self.rng = self.rng, rng
+        moved = 0
+        try:
+            for i, agent in enumerate(self.agents):
+                room = (c.vehicle_start_clearance_m if agent.kind is AgentKind.VEHICLE else c.start_clearance_m) + agent.radius
+                if math.hypot(agent.x - x, agent.y - y) >= room:
+                    continue
+                for _ in range(max_tries):
+                    fresh = spawn[agent.kind](agent.id)
+                    if math.hypot(fresh.x - x, fresh.y - y) >= room:
+                        fresh.label, fresh.radius, fresh.height = agent.label, agent.radius, agent.height
+                        self.agents[i] = fresh
+                        moved += 1
+                        break
+        finally:
+            self.rng = own
+        return moved
 
     # --- time -----------------------------------------------------------------------------
     def step(self, dt: float) -> None:

@@ -172,15 +172,19 @@ class Simulation:
         self.rng_nav = np.random.default_rng(nav_seed)
         return agents_seed
 
-    def reseed(self, episode: int) -> None:
+    def reseed(self, episode: int, clear_of: tuple[float, float] | None = None) -> None:
         """A fresh, reproducible start for one episode: the crowd re-spawned and every sensor's
         randomness re-drawn from (seed, episode), whatever ran before. The same agents (kinds,
-        shapes, ids) are placed anew, so the scene keeps its movers."""
+        shapes, ids) are placed anew, so the scene keeps its movers; with `clear_of` (where the
+        robot will start) none within its start clearance (`CrowdConfig.start_clearance_m`)."""
         agents_seed = self._seed_streams(np.random.SeedSequence([self.seed, episode]))
         old = self.crowd.agents
         self.crowd = Crowd(*self._crowd_args, self.config.crowd, np.random.default_rng(agents_seed))
         for before, after in zip(old, self.crowd.agents, strict=True):
             after.label, after.radius, after.height = before.label, before.radius, before.height
+        if clear_of is not None:
+            # a stream of its own: the rest of the crowd starts where it would have
+            self.crowd.clear_around(*clear_of, np.random.default_rng(np.random.SeedSequence([self.seed, episode, 1])))
         self._update_movers()
 
     @property

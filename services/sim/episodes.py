@@ -104,7 +104,7 @@ class EpisodeRunner:
         if task is None:
             return None
         sx, sy = self.clear_of_obstacles(*task.start_xy)
-        self.sim.reseed(self.index)  # per-episode seeds: episode i is the same whatever ran before
+        self.sim.reseed(self.index, clear_of=(sx, sy))  # per-episode seeds: episode i is the same whatever ran before
         self.sim.reset_robot(RobotState(sx, sy, task.start_yaw, 0.0, 0.0))
         walk = self.sim.world.walk_network.largest_component()
         self._shortest = task.task.shortest_path_m or walk.shortest_path(task.start_xy, task.target_xy)[1]

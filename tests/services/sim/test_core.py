@@ -127,6 +127,28 @@ def test_a_contact_report_says_how_a_mover_came(campus):
     assert sim.contact_report(("building", campus.building("Main Hall").id)).startswith("building at (0.00, 0.00)")
 
 
+def test_an_episode_start_gets_room_from_every_mover_and_the_rest_of_the_crowd_starts_as_it_would(campus):
+    plain = Simulation(campus, config(), seed=9, start=START)
+    plain.reseed(4)
+    car = next(a for a in plain.crowd.agents if a.kind.value == "vehicle")
+    where = (car.x + 0.5, car.y)  # a start on the car (a task starting on a crossing)
+    cleared = Simulation(campus, config(), seed=9, start=START)
+    cleared.reseed(4, clear_of=where)
+    crowd = cleared.config.crowd
+    moved = 0
+    for before, after in zip(plain.crowd.agents, cleared.crowd.agents, strict=True):
+        assert (after.id, after.label, after.radius, after.kind) == (before.id, before.label, before.radius, before.kind)
+        room = (crowd.vehicle_start_clearance_m if after.kind.value == "vehicle" else crowd.start_clearance_m) + after.radius
+        assert np.hypot(after.x - where[0], after.y - where[1]) >= room
+        if (after.x, after.y) != (before.x, before.y):
+            moved += 1
+            assert np.hypot(before.x - where[0], before.y - where[1]) < room  # only those too near
+    assert moved >= 1 and (car.x, car.y) != next((a.x, a.y) for a in cleared.crowd.agents if a.id == car.id)
+    again = Simulation(campus, config(), seed=9, start=START)
+    again.reseed(4, clear_of=where)  # reproducible
+    assert [(a.x, a.y) for a in again.crowd.agents] == [(a.x, a.y) for a in cleared.crowd.agents]
+
+
 def test_lidar_sees_the_building_in_front(campus):
     sim = Simulation(campus, config(pedestrians=0, vehicles=0, quasi_static=0), seed=3, start=RobotState(-35.0, -15.0, np.pi / 2, 0.0, 0.0))
     points = sim.step(0.0, 0.0).messages["lidar"].points
