@@ -293,12 +293,12 @@ class Navigator:
             if not self._plan_round(here, ahead, reason):
                 return Step(self._status(stamp), plan_message)
             return Step(self._status(stamp, remaining, reason=reason), plan_message)
-        states, times, reason = self._yield_to_traffic(local, grid.T, origin, here, ego.pose.z)
+        states, times, reason = self._yield_to_traffic(local, grid.T, origin, here, ego.pose.z, ego.pose.yaw)
         trajectory = LocalTrajectory(stamp=stamp, goal_id=self.goal.goal_id, states=states, times=times)
         return Step(self._status(stamp, remaining, reason=reason), plan_message, trajectory)
 
     def _yield_to_traffic(self, local: LocalPlan, grid: np.ndarray, origin: tuple[float, float],
-                          here: tuple[float, float], z: float) -> tuple[np.ndarray, np.ndarray, str | None]:
+                          here: tuple[float, float], z: float, yaw: float) -> tuple[np.ndarray, np.ndarray, str | None]:
         """The local path's states and times, ending before the way of a car that will be
         there (`traffic`), or, the robot in such a way already, a step out of it; and why. The
         local path itself is kept whole for the next cycle."""
@@ -307,7 +307,7 @@ class Navigator:
         stop, waited = wait_before(local.states, local.times, tracks, c.traffic, c.local.robot_radius_m,
                                    c.local.speed_mps, self._in_road)
         if stop is None:
-            points, coming = ways_out(here, tracks, c.traffic, c.local.robot_radius_m)
+            points, coming = ways_out(here, tracks, c.traffic, c.local.robot_radius_m, yaw)
             for point in points:
                 out = self.local.straight(grid, origin, c.cell_m, here, point, z)
                 if out.ok:

@@ -60,6 +60,10 @@ class TrafficConfig:
     clear_lane: bool = True
     clear_within_s: float = 6.0
     clear_extra_m: float = 0.3  # past the strip's edge
+    # and this far on along the lane the way the robot faces (times the cosine between them):
+    # a unicycle walking down a lane veers out of it, where a point square beside it would
+    # have it stop and turn on the spot first (a car head on got to it while it turned)
+    clear_ahead_m: float = 2.0
 
 
 @dataclass
@@ -213,11 +217,12 @@ def wait_before(states: np.ndarray, times: np.ndarray, tracks: Sequence[MoverTra
 
 
 def ways_out(xy: tuple[float, float], tracks: Sequence[MoverTrack], config: TrafficConfig,
-             robot_radius_m: float) -> tuple[list[tuple[float, float]], Strip | None]:
+             robot_radius_m: float, heading: float | None = None) -> tuple[list[tuple[float, float]], Strip | None]:
     """A robot in the way of a fast mover that gets to it within `clear_within_s`: the points
-    to step out to, nearest first (beside the strip of the soonest such mover, the robot's side
-    first), each outside every strip whose mover comes within that time; ([], None) when the
-    robot is in no such way (or `clear_lane` is off)."""
+    to step out to, best first (beside the strip of the soonest such mover, the robot's side
+    first; with the robot's `heading`, each first `clear_ahead_m` on along the lane the way it
+    faces, then square beside it), each outside every strip whose mover comes within that
+    time; ([], None) when the robot is in no such way (or `clear_lane` is off)."""
     if not (config.enabled and config.clear_lane):
         return [], None
     x, y = np.array([xy[0]]), np.array([xy[1]])
@@ -228,10 +233,16 @@ def ways_out(xy: tuple[float, float], tracks: Sequence[MoverTrack], config: Traf
     soonest = min(coming, key=lambda w: float(w.along(x, y)[0]) / w.speed)
     right = float(soonest.right_of(x, y)[0])
     first = 1.0 if right >= 0.0 else -1.0
+    # along the lane, the way the robot faces: its heading's share of the lane's direction
+    on = config.clear_ahead_m * (math.cos(heading) * soonest.ux + math.sin(heading) * soonest.uy) \
+        if heading is not None else 0.0
     points = []
     for side in (first, -first):
         shift = side * (soonest.half_width + config.clear_extra_m) - right
-        points.append((xy[0] + soonest.uy * shift, xy[1] - soonest.ux * shift))
+        beside = (xy[0] + soonest.uy * shift, xy[1] - soonest.ux * shift)
+        if abs(on) > 1e-3:
+            points.append((beside[0] + soonest.ux * on, beside[1] + soonest.uy * on))
+        points.append(beside)
     px, py = np.array([p[0] for p in points]), np.array([p[1] for p in points])
     clear = np.ones(len(points), bool)
     for w in ways:  # not out of one car's way into another's

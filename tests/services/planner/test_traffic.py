@@ -89,6 +89,18 @@ def test_a_robot_in_the_lane_is_given_the_points_beside_it_its_own_side_first():
     assert points[0] == pytest.approx((6.1, 0.0))
 
 
+def test_a_robot_walking_down_the_lane_veers_out_of_it_ahead_of_itself():
+    # facing north, the car behind it: 2 m on along the lane first, then square beside it
+    points, _ = ways_out((4.5, 0.0), [car(-20.0, 6.0)], TrafficConfig(), ROBOT_RADIUS, heading=np.pi / 2)
+    assert points == [pytest.approx((6.1, 2.0)), pytest.approx((6.1, 0.0)), pytest.approx((1.9, 2.0)), pytest.approx((1.9, 0.0))]
+    # facing south, the car head on: on along the lane is south
+    points, _ = ways_out((4.5, 0.0), [car(20.0, -6.0)], TrafficConfig(), ROBOT_RADIUS, heading=-np.pi / 2)
+    assert points[0] == pytest.approx((6.1, -2.0))
+    # crossing the lane square to it: the way it faces has no share along the lane
+    points, _ = ways_out((4.5, 0.0), [car(-20.0, 6.0)], TrafficConfig(), ROBOT_RADIUS, heading=0.0)
+    assert points == [pytest.approx((6.1, 0.0)), pytest.approx((1.9, 0.0))]
+
+
 def test_no_way_out_is_asked_for_a_car_not_coming_soon_gone_by_or_beside_the_robot():
     assert out_of((4.0, 0.0), car(-45.0, 6.0)) == ([], None)  # there in 7 s
     assert out_of((4.0, 0.0), car(-45.0, 6.0), clear_within_s=8.0)[0]  # a longer horizon takes it

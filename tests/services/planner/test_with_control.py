@@ -187,7 +187,7 @@ def test_down_a_street_shared_with_cars_the_robot_keeps_to_its_side_as_a_car_com
 def test_in_the_lane_with_a_car_coming_from_behind_the_robot_steps_out_of_its_way(world, solver):
     """Down the same street without the kerbside route (a street too narrow for it, a square
     crossed on the diagonal): the robot walks on the centreline and a car comes from 29 m
-    behind it at 6 m/s. It steps beside the car's way and waits there as at a kerb (the
+    behind it at 6 m/s. It veers out of the car's way and waits there as at a kerb (the
     barriers alone kept it 0.37 to 0.46 m from the car's box in this test, stepping aside only
     when the car was within their two seconds)."""
     def car(now: float) -> MoverTracks:
