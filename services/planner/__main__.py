@@ -49,7 +49,8 @@ async def main(ctx: ServiceContext) -> None:
     ctx.spawn(follow_graph(bus, keys.graph_deltas, keys.graph_snapshot, replica), "graph replica")
 
     def make_planner() -> GlobalPlanner:
-        return GlobalPlanner([TrajectoryRouter(dict(replica.nodes), list(replica.edges.values())), MapRouter(network)])
+        return GlobalPlanner([TrajectoryRouter(dict(replica.nodes), list(replica.edges.values())), MapRouter(network)],
+                             options.navigator.max_detour, options.navigator.detour_slack_m)
 
     approach = Approach([b.footprint for b in world.buildings])
     kerbside = Kerbside(centrelines(world.road_network), [b.footprint for b in world.buildings],

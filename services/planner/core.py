@@ -88,6 +88,10 @@ class NavigatorConfig:
     # the clock stops while the robot is meant to stand: an ego estimate older than this
     # (perception restarting: the pose is not news), or an emergency stop engaged
     progress_ego_timeout_s: float = 1.0
+    # the route over the driven trail is taken unless it is more than `max_detour` times the
+    # shortest route (plus `detour_slack_m`; `GlobalPlanner`)
+    max_detour: float = 1.25
+    detour_slack_m: float = 10.0
     voxel: VoxelMapConfig = field(default_factory=VoxelMapConfig)
     local: LocalPlannerConfig = field(default_factory=LocalPlannerConfig)
     # cars and cyclists: the trajectory ends before a lane one will be in (`traffic`)

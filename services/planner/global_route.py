@@ -174,7 +174,7 @@ class ExternalRouter(Router):
 
 
 class GlobalPlanner:
-    def __init__(self, routers: Sequence[Router], max_detour: float = 1.5, detour_slack_m: float = 20.0) -> None:
+    def __init__(self, routers: Sequence[Router], max_detour: float = 1.25, detour_slack_m: float = 10.0) -> None:
         self.routers = list(routers)
         self.max_detour = max_detour
         self.detour_slack_m = detour_slack_m
@@ -184,7 +184,8 @@ class GlobalPlanner:
         it is more than `max_detour` times the shortest of them (plus `detour_slack_m`): the
         ground the robot drove is known to be passable, but its trail may join two places the
         long way round (an exploration's loop), and a 280 m loop for a 100 m walk across a
-        square is not worth that."""
+        square is not worth that (nor, in the benchmark, 147 m of trail for a 91 m walk: a
+        quarter more and 10 m is what known ground is worth)."""
         routes = [route for router in self.routers if (route := router.route(start, goal, goal_node)) is not None]
         if not routes:
             return None

@@ -112,3 +112,17 @@ def test_a_trail_that_goes_the_long_way_round_gives_way_to_the_map(network):
     # a trail a little longer than the walk is still the trail's
     lenient = GlobalPlanner([TrajectoryRouter(nodes, edges), MapRouter(network)], max_detour=3.0)
     assert lenient.plan((-54.0, -19.0), (30.0, -21.0)).source == "trajectory"
+
+
+def test_the_trail_is_taken_within_a_quarter_more_than_the_walk_and_ten_metres(network):
+    """A trail up the west side to `top`, across and down, against the campus walk's 85 m."""
+    def detour(top: float):
+        loop = ([(-54.0, y) for y in np.arange(-20.0, top, 2.0)] + [(x, top) for x in np.arange(-54.0, 30.0, 2.0)]
+                + [(30.0, y) for y in np.arange(top, -22.0, -2.0)])
+        return GlobalPlanner([TrajectoryRouter(*trail(loop)), MapRouter(network)]).plan((-54.0, -19.0), (30.0, -21.0))
+
+    near = detour(-12.0)
+    assert near.source == "trajectory" and near.length_m < 1.25 * 85.0 + 10.0
+    # half again as long: the map's walk (a medium task's 147 m trail for a 91 m walk, SPL 0.64)
+    far = detour(3.0)
+    assert far.source == "road_network" and far.length_m < 90.0
