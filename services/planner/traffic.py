@@ -27,7 +27,8 @@ mover coming that gets to it within `clear_within_s`: the barriers alone step it
 once the car is inside their two-second horizon, half a metre from its box at best. So the
 planner gives it `ways_out`: the nearest points beside the strip (`clear_extra_m` past its
 edge, on the side the robot is on, then the other), outside every strip that comes soon, and
-the robot goes there and waits as at the kerb.
+the robot goes there and waits as at the kerb; not when the mover is under `clear_min_s`
+away, when walking across its way is worse than standing.
 """
 
 from __future__ import annotations
@@ -59,6 +60,11 @@ class TrafficConfig:
     # sideways take it about 3 s, and a car's track is a second or so old when it is trusted
     clear_lane: bool = True
     clear_within_s: float = 6.0
+    # a mover nearer in time than this is the barriers' business: a step out begun a second
+    # before the car has the robot walk into where a track a few tenths of a metre off put
+    # it beside the way (3 of 41 episodes touched a car so, at 43ee43c, the step begun 0.7 to
+    # 1.5 s before the contact), where standing still at the kerb it would have been passed
+    clear_min_s: float = 2.0
     clear_extra_m: float = 0.3  # past the strip's edge
     # and this far on along the lane the way the robot faces (times the cosine between them):
     # a unicycle walking down a lane veers out of it, where a point square beside it would
@@ -231,6 +237,8 @@ def ways_out(xy: tuple[float, float], tracks: Sequence[MoverTrack], config: Traf
     if not coming:
         return [], None
     soonest = min(coming, key=lambda w: float(w.along(x, y)[0]) / w.speed)
+    if (float(soonest.along(x, y)[0]) - soonest.half_length) / soonest.speed < config.clear_min_s:
+        return [], None  # too late to walk out: the barriers hold the robot
     right = float(soonest.right_of(x, y)[0])
     first = 1.0 if right >= 0.0 else -1.0
     # along the lane, the way the robot faces: its heading's share of the lane's direction

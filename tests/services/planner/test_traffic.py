@@ -105,6 +105,8 @@ def test_no_way_out_is_asked_for_a_car_not_coming_soon_gone_by_or_beside_the_rob
     assert out_of((4.0, 0.0), car(-45.0, 6.0)) == ([], None)  # there in 7 s
     assert out_of((4.0, 0.0), car(-45.0, 6.0), clear_within_s=8.0)[0]  # a longer horizon takes it
     assert out_of((4.0, 0.0), car(6.0, 6.0)) == ([], None)  # its tail past the robot and the margins
+    assert out_of((4.0, 0.0), car(-12.0, 6.0)) == ([], None)  # there in 1.5 s: too late to walk out
+    assert out_of((4.0, 0.0), car(-12.0, 6.0), clear_min_s=1.0)[0]
     assert out_of((1.0, 0.0), car(-20.0, 6.0)) == ([], None)  # beside the lane already
     assert out_of((4.0, 0.0), car(-20.0, 1.4, label="person", size=Vec3(x=0.6, y=0.6, z=1.7))) == ([], None)
     assert out_of((4.0, 0.0), car(-20.0, 6.0), clear_lane=False) == ([], None)
