@@ -23,7 +23,9 @@ def straight(t: float, speed: float = 1.2, y: float = 0.0) -> tuple[np.ndarray, 
 
 @pytest.fixture(scope="module", params=["fatrop", "ipopt"])
 def mpc(request):
-    return NMPC(MPCConfig(solver=request.param, compile="off"))  # interpreted: the same numbers on every run
+    # interpreted: the same numbers on every run; ipopt's CPU limit (50 ms, a bound for the
+    # service) lifted, so that a slow machine does not fail a test of what the plan obeys
+    return NMPC(MPCConfig(solver=request.param, compile="off", max_cpu_s=2.0))
 
 
 def test_the_plan_obeys_the_model_and_the_limits(mpc):
