@@ -22,7 +22,7 @@ from shared.geometry import fit_box, transform_points
 class ClusteringConfig:
     ground_tolerance_m: float = 0.15
     ground_ransac_iterations: int = 60
-    ground_sample_points: int = 3000  # RANSAC scores candidate planes on at most this many points
+    ground_sample_points: int = 3000  # the ground plane is fitted on at most this many of a sweep's points
     voxel_m: float = 0.15
     eps_m: float = 0.5  # DBSCAN neighbourhood
     min_points: int = 5
@@ -44,8 +44,7 @@ def fit_ground_plane(points: np.ndarray, config: ClusteringConfig, seed: int = 0
     if len(points) < 3:
         return None
     rng = np.random.default_rng(seed)
-    scored = points if len(points) <= config.ground_sample_points else points[rng.choice(len(points), config.ground_sample_points, replace=False)]
-    triples = scored[rng.integers(0, len(scored), size=(config.ground_ransac_iterations, 3))]
+    triples = points[rng.integers(0, len(points), size=(config.ground_ransac_iterations, 3))]
     normals = np.cross(triples[:, 1] - triples[:, 0], triples[:, 2] - triples[:, 0])
     norms = np.linalg.norm(normals, axis=1)
     ok = norms > 1e-9
@@ -53,15 +52,14 @@ def fit_ground_plane(points: np.ndarray, config: ClusteringConfig, seed: int = 0
         return None
     normals = normals[ok] / norms[ok, None]
     offsets = -np.einsum("ij,ij->i", normals, triples[ok, 0])
-    inliers = (np.abs(scored @ normals.T + offsets) <= config.ground_tolerance_m).sum(axis=0)
+    inliers = np.count_nonzero(np.abs(points @ normals.T + offsets) <= config.ground_tolerance_m, axis=0)
     best = int(np.argmax(inliers))
     n, d = normals[best], offsets[best]
     members = points[np.abs(points @ n + d) <= config.ground_tolerance_m]
     if len(members) >= 3:  # least-squares refinement: the normal is the smallest principal axis
         centre = members.mean(axis=0)
         spread = members - centre
-        # of the 3x3 scatter matrix (eigh, ascending): the same axis as an SVD of the tens of
-        # thousands of members, a tenth of the time
+        # of the 3x3 scatter matrix (eigh, ascending): the same axis as an SVD of the members
         n = np.linalg.eigh(spread.T @ spread)[1][:, 0]
         d = -float(n @ centre)
     if n[2] < 0:
@@ -70,13 +68,21 @@ def fit_ground_plane(points: np.ndarray, config: ClusteringConfig, seed: int = 0
 
 
 def remove_ground(points: np.ndarray, config: ClusteringConfig, seed: int = 0) -> np.ndarray:
-    """Points off the dominant near-horizontal plane (map frame, z up)."""
+    """Points off the dominant near-horizontal plane (map frame, z up). The plane is found and
+    refined on a random sample of `ground_sample_points` (a plane's three numbers do not need a
+    sweep's tens of thousands of points, and the fit on all of them was most of the clustering
+    stage's time); only the final split looks at every point."""
     if len(points) < 10:
         return points
-    low = points[points[:, 2] < np.percentile(points[:, 2], 40) + 0.5]
+    rng = np.random.default_rng(seed)
+    # drawn with replacement: a repeated point weighs a plane no differently, and it is an
+    # order of magnitude cheaper than a draw without (a strided slice would follow the scan's
+    # ring order and could miss the ground rings altogether)
+    sample = points if len(points) <= config.ground_sample_points else points[rng.integers(0, len(points), config.ground_sample_points)]
+    low = sample[sample[:, 2] < np.percentile(sample[:, 2], 40) + 0.5]
     plane = fit_ground_plane(low.astype(np.float64), config, seed)
     if plane is None or abs(plane[0][2]) < 0.9 or plane[2] < 0.2 * len(low):  # not a ground plane: fall back to height
-        ground_z = float(np.percentile(points[:, 2], 5))
+        ground_z = float(np.percentile(sample[:, 2], 5))
         return points[points[:, 2] > ground_z + config.ground_tolerance_m]
     n, d, _ = plane
     return points[np.abs(points @ n + d) > config.ground_tolerance_m]
