@@ -7,7 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from services.perception.clustering import ClusteringConfig, cluster, remove_ground, to_map
+from services.perception.clustering import (
+    ClusteringConfig,
+    cluster,
+    fit_ground_plane,
+    remove_ground,
+    to_map,
+)
 from services.sim.scene import Scene
 from services.sim.sensors.lidar import Lidar
 
@@ -44,3 +50,15 @@ def test_people_and_the_car_are_clustered_where_they_are(scan):
     assert math.hypot(car.x - 3.0, car.y + 8.0) < 1.0
     assert 1.5 < max(car.size[:2]) < 4.8  # only the side facing the sensor is seen
     assert all(d.y < 9.0 for d in detections)  # the 60 m wall is structure, not an object
+
+
+def test_the_ground_fitted_on_a_sample_splits_the_scan_as_a_fit_on_every_point_does(scan):
+    points, _ = scan
+    config = ClusteringConfig()
+    assert len(points) > 3 * config.ground_sample_points  # the sampled path
+    low = points[points[:, 2] < np.percentile(points[:, 2], 40) + 0.5]
+    n, d, _ = fit_ground_plane(low, config)
+    on_every_point = np.abs(points @ n + d) > config.ground_tolerance_m
+    above = remove_ground(points, config)
+    assert abs(len(above) - on_every_point.sum()) <= 0.005 * len(points)
+    assert np.array_equal(above, remove_ground(points, config))  # seeded: the same split every time
