@@ -32,7 +32,9 @@ DT = 0.1
 
 @pytest.fixture(scope="module")
 def controller():
-    return Controller(ControllerConfig(mpc=MPCConfig(compile="off")))
+    # without the solve's time budget: its retries run when due on a busy machine as on a
+    # quiet one, so each test drives the same way on both
+    return Controller(ControllerConfig(mpc=MPCConfig(compile="off", solve_budget_s=10.0, retry_cpu_s=1.0)))
 
 
 def fresh(controller: Controller) -> Controller:

@@ -53,7 +53,11 @@ def network(world):
 
 @pytest.fixture(scope="module")
 def solver():
-    return Controller(ControllerConfig(mpc=MPCConfig(compile="off"))).mpc
+    """The controller's solver without its time budget: the retry from a fresh guess runs when
+    it is due and to the end, on a busy machine as on a quiet one, so each loop drives the same
+    way on both (with the budget, a loaded machine skipped retries and the robot came to the
+    kerb late enough for the car to have passed)."""
+    return Controller(ControllerConfig(mpc=MPCConfig(compile="off", solve_budget_s=10.0, retry_cpu_s=1.0))).mpc
 
 
 def box_gap(x: float, y: float, box: Box3D, radius_m: float) -> float:
