@@ -374,7 +374,7 @@ async def episodes(variant: Variant, trial: int, graph: Path, map_file: Path | N
             if "planner" in goal:
                 p = goal["planner"]
                 resolved += f"; planner {p['state']}" + (f" ({p['reason']})" if p["reason"] else "")
-        log(f"   [{variant.name} trial {trial}] {done[0]}/{len(tasks)} {result.task_id} ({result.range}): {verdict}, "
+        log(f"   [{variant.name} trial {trial + 1}] {done[0]}/{len(tasks)} {result.task_id} ({result.range}): {verdict}, "
             f"SPL {result.spl:.2f}, {result.path_length_m:.0f} m for {result.shortest_path_m:.0f} m, "
             f"{result.collisions} collisions{with_what(result)}, {result.time_s:.0f} s, {result.final_distance_m:.1f} m off; "
             f"{resolved}")
@@ -393,10 +393,10 @@ async def episodes(variant: Variant, trial: int, graph: Path, map_file: Path | N
         bars.update(completed=first, note=f"reached {sum(r.success for r in before.results)} of {first}" if before else "")
     session = joined(before, await run_stack(env, log_file, wall_limit_s, mode=variant.mode, progress=progress))
     if not session.finished:
-        log(f"   [{variant.name} trial {trial}] unfinished: {session.why}; {len(session.results)} of {len(tasks)} scored")
+        log(f"   [{variant.name} trial {trial + 1}] unfinished: {session.why}; {len(session.results)} of {len(tasks)} scored")
     write_run(session, work / "episodes.json")
     for picture in draw_episodes(session, store, map_file, work / "episodes"):
-        log(f"   [{variant.name} trial {trial}] wrote {picture}")
+        log(f"   [{variant.name} trial {trial + 1}] wrote {picture}")
     return session
 
 
