@@ -27,6 +27,7 @@ from services.sim.autopilot import follow, route_length, start_state
 from services.sim.change import next_day
 from services.sim.config import SimSettings
 from services.sim.episodes import EpisodePolicy, EpisodeRunner, exploration_route, place_tasks
+from services.sim.recorder import FlightRecorder
 from services.sim.scoring import PathMeter, aggregate
 from services.sim.tasks import load_tasks
 from shared.messages import (
@@ -160,6 +161,9 @@ async def main(ctx: ServiceContext) -> None:
         phase = next_episode()
     phase_pub.put(phase)
     command = ControlCommand(stamp=-1e9, linear=0.0, angular=0.0, reason="none yet")
+    # the last seconds, so that a contact is logged with how it came about
+    recorder = FlightRecorder(options.contact_history_s)
+    seen_tracks: list[MoverTracks | None] = [None]  # perception's newest tracks (lockstep follows them)
     timeouts = 0
     last_info = -1e9
     wall_start = time.monotonic()
@@ -190,7 +194,8 @@ async def main(ctx: ServiceContext) -> None:
             if tracks is not None and output is not None and "lidar" in output.messages:
                 # the next step needs only the command: it runs while perception finishes
                 # the sweep, and the next tick waits for both (two cores, not one)
-                tracks_back = asyncio.create_task(_tracks_for(tracks, output.messages["lidar"].stamp, options.cmd_timeout_s))
+                tracks_back = asyncio.create_task(_tracks_for(tracks, output.messages["lidar"].stamp, options.cmd_timeout_s,
+                                                              seen_tracks))
             if explorer is None and "control" in options.lockstep_on:
                 command, timed_out = await _command_for(commands, command, stamp, options.cmd_timeout_s)
                 timeouts += timed_out
@@ -220,10 +225,17 @@ async def main(ctx: ServiceContext) -> None:
         if output is None:
             fresh = stamp - command.stamp <= options.cmd_stale_s
             output = await asyncio.to_thread(sim.step, command.linear if fresh else 0.0, command.angular if fresh else 0.0)
+            driven = (command.linear, command.angular, command.reason) if fresh else (0.0, 0.0, "no fresh command")
+        else:
+            driven = (sim.state.v, sim.state.omega, "the exploration's autopilot")
+        recorder.record(sim.stamp, sim.state, driven, sim.crowd.agents, seen_tracks[0],
+                        planner.last if planner is not None else None)
 
         for obstacle in sorted(output.new_contacts, key=repr):
-            ctx.log.warning("contact with %s; command v %.2f w %.2f (%s)", sim.contact_report(obstacle),
-                            command.linear, command.angular, command.reason or "tracking")
+            story = "\n    ".join(recorder.story(obstacle, what=sim.describe(obstacle)))
+            ctx.log.warning("contact with %s; command v %.2f w %.2f (%s)\n  how it came, the last %.0f s:\n    %s",
+                            sim.contact_report(obstacle), command.linear, command.angular, command.reason or "tracking",
+                            recorder.seconds, story)
         if options.lockstep:
             arrived = command_back if tracks_back is None else await tracks_back
             timeouts += arrived is None
@@ -272,10 +284,10 @@ async def _wait_until_ready(ctx: ServiceContext, services: list[str], timeout: f
         ctx.log.info("lockstep: every service is ready")
 
 
-async def _tracks_for(tracks: Any, stamp: float, timeout: float) -> float | None:
+async def _tracks_for(tracks: Any, stamp: float, timeout: float, newest: list | None = None) -> float | None:
     """Lockstep: wait until perception has published its tracks of the sweep stamped `stamp`
     (it has registered the sweep: the ego estimate is up to date). The `perf_counter` time
-    they came, or None on timeout."""
+    they came, or None on timeout; each message received is put in `newest[0]`."""
     deadline = time.monotonic() + timeout
     while True:
         remaining = deadline - time.monotonic()
@@ -285,6 +297,8 @@ async def _tracks_for(tracks: Any, stamp: float, timeout: float) -> float | None
             got = await tracks.recv(timeout=remaining)
         except TimeoutError:
             return None
+        if newest is not None:
+            newest[0] = got.message
         if got.message.stamp >= stamp - 1e-6:
             return time.perf_counter()
 

@@ -48,6 +48,8 @@ class SimOptions(BaseModel):
     cmd_timeout_s: float = Field(0.5, gt=0, description="lockstep: wall seconds to wait for a command")
     cmd_stale_s: float = Field(0.3, gt=0, description="a command older than this (sim time) brakes the robot (the "
                                                        "base's own watchdog: the controller is gone)")
+    contact_history_s: float = Field(3.0, gt=0, le=30.0, description="a contact is logged with this many seconds "
+                                     "before it: the robot, its command, the planner, the mover as it was and as tracked")
     camera_every: int = Field(1, ge=1, description="camera frames every n ticks")
     synthetic_density: float = Field(0.5, ge=0, description="synthetic objects per 100 m of path")
     pedestrians: int = Field(40, ge=0)

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from services.sim.agents import AgentKind, Crowd, CrowdConfig
+from services.sim.recorder import in_robot_frame
 from services.sim.robot import RobotState, Unicycle, UnicycleLimits
 from services.sim.scene import Scene
 from services.sim.scoring import ContactCounter, PathMeter, StaticObstacles, contacts
@@ -287,9 +288,8 @@ class Simulation:
         if agent is None:
             return text
         dx, dy = agent.x - s.x, agent.y - s.y
-        c, sn = math.cos(s.yaw), math.sin(s.yaw)
-        ahead, left = c * dx + sn * dy, -sn * dx + c * dy
-        rvx, rvy = agent.vx - s.v * c, agent.vy - s.v * sn
+        ahead, left = in_robot_frame(s, agent.x, agent.y)
+        rvx, rvy = agent.vx - s.v * math.cos(s.yaw), agent.vy - s.v * math.sin(s.yaw)
         gap = math.hypot(dx, dy)
         closing = -(dx * rvx + dy * rvy) / gap if gap > 1e-9 else 0.0
         speed = math.hypot(agent.vx, agent.vy)

@@ -263,3 +263,38 @@ async def test_exploration_drives_past_the_targets_then_the_episode_begins_where
         assert math.hypot(first.pose.x - second.pose.x, first.pose.y - second.pose.y) < 1.0
     finally:
         assert stop(process) == 0
+
+
+async def test_a_contact_is_logged_with_the_seconds_before_it(campus_file, tmp_path, hub_env, make_bus):  # noqa: F811
+    """The test plays control and drives the robot north from the campus walk into the Main
+    Hall's wall 10 m ahead: the contact's log line says how it came, a line every 0.5 s of the
+    3 s before it, each with the robot's true speed and the command it drove on, with the
+    controller's reason."""
+    (slat, slon, _), (tlat, tlon, _) = CAMPUS.to_wgs84(-35.0, -20.0, 0.0), CAMPUS.to_wgs84(-55.0, -20.0, 0.0)
+    task_file = dump_tasks(parse_tasks([{"id": "wall", "instruction": "into the wall", "range": "small",
+                                         "start": {"lat": float(slat), "lon": float(slon), "yaw": math.pi / 2},
+                                         "target": {"lat": float(tlat), "lon": float(tlon)}}]), tmp_path / "tasks.json")
+    robot = f"wall{free_port()}"
+    bus = await make_bus()
+    clock = bus.subscribe("causalnav/sim/clock", ClockTick, queue_size=1024)
+    cmd = bus.publisher(f"causalnav/{robot}/control/cmd", ControlCommand)
+    process = spawn(
+        [sys.executable, "-m", "services.sim", "--map", str(campus_file), "--tasks", str(task_file), "--lockstep", "--seed", "3"],
+        env=sim_env(hub_env, robot, CAUSALNAV_SIM__CMD_TIMEOUT_S="0.3"),
+    )
+    try:
+        await clock.recv(timeout=60)
+        assert await cmd.wait_for_subscribers(10)
+        for _ in range(140):  # 14 s: the wall is 10 m off at 1 m/s
+            tick = (await clock.recv(timeout=10)).message
+            cmd.put(ControlCommand(stamp=tick.stamp, linear=1.0, angular=0.0, reason="the test drives north"))
+    finally:
+        code = stop(process)
+    output = process.stdout.read()
+    assert code == 0, output
+    assert "contact with building" in output, output[-3000:]
+    report = output[output.index("contact with building"):]
+    assert "command v 1.00 w 0.00 (the test drives north)\n  how it came, the last 3 s:\n    -3.0 s: robot (" in report
+    story = report.split("how it came, the last 3 s:\n")[1].split("\n")[:7]
+    assert [line.strip().split(" s:")[0] for line in story] == ["-3.0", "-2.5", "-2.0", "-1.5", "-1.0", "-0.5", "+0.0"]
+    assert all("v 1.00 heading 90 deg, command v 1.00 w 0.00 (the test drives north)" in line for line in story[1:])
