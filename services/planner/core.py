@@ -325,6 +325,8 @@ class Navigator:
             states, times = np.vstack([states, states]), np.r_[times, times[-1] + c.local.dt]
         track = next(t for t in tracks if t.track_id == waited.track_id)
         if isinstance(waited, Standing):
+            if waited.speed >= self.config.traffic.creep_heading_mps:
+                return states, times, f"waiting for {_a(track.label, 'vehicle')} creeping in the road at {waited.speed:.1f} m/s"
             return states, times, f"waiting for {_a(track.label, 'vehicle')} standing in the road to go"
         return states, times, f"waiting for {_a(track.label, 'mover')} at {waited.speed:.0f} m/s to pass"
 

@@ -19,7 +19,10 @@ twice in one task). So, where the planner knows the roads (`in_road`), the road 
 `stopped_reach_m` of such a vehicle (a mover at least `vehicle_length_m` long; the half-plane
 ahead of it when its recent boxes show which way it came, else all round) counts as its way
 until it has gone: the robot waits at the kerb, and walks on along the kerb, which is not in
-the road.
+the road. A car **creeping** (moving, but slower than `fast_mps`: braking to its stop at a
+junction, or pulling off from it) counts the same, its way ahead the way it moves: too slow
+for a strip, it is the same car a second before it stands or after it goes, and a robot that
+crossed in front of it then would be in its way when it stops there or drives on.
 
 **A robot in the lane already** (walking down a street with no room at its side, a long
 diagonal across a square the cars drive through, a crossing it is halfway over) with a fast
@@ -54,6 +57,9 @@ class TrafficConfig:
     stopped_vehicles: bool = True
     stopped_reach_m: float = 8.0  # about 1.3 s at the simulator's 6 m/s, from a standing start
     vehicle_length_m: float = 2.5  # a mover's box this long (its larger side) is a vehicle's
+    # a creeping vehicle's way is the way its velocity points from this speed on (slower, a
+    # tracked velocity's direction is mostly noise: the way its recent boxes came)
+    creep_heading_mps: float = 0.5
     # a point this near a road's centreline is in the road; the kerbside route keeps 2.5 m off
     in_road_m: float = 1.75
     # a robot in a strip whose mover gets to it this soon steps out of it: turning and 2 m
@@ -103,7 +109,8 @@ class Strip:
 
 @dataclass
 class Standing:
-    """A vehicle standing in the road after it has moved, and the way it came (None: unknown)."""
+    """A vehicle standing in the road after it has moved (or creeping in it), and the way it
+    came or moves (None: unknown)."""
     track_id: int
     x: float
     y: float
@@ -121,20 +128,24 @@ class Standing:
 
 
 def standing_vehicles(tracks: Sequence[MoverTrack], config: TrafficConfig, robot_radius_m: float) -> list[Standing]:
-    """The vehicles that stand now (slower than `fast_mps`) after they have moved."""
+    """The vehicles that stand now after they have moved, or creep (moving slower than
+    `fast_mps`: no strip of theirs says where they go)."""
     out = []
     for t in tracks:
         side = max(t.box.size.x, t.box.size.y)
-        if (t.motion_state != MotionState.QUASI_STATIC or side < config.vehicle_length_m
-                or math.hypot(t.velocity.x, t.velocity.y) >= config.fast_mps):
+        speed = math.hypot(t.velocity.x, t.velocity.y)
+        if (t.motion_state not in (MotionState.QUASI_STATIC, MotionState.DYNAMIC) or side < config.vehicle_length_m
+                or speed >= config.fast_mps):
             continue
         heading = None
-        if len(t.history) >= 2:  # which way it came: its recent boxes, oldest first
+        if t.motion_state == MotionState.DYNAMIC and speed >= config.creep_heading_mps:
+            heading = (t.velocity.x / speed, t.velocity.y / speed)  # the way it moves
+        elif len(t.history) >= 2:  # which way it came: its recent boxes, oldest first
             dx, dy = (float(d) for d in t.history[-1, 1:3] - t.history[0, 1:3])
             if (n := math.hypot(dx, dy)) >= 1.0:
                 heading = (dx / n, dy / n)
         out.append(Standing(t.track_id, t.box.center.x, t.box.center.y, heading,
-                            config.stopped_reach_m + side / 2 + robot_radius_m))
+                            config.stopped_reach_m + side / 2 + robot_radius_m, speed))
     return out
 
 

@@ -395,7 +395,8 @@ def test_down_a_street_shared_with_cars_the_route_keeps_to_its_side_and_a_block_
 def test_a_car_standing_at_the_end_of_the_street_is_waited_for_before_the_road_and_not_after_it_goes(tmp_path):
     """The walk along y = -20 passes B, where the street B-D meets it; a car that came up the
     street stands 7 m short of B (a junction's stop) and may drive off any moment. The
-    trajectory ends before the road; once the car drives away south, it goes on."""
+    trajectory ends before the road, as it does while the car creeps on toward B; once the car
+    drives away south, it goes on."""
     from services.planner.kerbside import Kerbside, centrelines
 
     world = load_world(write_campus(tmp_path), seed=0, synthetic_density=0, origin=(CAMPUS.lat0, CAMPUS.lon0))
@@ -416,6 +417,10 @@ def test_a_car_standing_at_the_end_of_the_street_is_waited_for_before_the_road_a
     out = nav.step(0.4)
     assert out.status.reason == "waiting for a car standing in the road to go"
     assert out.trajectory.states[-1, 0] < 40.0 - 1.75  # short of the road
+    nav.on_movers(car(-27.0, 1.5, MotionState.DYNAMIC))  # pulling off toward the junction, slowly
+    out = nav.step(0.45)
+    assert out.status.reason == "waiting for a car creeping in the road at 1.5 m/s"
+    assert out.trajectory.states[-1, 0] < 40.0 - 1.75
     nav.on_movers(car(-40.0, -6.0, MotionState.DYNAMIC))  # gone off down the street, away
     out = nav.step(0.5)
     assert "waiting" not in (out.status.reason or "") and out.trajectory.states[-1, 0] > 38.5

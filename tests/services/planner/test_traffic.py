@@ -164,6 +164,24 @@ def test_a_car_standing_in_the_road_ahead_of_the_crossing_is_waited_for_at_the_k
     assert states[stop, 0] > 1.5  # and no farther back than that
 
 
+def test_a_car_creeping_toward_the_crossing_is_waited_for_as_one_standing_there_and_one_creeping_away_is_not():
+    """Too slow for a strip (braking to its stop, pulling off), it is in the road and may be
+    on the crossing a few seconds later: its way ahead, the way it moves, is waited for."""
+    states, times = trajectory(0.0, 6.0)
+    creeping = car(-3.0, 1.5)  # 3 m short of the crossing, at 1.5 m/s toward it, no history
+    stop, waited = wait(states, times, creeping, in_road=lane_along_x4)
+    assert isinstance(waited, Standing) and waited.speed == pytest.approx(1.5)
+    assert waited.heading == pytest.approx((0.0, 1.0))
+    assert 1.5 < states[stop, 0] < 4.0 - 1.75  # at the kerb
+    assert wait(states, times, car(-3.0, -1.5), in_road=lane_along_x4) == (None, None)  # creeping away, south
+    assert wait(states, times, car(-3.0, 1.5), in_road=None) == (None, None)  # without the roads: the barriers'
+    walker = car(-3.0, 1.5, label="person", size=Vec3(x=0.6, y=0.6, z=1.7))
+    assert wait(states, times, walker, in_road=lane_along_x4) == (None, None)
+    # from fast_mps on it is a strip's business: a car at 3 m/s 3 m off is past before the robot is there
+    _, fast = wait(states, times, car(-3.0, 3.0), in_road=lane_along_x4)
+    assert not isinstance(fast, Standing)
+
+
 def test_a_standing_car_is_not_waited_for_behind_it_far_off_or_when_it_is_no_vehicle():
     states, times = trajectory(0.0, 6.0)
     assert wait(states, times, came_north_and_stopped(3.0), in_road=lane_along_x4) == (None, None)  # past the crossing
