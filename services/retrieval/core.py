@@ -269,6 +269,35 @@ def place_kind_of(node: GraphNode) -> str:
     return "" if kind in ("", "place", "yes") else kind.replace("_", " ")
 
 
+# words that may follow a noun and leave it the head of its phrase ("the cafe near the
+# station", "a cafe, please"): after anything else the noun names a part of something
+_PHRASE_ENDS = frozenset("""
+    a an the and or of in on at by to from for with near beside behind opposite across along
+    around past next close closest nearest north south east west north-east north-west
+    south-east south-west northeast northwest southeast southwest side corner between
+    that which where please there here
+""".split())
+
+
+def modifies(kind: str, query: str) -> bool:
+    """Whether `query` has the words of `kind` only as a modifier of another noun: "cafe
+    table" asks for a table, not a cafe, as "parking meter" for a meter and "bus stop sign"
+    for a sign, where "the cafe near the station" asks for the cafe."""
+    words = [w.strip(",.;:!?()'\"") for w in query.casefold().split()]
+    kind_words = kind.casefold().split()
+    n = len(kind_words)
+    if not n:
+        return False
+    found = False
+    for i in range(len(words) - n + 1):
+        if words[i:i + n] == kind_words:
+            after = words[i + n] if i + n < len(words) else ""
+            if not after or after in _PHRASE_ENDS:
+                return False  # the head of its phrase somewhere
+            found = True
+    return found
+
+
 class Speller:
     """How alike a query is spelled to names: 1 for the name itself, near 1 for a typo of it,
     low for anything else (difflib's ratio, squared so that a few shared letters do not
@@ -447,9 +476,11 @@ class Retriever:
                 if node.kind in NAMED:
                     names = dict.fromkeys(str(v) for v in node.attributes.get("names") or [])
                     candidates += [Candidate(f"{n}\0{k}", name) for k, name in enumerate(names) if name != node.label]
-                if node.kind == NodeKind.PLACE and (kind := place_kind_of(node)):
+                if node.kind == NodeKind.PLACE and (kind := place_kind_of(node)) and not modifies(kind, query):
                     # what the place is, alone: its name drowns it ("Rautatientori, bus stop"
-                    # scores 0.70 for "bus shelter", "bus stop" 0.90, a rubbish bin 0.70)
+                    # scores 0.70 for "bus shelter", "bus stop" 0.90, a rubbish bin 0.70); not
+                    # where the query has the kind's words only before another noun ("cafe" is
+                    # 0.85 for "cafe table", more than a cafe table seen 7 times)
                     candidates.append(Candidate(f"{n}\0{KIND}", kind))
                 if node.kind == NodeKind.BUILDING:
                     # the places in it speak for it too: "the Consulate of Haiti" opens the

@@ -190,6 +190,34 @@ async def test_a_place_is_found_by_what_it_is_when_its_name_drowns_the_words(emb
     assert answer.hits[0].node_id == "place/other"
 
 
+async def test_a_thing_named_after_a_kind_of_place_is_that_thing_not_the_place(embedded):
+    """"The cafe table close to the shopping centre": a cafe's kind alone ("cafe") scores 0.85
+    for it, more than the cafe table the camera saw 7 times (0.83 with its evidence), so the
+    robot went to the cafe (the changed world's medium-005: 64 m off). The kind's words before
+    another noun do not stand for the place; "take me to the cafe" still finds it, the table nearer."""
+    from services.retrieval.core import modifies
+    from shared.messages import GraphNode, NodeKind, Vec3
+
+    nodes = {n.id: n for n in (
+        GraphNode(id="building/mall", kind=NodeKind.BUILDING, label="Kauppakeskus Citycenter", position=Vec3(x=0.0, y=0.0),
+                  attributes={"names": ["Kauppakeskus Citycenter"], "building_kind": "retail"}),
+        GraphNode(id="place/cafe", kind=NodeKind.PLACE, label="Espresso House", position=Vec3(x=10.0, y=10.0),
+                  attributes={"names": ["Espresso House"], "place_kind": "cafe"}),
+        GraphNode(id="object/table", kind=NodeKind.OBJECT, label="outdoor cafe table", position=Vec3(x=20.0, y=-8.0),
+                  observations=7, attributes={"labels": ["outdoor cafe table", "cafe table", "bistro table"],
+                                              "label_counts": [3, 2, 2]}))}
+    view = GraphView(nodes, [])
+    answer = await Retriever().query(view, "navigate to the cafe table close to Kauppakeskus Citycenter", embedded, k=2,
+                                     location=(-10.0, -10.0))
+    assert answer.hits[0].node_id == "object/table", [(h.node_id, h.relevance) for h in answer.hits]
+    answer = await Retriever().query(view, "take me to the cafe", embedded, k=2, location=(30.0, -20.0))
+    assert answer.hits[0].node_id == "place/cafe", [(h.node_id, h.relevance) for h in answer.hits]
+    assert modifies("cafe", "cafe table") and modifies("parking", "the parking meter by the gate")
+    assert modifies("bus stop", "bus stop sign") and not modifies("bus stop", "the bus stop, please")
+    assert not modifies("cafe", "the cafe near the station") and not modifies("cafe", "take me to the cafe")
+    assert not modifies("bus stop", "the bus shelter") and not modifies("", "cafe")
+
+
 async def test_beside_a_building_the_right_kind_30_m_off_beats_another_kind_at_its_wall(tmp_path, embedded):
     # as the task maker says it: "beside" is within 30 m of the outline (the Library's south
     # wall is at y = -45)
