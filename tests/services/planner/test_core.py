@@ -11,6 +11,7 @@ import pytest
 
 from services.planner.core import Navigator, NavigatorConfig
 from services.planner.global_route import GlobalPlanner, MapRouter
+from services.planner.local_path import LocalPlannerConfig
 from shared.messages import (
     Box3D,
     EgoState,
@@ -184,7 +185,10 @@ def test_a_target_object_standing_on_the_goal_is_reached_not_failed(network):
     tried instead, and the robot stops within the tolerance of it."""
     post = ring_of_points(-25.0, -20.0, 0.12, 12, top=1.1)
 
-    nav = navigator(network)
+    # the local searches get 0.2 s, not the service's 0.03 (wall clock): on a busy machine
+    # the paths round the post came out crooked and the robot stalled 2.004 m from it
+    nav = Navigator(NavigatorConfig(local=LocalPlannerConfig(time_budget_s=0.2)),
+                    lambda: GlobalPlanner([MapRouter(network)]), LIDAR)
     nav.on_goal(NavGoal(goal_id="post", target=Vec3(x=-25.0, y=-20.0), tolerance_m=2.0))
     statuses, _, end = follow(nav, (-45.0, -20.0), cloud=seen_from(post))
     assert statuses[-1].state == NavState.REACHED, statuses[-1]

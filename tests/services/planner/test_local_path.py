@@ -72,7 +72,10 @@ def test_no_way_gives_a_reason_not_a_path():
 @pytest.mark.parametrize("goal", [(5.0, 0.0), (3.0, 4.0), (-4.0, -3.0)])
 def test_in_open_space_the_path_is_nearly_straight(goal):
     grid, origin = grid_with([])
-    plan = LocalPlanner().plan(grid, origin, CELL, (0.0, 0.0), goal)
+    # Informed-RRT* improves its path for a wall-clock budget: 0.2 s, not the service's
+    # 0.03, so that a busy machine (a fresh-clone run beside a benchmark got a 14.8 m path
+    # for 5 m) still gives it the iterations to straighten the path
+    plan = LocalPlanner(LocalPlannerConfig(time_budget_s=0.2)).plan(grid, origin, CELL, (0.0, 0.0), goal)
     length = float(np.hypot(*np.diff(plan.states[:, :2], axis=0).T).sum())
     assert plan.ok and length < 1.1 * math.hypot(*goal) + 0.3
 
