@@ -71,9 +71,9 @@ from shared.messages import (
 )
 
 CACHE = Path("var/bench/cache")  # explored graphs, reused across runs (--cache)
-# part of the cache key: raised when the exploration itself changes (its route, its driving),
-# so that a graph explored the old way is not reused
-EXPLORATION_VERSION = 2
+# part of the cache key: raised when the exploration itself changes (its route, its driving, the
+# world it sees), so that a graph explored the old way is not reused
+EXPLORATION_VERSION = 3  # 3: map objects stand on their base (they were half underground)
 
 
 @dataclass(frozen=True)

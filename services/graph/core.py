@@ -259,10 +259,10 @@ class EmbodiedGraph:
         self.counts["frames"] += 1
         if ego is not None and c.temporal_window:
             r = c.window.max_range_m + 2.0
-            candidates = {n.id: self._extent(n, ego.pose.z) for n in self.associator.around(ego.pose.x, ego.pose.y, r)}
+            candidates = {n.id: (*self._extent(n, ego.pose.z), n.box.yaw) for n in self.associator.around(ego.pose.x, ego.pose.y, r)}
             occluders = [t.box for t in self._movers.tracks]
             for node_id in self.window.frame(message.stamp, ego.pose, candidates, observed, occluders, vouched):
-                (x, y, _), size = candidates[node_id]
+                (x, y, _), size, _ = candidates[node_id]
                 where = (f"the robot at {ego.pose.x:.1f} {ego.pose.y:.1f}, {math.hypot(x - ego.pose.x, y - ego.pose.y):.1f} m "
                          f"off, the node judged {size[2]:.2f} m tall")
                 node = self.associator.nodes.get(node_id)

@@ -20,7 +20,11 @@ one, while failing to expect a gone one only delays its removal to a later pass.
   half-hidden object is often missed by a detector;
 * every occluder grows by `occluder_margin_m` (node positions are means of noisy fits, mover
   boxes lag the movers), and a mover box counts when any part of it may be nearer;
-* a node's projected width uses its smaller horizontal side.
+* a node's projected width is that of its box's face turned to the camera where the box has
+  a yaw (a candidate's optional third value), and its smaller horizontal side where it has
+  none. A LiDAR sees the faces turned to it, so a bench seen from the front fits a box 1.3 m
+  long and 6 cm deep: by its smaller side it was 2 px wide at 5 m and never expected, and a
+  bench taken away was never removed. Seen edge-on it is still its thin side;
 
 **The window.** A node expected but not observed records a miss: the stamp of its first miss
 and how many. Once the misses span `window_s` of camera time, number `min_misses`, *and* are
@@ -104,7 +108,7 @@ class TemporalWindowConfig:
     max_range_m: float = 15.0
     image_margin_px: float = 8.0  # the object's centre must project this far inside the image
     min_height_px: float = 12.0  # its projected height must be at least this (tiny things are missed by detectors)
-    # and its projected area (height x smaller side's width) this: a thin pole can be tall in
+    # and its projected area (height x width) this: a thin pole can be tall in
     # pixels and still cover too few of them (the simulator's detector finds a fully visible
     # 150 px object about one frame in three; it has to miss 15 in a row here)
     min_area_px: float = 150.0
@@ -267,9 +271,9 @@ class TemporalWindow:
         candidates: Mapping[str, tuple[np.ndarray, np.ndarray]],
         occluders: Sequence[Box3D] = (),
     ) -> set[str]:
-        """The ids among `candidates` (id -> (position (3,), box size (3,)), map frame) that the
-        camera should see from `pose`, with `occluders` the mover boxes of the moment. Without
-        a camera, none: nothing can be expected of it."""
+        """The ids among `candidates` (id -> (position (3,), box size (3,)[, box yaw]), map
+        frame) that the camera should see from `pose`, with `occluders` the mover boxes of the
+        moment. Without a camera, none: nothing can be expected of it."""
         view, c = self.view, self.config
         if view is None or not candidates:
             return set()
@@ -277,16 +281,21 @@ class TemporalWindow:
         values = list(candidates.values())
         P = np.array([v[0] for v in values], np.float64).reshape(-1, 3)
         S = np.abs(np.array([v[1] for v in values], np.float64).reshape(-1, 3))
+        yaw = np.array([v[2] if len(v) > 2 and v[2] is not None else np.nan for v in values], np.float64)
         T = view.T_map_camera(pose)
         cam = T[:3, 3]
         rel = P[:, :2] - cam[:2]
         dist = np.hypot(rel[:, 0], rel[:, 1])
-        ok = (dist >= c.min_range_m) & (dist <= c.max_range_m) & self._in_image(view, T, P, S)
+        bearing = np.arctan2(rel[:, 1], rel[:, 0])
+        # the width of the face turned to the camera (l |sin| + w |cos| of the box's yaw against
+        # the line of sight); without a yaw, the smaller side
+        face = np.abs(S[:, 0] * np.sin(yaw - bearing)) + np.abs(S[:, 1] * np.cos(yaw - bearing))
+        width = np.where(np.isnan(yaw), np.minimum(S[:, 0], S[:, 1]), face)
+        ok = (dist >= c.min_range_m) & (dist <= c.max_range_m) & self._in_image(view, T, P, S, width)
         idx = np.flatnonzero(ok)
         if idx.size == 0:
             return set()
         radius = np.maximum(S[:, 0], S[:, 1]) / 2
-        bearing = np.arctan2(rel[:, 1], rel[:, 0])
         d = dist[idx]
         span = np.arcsin(np.minimum(radius[idx] / d, 1.0))  # half the angle the node subtends
         hidden = self._hidden_by_nodes(idx, bearing, span, dist, radius, S)
@@ -296,7 +305,7 @@ class TemporalWindow:
             hidden |= self._hidden_by_buildings(cam[:2], P[idx, :2], rel[idx] / d[:, None], radius[idx])
         return {ids[i] for i, h in zip(idx.tolist(), hidden.tolist(), strict=True) if not h}
 
-    def _in_image(self, view: CameraView, T: np.ndarray, P: np.ndarray, S: np.ndarray) -> np.ndarray:
+    def _in_image(self, view: CameraView, T: np.ndarray, P: np.ndarray, S: np.ndarray, width_m: np.ndarray) -> np.ndarray:
         c, K = self.config, view.K
         # centre, top and bottom of each box in the camera frame, (3, N, 3)
         up = np.outer(S[:, 2] / 2, T[2, :3])  # half the box's height along map z
@@ -311,7 +320,7 @@ class TemporalWindow:
             # is cut off, and a detector sees what is in the frame
             ends = np.clip(v[1:], 0.0, view.height)
             height_px = np.abs(ends[0] - ends[1])
-            width_px = np.minimum(K[0, 0] * np.minimum(S[:, 0], S[:, 1]) / z[0], view.width)
+            width_px = np.minimum(K[0, 0] * width_m / z[0], view.width)
             big = (height_px >= c.min_height_px) & (height_px * width_px >= c.min_area_px)
         # all of its height in front, not only the centre: a box straddling the image plane
         # projects to nonsense, and an object that close is not one to judge by

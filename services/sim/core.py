@@ -124,7 +124,10 @@ class Simulation:
         for o in world.objects:
             if o.indoor:
                 continue
-            iid = self.scene.add_box(o.position, o.size, o.yaw, ("object", o.id))
+            # a map object's position is the centre of its base: the box stands on it (placed
+            # by its centre it was half underground, and the camera saw half of every object)
+            x, y, z = o.position
+            iid = self.scene.add_box((x, y, z + o.size[2] / 2), o.size, o.yaw, ("object", o.id))
             category = CATEGORIES.get(o.category)
             catalog[iid] = (o.label, (o.label, *(category.paraphrases if category else ())))
             static_items.append((("object", o.id), o.footprint()))

@@ -175,6 +175,18 @@ def test_an_occluder_over_part_of_the_object_hides_it():
     assert tw.expected(ORIGIN, candidates | {"left": obj(8.0, 3.0)}, [around]) == set()
 
 
+def test_a_thin_box_is_as_wide_as_the_face_it_turns_to_the_camera():
+    """The LiDAR fits a bench seen from the front a box 1.3 m long and 6 cm deep. Facing the
+    camera it is 35 px wide at 6 m and expected; edge-on, or with no yaw to tell (its
+    smaller side), it is 2 px wide and not."""
+    tw = window()
+    centre, size = obj(6.0, 0.0, (1.3, 0.06, 0.8))
+    assert tw.expected(ORIGIN, {"bench": (centre, size, math.pi / 2)}) == {"bench"}
+    assert tw.expected(ORIGIN, {"bench": (centre, size, 0.0)}) == set()
+    assert tw.expected(ORIGIN, {"bench": (centre, size)}) == set()
+    assert tw.expected(ORIGIN, {"bench": (centre, size, math.pi / 4)}) == {"bench"}  # 0.96 m of it
+
+
 def test_a_nearer_tall_object_hides_the_one_behind_it():
     tw = window()
     candidates = {"front": obj(4.0, 0.0, (1.0, 1.0, 2.0)), "back": obj(8.0, 0.0)}

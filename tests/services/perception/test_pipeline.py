@@ -229,5 +229,7 @@ def test_late_fusion_keeps_the_estimate_of_waiting_for_each_registration(drive):
         truth = outs[-1].truth_robot.pose
         final[late] = (egos[-1].pose.x, egos[-1].pose.y)
         assert math.hypot(final[late][0] - truth.x, final[late][1] - truth.y) < 0.3
-    assert used[True] == used[False] and used[True][0] >= 60  # the same increments taken and gated out
+    # the same increments taken and gated out, give or take one at the gate's edge: late, the
+    # gate judges an increment against an estimate that has taken a few more GNSS fixes
+    assert used[True][0] >= 60 and all(abs(a - b) <= 1 for a, b in zip(used[True], used[False], strict=True))
     assert math.dist(final[True], final[False]) < 0.05

@@ -3,6 +3,8 @@ contacts counted, truth kept apart."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -11,6 +13,7 @@ from services.sim.core import Simulation, SimulationConfig
 from services.sim.robot import RobotState
 from shared.messages import Detections2D, GnssFix, Imu, MoverTracks, PointCloud, WheelOdometry
 from shared.world import load_world
+from shared.world.model import MapObject
 from tests.campus import CAMPUS
 
 
@@ -155,6 +158,26 @@ def test_lidar_sees_the_building_in_front(campus):
     # points straight ahead (x forward in the sensor frame) within a narrow cone, near the wall 5 m away
     ahead = points[(np.abs(points[:, 1]) < 0.2) & (points[:, 0] > 0) & (np.abs(points[:, 2]) < 0.5)]
     assert len(ahead) and np.median(ahead[:, 0]) == pytest.approx(5.0, abs=0.3)
+
+
+def test_a_map_object_stands_on_its_base_and_the_lidar_sees_its_whole_height(campus):
+    """A map object's position is the centre of its base: its box rises from there to its
+    height. Placed by its centre instead, it was half underground and half of it unseen."""
+    sim = Simulation(campus, config(pedestrians=0, vehicles=0, quasi_static=0), seed=3, start=START)
+    by_key = {inst.key: iid for iid, inst in sim.scene.instances.items()}
+    outdoor = [o for o in campus.objects if not o.indoor]
+    assert outdoor
+    for o in outdoor:
+        z = sim.scene.vertices(by_key[("object", o.id)])[:, 2]
+        assert z.min() == pytest.approx(o.position[2]) and z.max() == pytest.approx(o.position[2] + o.size[2])
+    # a 1 m box on the ground 4 m ahead of the LiDAR (1 m up): its returns reach up near its top
+    pot = MapObject("test/pot", "potted_plant", "potted plant", (-6.0, -20.0, 0.0), (0.6, 0.6, 1.0), 0.0, "synthetic")
+    world = dataclasses.replace(campus, objects=(pot,))
+    sim = Simulation(world, config(pedestrians=0, vehicles=0, quasi_static=0), seed=3, start=START)
+    points = sim.step(0.0, 0.0).messages["lidar"].points
+    on_it = points[(np.abs(points[:, 0] - 3.7) < 0.1) & (np.abs(points[:, 1]) < 0.3)]
+    heights = on_it[:, 2] + 1.0  # the sensor frame's z, the LiDAR 1 m above the ground
+    assert len(on_it) > 10 and heights.min() < 0.3 and heights.max() > 0.8
 
 
 def test_reseed_gives_each_episode_the_same_start_whatever_ran_before(campus):
