@@ -152,6 +152,7 @@ class Navigator:
         # which points lie in a road (the kerbside's road lines): where a car standing at a
         # junction may drive off (`traffic`)
         self._in_road = getattr(kerbside, "in_road", None)
+        self._road_directions = getattr(kerbside, "road_directions", None)  # which way they run
         self._network_route: np.ndarray | None = None  # the route as the router gave it (to block ways on)
         self.T_base_lidar = np.asarray(T_base_lidar, float)
         self.map = HashedVoxelMap(config.voxel)
@@ -309,9 +310,9 @@ class Navigator:
         c = self.config
         tracks = self._movers.tracks if self._movers is not None else []
         stop, waited = wait_before(local.states, local.times, tracks, c.traffic, c.local.robot_radius_m,
-                                   c.local.speed_mps, self._in_road)
+                                   c.local.speed_mps, self._in_road, self._road_directions)
         if stop is None:
-            points, coming = ways_out(here, tracks, c.traffic, c.local.robot_radius_m, yaw)
+            points, coming = ways_out(here, tracks, c.traffic, c.local.robot_radius_m, yaw, self._road_directions)
             for point in points:
                 out = self.local.straight(grid, origin, c.cell_m, here, point, z)
                 if out.ok:

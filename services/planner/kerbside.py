@@ -63,6 +63,22 @@ class Kerbside:
             inside[hits[0]] = True
         return inside
 
+    def road_directions(self, x: float, y: float, within_m: float) -> list[tuple[float, float]]:
+        """The unit directions (ux, uy) of the road centrelines within `within_m` of (x, y), each
+        taken over the metre either side of the centreline's point nearest to it."""
+        if self.road_tree is None:
+            return []
+        point = shapely.Point(x, y)
+        out = []
+        for j in self.road_tree.query(point, predicate="dwithin", distance=within_m):
+            road = self.roads[int(j)]
+            u = road.project(point)
+            a, b = road.interpolate(max(u - 1.0, 0.0)), road.interpolate(min(u + 1.0, road.length))
+            dx, dy = b.x - a.x, b.y - a.y
+            if (n := math.hypot(dx, dy)) > 1e-9:
+                out.append((dx / n, dy / n))
+        return out
+
     def __call__(self, waypoints: np.ndarray) -> np.ndarray:
         """The route with its stretches along roads moved to the side; (N, 2) in and out."""
         c = self.config

@@ -32,6 +32,15 @@ planner gives it `ways_out`: the nearest points beside the strip (`clear_extra_m
 edge, on the side the robot is on, then the other), outside every strip that comes soon, and
 the robot goes there and waits as at the kerb; not when the mover is under `clear_min_s`
 away, when walking across its way is worse than standing.
+
+**A car drives along its road.** A track's heading is a few degrees to fifteen off while its
+box grows (a car coming head on shows its side as it nears, and the box's centre slides
+across): at 10 m, 14° puts its line 2.5 m off, the robot beside the true way is judged in it,
+and its step "out" to its own side of the wrong line is a step into the way (a contact so at
+15a6a01). Where the planner knows the roads (`road_directions(x, y, within_m)`: the directions
+of the centrelines near a point), a fast mover in a road whose heading is within
+`road_snap_deg` of one of them goes that road's way, at its tracked speed. A car turning at a
+junction, off every road's direction by more than that, keeps its own heading.
 """
 
 from __future__ import annotations
@@ -76,6 +85,9 @@ class TrafficConfig:
     # a unicycle walking down a lane veers out of it, where a point square beside it would
     # have it stop and turn on the spot first (a car head on got to it while it turned)
     clear_ahead_m: float = 2.0
+    # a fast mover within `in_road_m` of a road whose heading is this near the road's goes the
+    # road's way (0: the tracked heading always)
+    road_snap_deg: float = 25.0
 
 
 @dataclass
@@ -149,15 +161,35 @@ def standing_vehicles(tracks: Sequence[MoverTrack], config: TrafficConfig, robot
     return out
 
 
-def strips(tracks: Sequence[MoverTrack], config: TrafficConfig, robot_radius_m: float) -> list[Strip]:
-    """The strips of the tracks moving at `fast_mps` or more, grown by the robot and the margin."""
+RoadDirections = Callable[[float, float, float], Sequence[tuple[float, float]]]
+
+
+def along_the_road(x: float, y: float, ux: float, uy: float, config: TrafficConfig,
+                   road_directions: RoadDirections | None) -> tuple[float, float]:
+    """The heading (ux, uy) of a mover at (x, y), turned onto the road it drives along when one
+    runs within `road_snap_deg` of it (the module's doc); else as it is."""
+    if road_directions is None or config.road_snap_deg <= 0.0:
+        return ux, uy
+    best, best_cos = (ux, uy), math.cos(math.radians(config.road_snap_deg))
+    for rx, ry in road_directions(x, y, config.in_road_m):
+        cos = rx * ux + ry * uy
+        if abs(cos) >= best_cos:  # either way along it: the sign is the mover's
+            best, best_cos = ((rx, ry) if cos >= 0.0 else (-rx, -ry)), abs(cos)
+    return best
+
+
+def strips(tracks: Sequence[MoverTrack], config: TrafficConfig, robot_radius_m: float,
+           road_directions: RoadDirections | None = None) -> list[Strip]:
+    """The strips of the tracks moving at `fast_mps` or more, grown by the robot and the margin,
+    each along its road where `road_directions` knows one (`along_the_road`)."""
     out = []
     grow = robot_radius_m + config.margin_m
     for t in tracks:
         speed = math.hypot(t.velocity.x, t.velocity.y)
         if t.motion_state != MotionState.DYNAMIC or speed < config.fast_mps:
             continue
-        ux, uy = t.velocity.x / speed, t.velocity.y / speed
+        ux, uy = along_the_road(t.box.center.x, t.box.center.y, t.velocity.x / speed, t.velocity.y / speed,
+                                config, road_directions)
         c, s = math.cos(t.box.yaw), math.sin(t.box.yaw)
         hx, hy = t.box.size.x / 2, t.box.size.y / 2
         # the box's half extents along and across its direction of travel (a box's yaw from
@@ -187,13 +219,15 @@ def extended(states: np.ndarray, times: np.ndarray, extend_m: float, speed_mps: 
 def wait_before(states: np.ndarray, times: np.ndarray, tracks: Sequence[MoverTrack], config: TrafficConfig,
                 robot_radius_m: float, speed_mps: float,
                 in_road: Callable[[np.ndarray, float], np.ndarray] | None = None,
+                road_directions: RoadDirections | None = None,
                 ) -> tuple[int | None, Strip | Standing | None]:
     """Where the robot should stop for traffic: the index of the trajectory's last state to
     keep and the mover waited for, or (None, None) to go on as planned. `in_road(points,
-    within_m)` says which points lie in a road (without it, standing vehicles are not judged)."""
+    within_m)` says which points lie in a road (without it, standing vehicles are not judged);
+    `road_directions` which way the roads run (`strips`)."""
     if not config.enabled or len(states) < 2:
         return None, None
-    ways = strips(tracks, config, robot_radius_m)
+    ways = strips(tracks, config, robot_radius_m, road_directions)
     standing = standing_vehicles(tracks, config, robot_radius_m) if config.stopped_vehicles and in_road else []
     if not ways and not standing:
         return None, None
@@ -234,7 +268,8 @@ def wait_before(states: np.ndarray, times: np.ndarray, tracks: Sequence[MoverTra
 
 
 def ways_out(xy: tuple[float, float], tracks: Sequence[MoverTrack], config: TrafficConfig,
-             robot_radius_m: float, heading: float | None = None) -> tuple[list[tuple[float, float]], Strip | None]:
+             robot_radius_m: float, heading: float | None = None,
+             road_directions: RoadDirections | None = None) -> tuple[list[tuple[float, float]], Strip | None]:
     """A robot in the way of a fast mover that gets to it within `clear_within_s`: the points
     to step out to, best first (beside the strip of the soonest such mover, the robot's side
     first; with the robot's `heading`, each first `clear_ahead_m` on along the lane the way it
@@ -243,7 +278,7 @@ def ways_out(xy: tuple[float, float], tracks: Sequence[MoverTrack], config: Traf
     if not (config.enabled and config.clear_lane):
         return [], None
     x, y = np.array([xy[0]]), np.array([xy[1]])
-    ways = strips(tracks, config, robot_radius_m)
+    ways = strips(tracks, config, robot_radius_m, road_directions)
     coming = [w for w in ways if w.comes_within(x, y, config.clear_within_s)[0]]
     if not coming:
         return [], None

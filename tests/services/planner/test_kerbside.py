@@ -56,3 +56,14 @@ def test_a_building_at_the_side_leaves_room_or_keeps_the_route_in_the_road():
 def test_switched_off_the_route_is_the_routers():
     route = straight(-30.0, 30.0)
     assert np.allclose(Kerbside([ROAD], [], KerbsideConfig(enabled=False))(route), route)
+
+
+def test_the_roads_near_a_point_say_which_way_they_run():
+    north = shapely.LineString([(20.0, -50.0), (20.0, 50.0)])
+    kerb = Kerbside([ROAD, north], [])
+    (d,) = kerb.road_directions(-40.0, 1.0, 1.75)
+    assert np.allclose(d, (1.0, 0.0))
+    at_the_junction = kerb.road_directions(20.5, 0.5, 1.75)
+    assert sorted(np.round(at_the_junction, 6).tolist()) == [[0.0, 1.0], [1.0, 0.0]]
+    assert kerb.road_directions(-40.0, 5.0, 1.75) == []  # off every road
+    assert Kerbside([], []).road_directions(0.0, 0.0, 1.75) == []

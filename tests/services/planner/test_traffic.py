@@ -6,7 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.planner.traffic import Standing, TrafficConfig, strips, wait_before, ways_out
+from services.planner.traffic import (
+    Standing,
+    TrafficConfig,
+    along_the_road,
+    strips,
+    wait_before,
+    ways_out,
+)
 from shared.messages import Box3D, MotionState, MoverTrack, StampedBox, Vec3, history_rows
 
 ROBOT_RADIUS, SPEED = 0.4, 1.2
@@ -99,6 +106,37 @@ def test_a_robot_walking_down_the_lane_veers_out_of_it_ahead_of_itself():
     # crossing the lane square to it: the way it faces has no share along the lane
     points, _ = ways_out((4.5, 0.0), [car(-20.0, 6.0)], TrafficConfig(), ROBOT_RADIUS, heading=0.0)
     assert points == [pytest.approx((6.1, 0.0)), pytest.approx((1.9, 0.0))]
+
+
+def lane_x4(x: float, y: float, within_m: float) -> list[tuple[float, float]]:
+    """The road along x = 4, north-south."""
+    return [(0.0, 1.0)] if abs(x - 4.0) <= within_m else []
+
+
+def test_a_car_in_a_road_goes_the_roads_way_unless_it_turns_off_it():
+    config = TrafficConfig()
+    south_8 = (-np.sin(np.radians(8.0)), -np.cos(np.radians(8.0)))
+    assert along_the_road(4.0, 20.0, *south_8, config, lane_x4) == pytest.approx((0.0, -1.0))  # the sign its own
+    assert along_the_road(4.0, 20.0, *south_8, config, None) == pytest.approx(south_8)  # no roads known
+    assert along_the_road(9.0, 20.0, *south_8, config, lane_x4) == pytest.approx(south_8)  # off the road
+    turning = (-np.sin(np.radians(40.0)), -np.cos(np.radians(40.0)))
+    assert along_the_road(4.0, 20.0, *turning, config, lane_x4) == pytest.approx(turning)
+    assert along_the_road(4.0, 20.0, *south_8, TrafficConfig(road_snap_deg=0.0), lane_x4) == pytest.approx(south_8)
+
+
+def test_a_robot_beside_the_road_is_not_sent_into_it_by_a_heading_a_few_degrees_off():
+    """A car 20 m up the road along x = 4, driving south at 4.5 m/s, tracked 8° off toward the
+    west: its line passes 2.8 m west of the road at the robot, 2 m west of the road and
+    outside the car's true strip. By the track the robot is in the strip, on its east side,
+    and its first way out is east: into the road. Along the road it is in no way at all."""
+    heading = (-np.sin(np.radians(8.0)), -np.cos(np.radians(8.0)))
+    track = car(20.0, 0.0).model_copy(update={"velocity": Vec3(x=4.5 * heading[0], y=4.5 * heading[1])})
+    points, coming = ways_out((2.0, 0.0), [track], TrafficConfig(), ROBOT_RADIUS)
+    assert coming is not None and abs(points[0][0] - 4.0) < 1.8  # the track alone: into the road
+    assert ways_out((2.0, 0.0), [track], TrafficConfig(), ROBOT_RADIUS, road_directions=lane_x4) == ([], None)
+    states, times = trajectory(0.0, 6.0)  # walking east across the road, it stops before it
+    stop, waited = wait_before(states, times, [track], TrafficConfig(), ROBOT_RADIUS, SPEED, None, lane_x4)
+    assert waited is not None and states[stop, 0] <= 2.2
 
 
 def test_no_way_out_is_asked_for_a_car_not_coming_soon_gone_by_or_beside_the_robot():
