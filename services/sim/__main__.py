@@ -233,8 +233,9 @@ async def main(ctx: ServiceContext) -> None:
 
         for obstacle in sorted(output.new_contacts, key=repr):
             story = "\n    ".join(recorder.story(obstacle, what=sim.describe(obstacle)))
+            # what drove the robot into it: the command of this tick (the autopilot's while exploring)
             ctx.log.warning("contact with %s; command v %.2f w %.2f (%s)\n  how it came, the last %.0f s:\n    %s",
-                            sim.contact_report(obstacle), command.linear, command.angular, command.reason or "tracking",
+                            sim.contact_report(obstacle), driven[0], driven[1], driven[2] or "tracking",
                             recorder.seconds, story)
         if options.lockstep:
             arrived = command_back if tracks_back is None else await tracks_back
