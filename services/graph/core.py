@@ -217,6 +217,8 @@ class EmbodiedGraph:
                 self._remove_corridor(track_id)
             if self.corridor.revoked:
                 self.counts["corridors_revoked"] = self.corridor.revoked
+            if self.corridor.restarted:
+                self.counts["corridors_restarted"] = self.corridor.restarted
         elif self.config.dynamic_filter == "velocity":
             self.velocity.update(tracks)
 

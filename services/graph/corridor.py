@@ -18,6 +18,16 @@ out of the graph for two minutes; a wall the LiDAR sees a piece of slides along 
 drives past, a corridor along the ATM in it. A named corridor keeps its kind out along all
 of it (a car seen again where a car stood before it drove off, its track lost and found).
 
+A track whose box's top jumps (by more than `restart_top_m` and `restart_top_ratio` of the
+taller: a 0.6 m cafe table's cluster merged with a street lamp or a walker beside it, 1.7 m,
+and split again) is another thing from then on: its corridor starts again at that box, its
+older boxes and names dropped. A rigid mover keeps its height; a table's track named after
+the table (perception names a track after the camera object on it) whose box slid 1 m as a
+walker's cluster joined and left it turned dynamic, and its two minutes of boxes over the
+table took the table out of the graph: in the changed world, whose new objects were first
+seen in the episodes (none restored), 16 static objects went so in 16 episodes, and the goals
+for them found the places beside them.
+
 A corridor that all lies within its own track's box, the track standing still, was no mover's:
 a 2 m barrier the LiDAR first sees in pieces (one end, then the middle, each its own cluster
 and each the same track) seems to move 1 m in a second, and is then seen whole, standing, its
@@ -79,6 +89,11 @@ class CorridorConfig:
     still_speed_mps: float = 0.3
     exclude_recent_s: float = 1.0  # an unnamed dynamic corridor keeps new observations out of its boxes this recent
     own_extent_margin_m: float = 0.1  # box noise; small, so that no walker's path fits in its box
+    # a box whose top is this much higher or lower than the one before, and by this share of
+    # the taller, is another thing's (the module's doc): far off, the LiDAR's rings are 0.3 m
+    # apart at 15 m and a car's top jitters by that much
+    restart_top_m: float = 0.5
+    restart_top_ratio: float = 0.5
 
 
 @dataclass
@@ -98,6 +113,7 @@ class CorridorFilter:
         self._grid = Grid(self.config.grid_m)  # boxes of dynamic corridors, by (track, stamp)
         self._boxes: dict[tuple[int, float], Box3D] = {}
         self.revoked = 0  # corridors dropped as one standing thing's (the module's doc)
+        self.restarted = 0  # corridors begun again where their box's top jumped
 
     def update(self, tracks: MoverTracks) -> list[int]:
         """Take a MoverTracks message; returns the ids of tracks that became dynamic now."""
@@ -108,6 +124,7 @@ class CorridorFilter:
             newest = corridor.boxes[-1].stamp if corridor.boxes else -math.inf
             new = track.boxes(after=newest) or (
                 [] if len(track.history) else [StampedBox(stamp=tracks.stamp, box=track.box)])
+            new = self._restart_at_a_jump(track.track_id, corridor, new)
             corridor.boxes.extend(new)
             if corridor.dynamic:
                 self._index(track.track_id, new)
@@ -129,6 +146,26 @@ class CorridorFilter:
         for track_id in [t for t, cor in self.corridors.items() if tracks.stamp - cor.last_seen > c.memory_s]:
             self._unindex(track_id, self.corridors.pop(track_id).boxes)
         return turned
+
+    def _restart_at_a_jump(self, track_id: int, corridor: Corridor, new: list[StampedBox]) -> list[StampedBox]:
+        """The new boxes to add: all of them, or, where one's top jumps from the box before it
+        (the module's doc), those from the last such jump on, the corridor emptied."""
+        c = self.config
+        start = 0
+        for i, b in enumerate(new):
+            before = new[i - 1] if i else (corridor.boxes[-1] if corridor.boxes else None)
+            if before is None:
+                continue
+            top, was = b.box.center.z + b.box.size.z / 2, before.box.center.z + before.box.size.z / 2
+            jump = abs(top - was)
+            if jump > c.restart_top_m and jump > c.restart_top_ratio * max(top, was):
+                start = i
+                self.restarted += 1
+                if corridor.boxes:
+                    self._unindex(track_id, corridor.boxes)
+                    corridor.boxes.clear()
+                corridor.dynamic, corridor.names = False, set()
+        return new[start:]
 
     def _index(self, track_id: int, boxes: list[StampedBox]) -> None:
         for b in boxes:

@@ -231,3 +231,38 @@ def test_a_named_corridor_keeps_its_kind_out_along_all_of_it_but_nothing_else():
         unnamed.update(m)
     assert not unnamed.excludes(10.0, 0.0, ["car"], CAR, stamp=later)
     assert unnamed.excludes(30.0, 0.0, ["car"], CAR, stamp=8.95)
+
+
+def test_a_track_whose_top_jumps_is_another_thing_from_there_on():
+    """A cafe table's track (named after it) stands for a minute; a walker's cluster joins it
+    (the box 1.75 m tall now, its centre 0.6 m on) and the track follows the walker off. The
+    corridor starts again at the jump: the table's minute of boxes is not the walker's way,
+    so a table node seen since before the jump was there first. Kept whole (no restart), the
+    corridor would reach back over the table's minute."""
+    table, merged, walker = Vec3(x=1.2, y=0.7, z=0.6), Vec3(x=1.6, y=0.8, z=1.75), Vec3(x=0.6, y=0.5, z=1.75)
+
+    def states(n: int) -> dict[int, tuple[float, float, float, Vec3]]:
+        t = n * DT
+        if t < 60.0:
+            return {4: (0.0, 0.0, 0.0, table)}
+        if t < 61.0:
+            return {4: (0.6, 0.0, 0.0, merged)}
+        return {4: (1.2 + 0.15 * (n - 610), 0.0, 1.5, walker)}
+
+    for config, restarts in ((CorridorConfig(), True), (CorridorConfig(restart_top_m=10.0), False)):
+        corridor, scene = CorridorFilter(config), Scene()
+        turned = []
+        for n in range(700):
+            message = scene.message(n * DT, states(n))
+            message.tracks[0].label = "cafe table"
+            turned += corridor.update(message)
+        assert turned == [4] and corridor.corridors[4].dynamic
+        first = corridor.stamped_boxes(4)[0].stamp
+        if restarts:
+            assert first >= 60.0 and corridor.restarted == 1
+        else:
+            assert first < 60.0 - 1e-9 and corridor.restarted == 0
+    # a car that stood and drove off keeps its height: its corridor is whole
+    corridor = CorridorFilter()
+    run([corridor])
+    assert corridor.restarted == 0 and corridor.stamped_boxes(1)[0].stamp == 0.0
