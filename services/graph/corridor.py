@@ -91,9 +91,10 @@ class CorridorConfig:
     own_extent_margin_m: float = 0.1  # box noise; small, so that no walker's path fits in its box
     # a box whose top is this much higher or lower than the one before, and by this share of
     # the taller, is another thing's (the module's doc): far off, the LiDAR's rings are 0.3 m
-    # apart at 15 m and a car's top jitters by that much
+    # apart at 15 m and a car's top jitters by that much; a flagpole's cluster, cut at the
+    # clustering's 3 m, is 1.3 m above a walker's
     restart_top_m: float = 0.5
-    restart_top_ratio: float = 0.5
+    restart_top_ratio: float = 0.3
 
 
 @dataclass

@@ -262,6 +262,11 @@ def test_a_track_whose_top_jumps_is_another_thing_from_there_on():
             assert first >= 60.0 and corridor.restarted == 1
         else:
             assert first < 60.0 - 1e-9 and corridor.restarted == 0
+    # a flagpole's cluster (cut at 3 m) that a walker's joined and left: another thing too
+    pole, corridor = Vec3(x=0.3, y=0.3, z=3.0), CorridorFilter()
+    for n in range(40):
+        corridor.update(Scene().message(n * DT, {6: (0.0, 0.0, 0.0, pole if n < 20 else walker)}))
+    assert corridor.restarted == 1
     # a car that stood and drove off keeps its height: its corridor is whole
     corridor = CorridorFilter()
     run([corridor])
