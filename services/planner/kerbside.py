@@ -63,9 +63,9 @@ class Kerbside:
             inside[hits[0]] = True
         return inside
 
-    def road_directions(self, x: float, y: float, within_m: float) -> list[tuple[float, float]]:
+    def road_directions(self, x: float, y: float, within_m: float, half_window_m: float = 1.0) -> list[tuple[float, float]]:
         """The unit directions (ux, uy) of the road centrelines within `within_m` of (x, y), each
-        taken over the metre either side of the centreline's point nearest to it."""
+        taken over `half_window_m` either side of the centreline's point nearest to it."""
         if self.road_tree is None:
             return []
         point = shapely.Point(x, y)
@@ -73,7 +73,7 @@ class Kerbside:
         for j in self.road_tree.query(point, predicate="dwithin", distance=within_m):
             road = self.roads[int(j)]
             u = road.project(point)
-            a, b = road.interpolate(max(u - 1.0, 0.0)), road.interpolate(min(u + 1.0, road.length))
+            a, b = road.interpolate(max(u - half_window_m, 0.0)), road.interpolate(min(u + half_window_m, road.length))
             dx, dy = b.x - a.x, b.y - a.y
             if (n := math.hypot(dx, dy)) > 1e-9:
                 out.append((dx / n, dy / n))
@@ -105,20 +105,10 @@ class Kerbside:
 
     def _along_a_road(self, points: np.ndarray, heading: np.ndarray) -> np.ndarray:
         c = self.config
-        out = np.zeros(len(points), bool)
         cos_max = math.cos(math.radians(c.max_angle_deg))
-        for i, (p, h) in enumerate(zip(points, heading, strict=True)):
-            near = self.road_tree.query(shapely.Point(p), predicate="dwithin", distance=c.on_road_m)
-            for j in near:
-                road = self.roads[int(j)]
-                u = road.project(shapely.Point(p))
-                a, b = road.interpolate(max(u - 0.5, 0.0)), road.interpolate(min(u + 0.5, road.length))
-                d = np.array([b.x - a.x, b.y - a.y])
-                norm = float(np.hypot(*d))
-                if norm > 1e-9 and abs(float(d @ h)) / norm >= cos_max:
-                    out[i] = True
-                    break
-        return out
+        return np.array([any(abs(dx * h[0] + dy * h[1]) >= cos_max
+                             for dx, dy in self.road_directions(float(p[0]), float(p[1]), c.on_road_m, 0.5))
+                         for p, h in zip(points, heading, strict=True)], bool).reshape(len(points))
 
     def _long_stretches(self, along: np.ndarray, s: np.ndarray) -> np.ndarray:
         """`along` less its runs shorter than `min_stretch_m`."""
