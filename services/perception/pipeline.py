@@ -335,7 +335,7 @@ class Perception:
         ground_z = self._ground_z(T_map_lidar)
         clusters = cluster(above, (float(T_map_lidar[0, 3]), float(T_map_lidar[1, 3])), self.options.clustering, ground_z)
         t = self._lap("clustering_ms", t)
-        tracks = self.movers.update(stamp, clusters)
+        tracks = self.movers.update(stamp, clusters, (float(T_map_lidar[0, 3]), float(T_map_lidar[1, 3])))
         self._lap("mover_tracking_ms", t)
         return tracks
 

@@ -12,6 +12,16 @@ Motion state, with hysteresis so that noise does not flip it:
   the case a plain velocity threshold calls "static" and the graph must not trust.
 Each track keeps its recent boxes (oldest first) for the graph's corridor filter.
 
+A moving track's box is expressed along its heading: the yaw is that of its velocity and the
+size is (extent along it, extent across it), whichever side of the cluster was the longer. A
+LiDAR sees only the faces turned to it, so a car driving at the robot is a cluster 1.9 m wide
+and 0.2 m deep. A fast mover (`vehicle_speed_mps`) that shows a car's width across its way or
+a car's length along it is taken for a **vehicle** (for good: it stays one when it slows to a
+stop), and its box grows to at least `vehicle_length_m` x `vehicle_width_m`, away from the
+sensor along each axis, the faces seen staying where they were seen: the body behind a
+windscreen is where the robot would be hit by it, and a box of the windscreen alone lets the
+planner and the barriers think they are clear of the car once its front has gone past.
+
 Pure: detections in, tracks out; time only from the detections' stamps.
 """
 
@@ -39,6 +49,16 @@ class Detection3D:
     label: str = "unknown"
 
 
+def in_frame(size, from_yaw: float, to_yaw: float) -> np.ndarray:
+    """A box's (length, width, height), its length along `from_yaw`, as the sides along and
+    across `to_yaw`: swapped when its long side lies nearer across (a box has no front)."""
+    out = np.asarray(size, float).copy()
+    turn = abs(math.remainder(to_yaw - from_yaw, math.pi))
+    if turn > math.pi / 4:
+        out[0], out[1] = out[1], out[0]
+    return out
+
+
 @dataclass
 class TrackerConfig:
     gate_m: float = 2.0  # association gate around the predicted position
@@ -50,6 +70,12 @@ class TrackerConfig:
     still_speed: float = 0.2  # m/s: below this, standing still (between the two: no change)
     switch_updates: int = 4  # consecutive updates needed to change motion state
     history: int = 20  # boxes kept per track
+    # a vehicle's extent where only some of its faces are seen (the module's doc)
+    vehicle_speed_mps: float = 3.0  # faster than anyone on foot
+    vehicle_width_m: float = 1.7  # the least a vehicle's box is across its way
+    vehicle_length_m: float = 4.5  # ... and along it
+    vehicle_face_width_m: float = 1.3  # a face this wide across its way is a car's front or back, not a bike's
+    vehicle_face_length_m: float = 3.0  # ... this long along it, a car's side
 
 
 @dataclass
@@ -65,6 +91,8 @@ class Track:
     hits: int = 1
     motion: MotionState = MotionState.UNKNOWN
     has_moved: bool = False
+    vehicle: bool = False
+    heading: float | None = None  # the yaw of its velocity when it last moved
     _fast: int = 0
     _slow: int = 0
     history: deque = field(default_factory=deque)  # rows of messages.HISTORY_COLUMNS
@@ -80,6 +108,7 @@ class MoverTracker:
         self.tracks: list[Track] = []
         self._next_id = 1
         self.stamp: float | None = None
+        self._sensor_xy: tuple[float, float] | None = None
 
     # --- Kalman pieces ------------------------------------------------------------------------
     def _predict(self, track: Track, stamp: float) -> None:
@@ -101,12 +130,20 @@ class MoverTracker:
         K = track.cov @ H.T @ np.linalg.inv(S)
         track.state = track.state + K @ innovation
         track.cov = (np.eye(4) - K @ H) @ track.cov
-        # shape is not filtered by the KF: a slow average keeps the box steady
-        track.size = 0.8 * track.size + 0.2 * np.asarray(det.size, float)
+        c = self.config
+        if track.speed > c.moving_speed:
+            track.heading = math.atan2(track.state[3], track.state[2])
+        # a moving track's box lies along its way, a vehicle's along the way it last went
+        yaw = track.heading if track.heading is not None and (track.vehicle or track.speed > c.moving_speed) else det.yaw
+        # shape is not filtered by the KF: a slow average keeps the box steady, each size in
+        # the frame of the new yaw
+        track.size = 0.8 * in_frame(track.size, track.yaw, yaw) + 0.2 * in_frame(det.size, det.yaw, yaw)
+        track.yaw = yaw
         track.z = 0.8 * track.z + 0.2 * det.z
-        track.yaw = math.atan2(track.state[3], track.state[2]) if track.speed > self.config.moving_speed else det.yaw
         if det.label != "unknown":
             track.label = det.label
+        if not track.vehicle and track.speed >= c.vehicle_speed_mps and yaw == track.heading:
+            track.vehicle = track.size[1] >= c.vehicle_face_width_m or track.size[0] >= c.vehicle_face_length_m
         track.hits += 1
         self._classify(track)
 
@@ -122,11 +159,15 @@ class MoverTracker:
             track.motion = MotionState.QUASI_STATIC if track.has_moved else MotionState.STATIC
 
     # --- one scan -------------------------------------------------------------------------------
-    def update(self, stamp: float, detections: list[Detection3D]) -> MoverTracks:
-        """Advance to `stamp` with this scan's clusters; returns the confirmed tracks."""
+    def update(self, stamp: float, detections: list[Detection3D],
+               sensor_xy: tuple[float, float] | None = None) -> MoverTracks:
+        """Advance to `stamp` with this scan's clusters, seen from `sensor_xy` (map frame;
+        without it a vehicle's box grows evenly about the faces seen); returns the confirmed
+        tracks."""
         if self.stamp is not None and stamp <= self.stamp:
             raise ValueError(f"scan stamp {stamp} is not after the last one ({self.stamp})")
         self.stamp = stamp
+        self._sensor_xy = sensor_xy
         c = self.config
         for track in self.tracks:
             self._predict(track, stamp)
@@ -169,14 +210,31 @@ class MoverTracker:
         return track
 
     def _seen(self, track: Track, stamp: float) -> None:
-        x, y, _, _ = track.state
-        track.history.append((stamp, float(x), float(y), float(track.z), *map(float, track.size[:3]), float(track.yaw)))
+        (x, y), (length, width) = self._footprint(track)
+        track.history.append((stamp, x, y, float(track.z), length, width, float(track.size[2]), float(track.yaw)))
 
-    @staticmethod
-    def _box(track: Track) -> Box3D:
+    def _footprint(self, track: Track) -> tuple[tuple[float, float], tuple[float, float]]:
+        """The centre and (length, width) of the track's box on the ground: the faces seen,
+        and for a vehicle the rest of it, away from the sensor (the module's doc)."""
+        x, y = float(track.state[0]), float(track.state[1])
+        length, width = float(track.size[0]), float(track.size[1])
+        if not track.vehicle:
+            return (x, y), (length, width)
+        c = self.config
+        ux, uy = math.cos(track.yaw), math.sin(track.yaw)
+        away_x, away_y = (x - self._sensor_xy[0], y - self._sensor_xy[1]) if self._sensor_xy is not None else (0.0, 0.0)
+        along = math.copysign(1.0, away_x * ux + away_y * uy) * (self._sensor_xy is not None)
+        across = math.copysign(1.0, -away_x * uy + away_y * ux) * (self._sensor_xy is not None)
+        grow_l, grow_w = max(0.0, c.vehicle_length_m - length), max(0.0, c.vehicle_width_m - width)
+        x += along * ux * grow_l / 2 - across * uy * grow_w / 2
+        y += along * uy * grow_l / 2 + across * ux * grow_w / 2
+        return (x, y), (length + grow_l, width + grow_w)
+
+    def _box(self, track: Track) -> Box3D:
+        (x, y), (length, width) = self._footprint(track)
         return Box3D(
-            center=Vec3(x=float(track.state[0]), y=float(track.state[1]), z=float(track.z)),
-            size=Vec3(x=float(track.size[0]), y=float(track.size[1]), z=float(track.size[2])),
+            center=Vec3(x=x, y=y, z=float(track.z)),
+            size=Vec3(x=length, y=width, z=float(track.size[2])),
             yaw=float(track.yaw),
         )
 

@@ -88,3 +88,76 @@ def test_scans_must_move_forward_in_time():
     tracker.update(1.0, [])
     with pytest.raises(ValueError):
         tracker.update(1.0, [])
+
+
+def drive(tracker, start, velocity, size, yaw, sensor=(0.0, 0.0), frames=30, dt=0.1):
+    """A mover seen as one cluster a frame (a face, `size` along `yaw`) going at `velocity`."""
+    out = None
+    for k in range(frames):
+        t = (k + 1) * dt
+        d = Detection3D(start[0] + velocity[0] * t, start[1] + velocity[1] * t, size[2] / 2, size, yaw)
+        out = tracker.update(t, [d], sensor)
+    return out
+
+
+def footprint_corners(track):
+    b = track.box
+    c, s = math.cos(b.yaw), math.sin(b.yaw)
+    return [(b.center.x + c * dl - s * dw, b.center.y + s * dl + c * dw)
+            for dl in (-b.size.x / 2, b.size.x / 2) for dw in (-b.size.y / 2, b.size.y / 2)]
+
+
+def test_a_car_driving_at_the_sensor_is_a_car_behind_the_face_it_shows():
+    # its windscreen: 1.9 m wide across its way (the cluster's long side), 0.2 m deep
+    out = drive(MoverTracker(), (30.0, 0.5), (-6.0, 0.0), (1.9, 0.2, 1.5), math.pi / 2)
+    (car,) = out.tracks
+    face_x = 30.0 - 6.0 * 3.0
+    b = car.box
+    assert abs(math.remainder(b.yaw - math.pi, math.pi)) < 0.05  # along its way
+    assert b.size.y == pytest.approx(1.9, abs=0.05)  # its width across it, not along it
+    assert b.size.x == pytest.approx(TrackerConfig().vehicle_length_m, abs=0.05)
+    xs = [x for x, _ in footprint_corners(car)]
+    # the front stays where it was seen; the body lies behind it, away from the sensor
+    assert min(xs) == pytest.approx(face_x - 0.1, abs=0.3)
+    assert max(xs) == pytest.approx(face_x - 0.1 + TrackerConfig().vehicle_length_m, abs=0.3)
+    assert car.history[-1, 1] == pytest.approx(b.center.x) and car.history[-1, 4] == pytest.approx(b.size.x)
+
+
+def test_a_car_driving_away_is_a_car_ahead_of_its_back():
+    out = drive(MoverTracker(), (5.0, -0.3), (6.0, 0.0), (1.9, 0.2, 1.5), math.pi / 2)
+    (car,) = out.tracks
+    xs = [x for x, _ in footprint_corners(car)]
+    back = 5.0 + 6.0 * 3.0
+    assert min(xs) == pytest.approx(back - 0.1, abs=0.3)
+    assert max(xs) > back + 4.0
+
+
+def test_a_car_passing_beside_grows_across_away_from_the_sensor():
+    # its side, 4.2 m long along its way and 0.2 m thick, 3 m to the sensor's left
+    out = drive(MoverTracker(), (-12.0, 3.0), (6.0, 0.0), (4.2, 0.2, 1.5), 0.0)
+    (car,) = out.tracks
+    ys = [y for _, y in footprint_corners(car)]
+    assert min(ys) == pytest.approx(2.9, abs=0.15)  # the side seen
+    assert max(ys) == pytest.approx(2.9 + TrackerConfig().vehicle_width_m, abs=0.15)
+    assert car.box.size.x == pytest.approx(TrackerConfig().vehicle_length_m, abs=0.05)
+
+
+def test_a_cyclist_and_a_group_walking_abreast_keep_the_boxes_seen():
+    bike = drive(MoverTracker(), (-10.0, 2.0), (5.0, 0.0), (1.7, 0.5, 1.6), 0.0).tracks[0]
+    assert bike.box.size.x == pytest.approx(1.7, abs=0.05) and bike.box.size.y == pytest.approx(0.5, abs=0.05)
+    # three people side by side, a cluster 1.8 m wide across their way, at a walk
+    group = drive(MoverTracker(), (10.0, 0.0), (-1.4, 0.0), (1.8, 0.5, 1.7), math.pi / 2).tracks[0]
+    assert group.box.size.x == pytest.approx(0.5, abs=0.05) and group.box.size.y == pytest.approx(1.8, abs=0.05)
+    assert group.box.center.x == pytest.approx(10.0 - 1.4 * 3.0, abs=0.2)
+
+
+def test_a_vehicle_that_stops_stays_a_vehicle_along_its_way():
+    tracker = MoverTracker()
+    drive(tracker, (30.0, 0.0), (-6.0, 0.0), (1.9, 0.2, 1.5), math.pi / 2, frames=20)
+    out = None
+    for k in range(40):  # it waits at the crossing, its windscreen still all that shows
+        out = tracker.update(2.0 + (k + 1) * 0.1, [Detection3D(18.0, 0.0, 0.75, (1.9, 0.2, 1.5), math.pi / 2)], (0.0, 0.0))
+    (car,) = out.tracks
+    assert car.motion_state == MotionState.QUASI_STATIC
+    assert max(car.box.size.x, car.box.size.y) == pytest.approx(TrackerConfig().vehicle_length_m, abs=0.05)
+    assert abs(math.remainder(car.box.yaw, math.pi)) < 0.1  # still along the way it came
