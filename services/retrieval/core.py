@@ -79,6 +79,10 @@ class RetrievalConfig(BaseModel):
     embedded_local_radius_m: float = Field(
         200.0, gt=0, description="the same for the embedded scorer, whose candidates cost a dot product each: the "
                                  "hierarchy's beam misses a fire extinguisher 150 m away among a building's objects")
+    embedded_kind_relevance: float = Field(
+        0.78, ge=0, le=1, description='"X by Y" with the embedded scorer: when nothing in reach of Y is at least this '
+                                      "relevant to X (the kind asked for scores 0.82 and more, other things 0.6-0.72), "
+                                      "the goal is Y itself, to look for X there")
     evidence_observations: float = Field(
         0.5, ge=0, description="an object observed n times is n / (n + this) as relevant as its words make it: one "
                                "false detection is not a potted plant seen 125 times (0: every node as sure)")

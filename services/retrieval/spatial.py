@@ -53,6 +53,7 @@ from shapely.ops import nearest_points
 from shared.llm import Candidate, LanguageModel
 from shared.messages import NodeKind
 from shared.spatial_phrases import Relation, SpatialQuery
+from shared.world.labels import CATEGORIES, category_for_text
 
 if TYPE_CHECKING:
     from services.retrieval.core import Answer, GraphView, Retriever
@@ -60,6 +61,17 @@ if TYPE_CHECKING:
 STREET_REACH_M = 25.0
 ANCHOR_KINDS = (NodeKind.BUILDING, NodeKind.PLACE, NodeKind.STREET, NodeKind.OBJECT, NodeKind.INTERSECTION)
 TARGET_KINDS = (NodeKind.OBJECT, NodeKind.PLACE)
+_RELATION_WORDS = {"side": "by", "on_street": "on", "next_to": "next to", "across": "across from",
+                   "front": "in front of", "corner": "at the corner of"}
+
+
+def _kinds(words: str) -> set[str]:
+    """The categories the words name: exactly, else as the last words of one of a category's
+    names ("bin": a litter bin, a wheelie bin)."""
+    if (exact := category_for_text(words)) is not None:
+        return {exact.name}
+    tail = " " + words.strip().lower()
+    return {c.name for c in CATEGORIES.values() if any(n.lower().endswith(tail) for n in c.names)}
 
 
 def _metres_per_degree(lat: float) -> tuple[float, float]:
@@ -258,6 +270,58 @@ class SpatialResolver:
         answer.hits = [self.retriever._hit(view, n, eta, own, [*path, n], g) for eta, own, g, _, n in ranked[:k]]
         if ranked:
             answer.summary = f"{view.nodes[ranked[0][4]].label}, {ranked[0][3]}"
+        if query.target and not model.is_llm and not self._kind_in_reach(view, query.target, ranked):
+            self._look_by_the_anchor(view, query, relation, region, anchors, location, answer, k)
+
+    def _kind_in_reach(self, view: GraphView, target: str, ranked: list) -> bool:
+        """Whether one of the ranked candidates is the kind of thing asked for: as relevant as
+        the kind asked for scores (`embedded_kind_relevance`), or labelled with a name of the
+        category the words name (an embedding knows "bin" poorly: 0.62 for a trash can, less
+        than a tram stop's name; the category's "litter bin" says it is one)."""
+        if max((r[1] for r in ranked), default=0.0) >= self.config.embedded_kind_relevance:
+            return True
+        wanted = _kinds(target)
+        if not wanted:
+            return False
+        for *_, node_id in ranked:
+            node = view.nodes[node_id]
+            for label in node.attributes.get("labels") or [node.label]:
+                if (category := category_for_text(str(label))) is not None and category.name in wanted:
+                    return True
+        return False
+
+    def _look_by_the_anchor(self, view: GraphView, query: SpatialQuery, relation: Relation, region, anchors: list[Anchor],
+                            location, answer: Answer, k: int) -> None:
+        """Nothing mapped there is the kind of thing asked for (the newspaper box put up by the
+        mall since the robot last went by): the goal is the anchor, where the robot can look
+        for it, instead of the least unlike thing in reach (an embedding's relevance never
+        drops to zero: a square scores 0.65 for "newspaper box", the best of nothing). A side
+        ("north of X") goes to that side of X's outline; a street to its point nearest the
+        robot; a building to the building (the planner stops on the robot's side of it). The
+        hit's score and relevance are 0: whatever of the asked kind the graph maps there
+        later is a better target (`goals.better_target`). The other candidates follow it."""
+        anchor = anchors[0]
+        node = view.nodes[anchor.node_id]
+        x, y = node.position.x, node.position.y
+        if relation.kind == "side" and relation.bearing is not None and region.geom_type in ("Polygon", "MultiPolygon"):
+            ux, uy = math.cos(relation.bearing), math.sin(relation.bearing)
+            ring = np.asarray(shapely.segmentize(region.boundary, 1.0).coords if region.geom_type == "Polygon"
+                              else [xy for g in region.geoms for xy in shapely.segmentize(g.boundary, 1.0).coords])
+            far = ring[int(np.argmax(ring[:, 0] * ux + ring[:, 1] * uy))]
+            x, y = float(far[0] + 2.0 * ux), float(far[1] + 2.0 * uy)  # just outside that wall
+        elif relation.kind == "between" and len(anchors) > 1:
+            other = view.nodes[anchors[1].node_id]
+            x, y = (x + other.position.x) / 2, (y + other.position.y) / 2
+        elif region.geom_type in ("LineString", "MultiLineString") and location is not None:
+            near = nearest_points(region, Point(location))[0]
+            x, y = near.x, near.y
+        hit = self.retriever._hit(view, anchor.node_id, 0.0, 0.0, [a.node_id for a in anchors], 0.0)
+        hit.x, hit.y = float(x), float(y)
+        answer.hits = [hit, *[h for h in answer.hits if h.node_id != anchor.node_id]][:k]
+        where = _RELATION_WORDS.get(relation.kind, relation.kind.replace("_", " "))
+        why = f"no {query.target} mapped {where} {' and '.join(a.label for a in anchors)}: going there to look for one"
+        answer.reasons.append(why)
+        answer.summary = why
 
     def _reach(self, relation: Relation, region, anchors: list[Anchor], shapes: Shapes):
         """Where the candidates may stand: a buffer around the anchors."""

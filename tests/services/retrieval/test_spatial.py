@@ -232,3 +232,39 @@ async def test_beside_a_building_the_right_kind_30_m_off_beats_another_kind_at_i
                                      location=(60.0, -60.0))
     assert answer.hits[0].node_id == "object/sign", [(h.label, h.score) for h in answer.hits]
     assert "next to Library (29 m)" in answer.summary
+
+
+@pytest.mark.parametrize(("query", "anchor", "where"), [
+    ("the newspaper box on the north side of the Town Hall", "building/way/", (60.0, 47.0)),
+    ("the newspaper box near the Harbour Office", "building/way/", None),
+])
+async def test_nothing_of_the_kind_by_the_anchor_sends_the_robot_to_the_anchor_to_look(view, embedded, query, anchor, where):
+    # the town has no newspaper box: the best of what stands there is no answer to it
+    answer = await Retriever().query(view, query, embedded, k=3, location=ROBOT)
+    hit = answer.hits[0]
+    assert hit.kind == "building" and hit.node_id == answer.spatial["anchors"][0]["node_id"], answer.hits
+    assert hit.relevance == 0.0 and hit.score == 0.0
+    assert "no newspaper box mapped" in answer.summary and answer.summary in answer.reasons
+    if where is not None:  # just outside the side asked for
+        assert hit.x == pytest.approx(where[0], abs=20.0) and hit.y == pytest.approx(where[1], abs=0.5)
+    else:
+        node = view.nodes[hit.node_id]
+        assert (hit.x, hit.y) == (node.position.x, node.position.y)
+    assert len(answer.hits) > 1 and all(h.node_id != hit.node_id for h in answer.hits[1:])  # the others, after it
+
+
+async def test_once_one_is_mapped_there_it_is_the_answer_and_the_goal_follows_it(tmp_path, embedded):
+    from services.retrieval.goals import GoalRecord, better_target
+    from shared.messages import GraphNode, NodeKind, Vec3
+
+    nodes, edges = town_graph(tmp_path)
+    query = "the newspaper box on the north side of the Town Hall"
+    first = (await Retriever().query(GraphView(nodes, edges), query, embedded, k=3, location=ROBOT)).hits[0]
+    nodes["object/news"] = GraphNode(id="object/news", kind=NodeKind.OBJECT, label="newspaper box",
+                                     position=Vec3(x=70.0, y=52.0), observations=6, attributes={"labels": ["newspaper box"]})
+    answer = await Retriever().query(GraphView(nodes, edges), query, embedded, k=3, location=ROBOT)
+    assert answer.hits[0].node_id == "object/news" and "no newspaper box" not in answer.summary
+    record = GoalRecord(goal_id="g", instruction=query, state="navigating", created=0.0, updated=0.0,
+                        target={"node_id": first.node_id, "x": first.x, "y": first.y, "score": first.score,
+                                "relevance": first.relevance}, answer={})
+    assert better_target(record, answer.hits, margin=0.05).node_id == "object/news"
