@@ -208,12 +208,17 @@ class Approach:
     def __init__(self, footprints: Sequence, margin_m: float = 1.0) -> None:
         self.footprints = list(footprints)
         self.tree = shapely.STRtree(self.footprints)
+        self.hull_tree = shapely.STRtree([f.convex_hull for f in self.footprints])
         self.margin_m = margin_m
 
     def __call__(self, target: XY, toward: XY | None = None) -> tuple[XY, bool]:
         """The point to drive to, and whether it was moved out of a footprint."""
         point = shapely.Point(target)
         inside = self.tree.query(point, predicate="within")
+        if not len(inside) and toward is not None:
+            # a building goal whose centre lies outside its own outline (a U-shaped station's,
+            # in its courtyard, where no path may go): the building whose convex hull holds it
+            inside = self.hull_tree.query(point, predicate="within")
         if not len(inside):
             return (float(target[0]), float(target[1])), False
         footprint = self.footprints[int(inside[0])]

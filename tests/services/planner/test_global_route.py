@@ -98,6 +98,20 @@ def test_a_target_inside_a_building_is_approached_from_outside():
     assert approach((-5.0, 5.0), toward=(10.0, 50.0)) == ((-5.0, 5.0), False)
 
 
+def test_a_building_whose_centre_is_in_its_courtyard_is_approached_at_its_wall():
+    import shapely
+
+    # a U open to the north, as a station round its tracks: the centre (30, 17.5) is in the
+    # courtyard, outside the outline
+    station = shapely.Polygon([(0, 0), (60, 0), (60, 40), (45, 40), (45, 10), (15, 10), (15, 40), (0, 40)])
+    centre = (station.centroid.x, station.centroid.y)
+    assert not station.contains(shapely.Point(centre))
+    approach = Approach([station], margin_m=1.0)
+    (x, y), moved = approach(centre, toward=(30.0, -20.0))  # a building goal, the robot south of it
+    assert moved and abs(x - 30.0) < 1e-6 and abs(y + 1.0) < 1e-6  # at its south wall
+    assert approach(centre) == (centre, False)  # a thing standing in the courtyard is where it is
+
+
 def test_a_trail_that_goes_the_long_way_round_gives_way_to_the_map(network):
     """The robot drove up the west side, across and down again (205 m); the campus walk joins
     the same two points in 85 m: the trail is passable, but not worth 2.4 times the walk."""
