@@ -218,7 +218,9 @@ class Approach:
         if not len(inside) and toward is not None:
             # a building goal whose centre lies outside its own outline (a U-shaped station's,
             # in its courtyard, where no path may go): the building whose convex hull holds it
-            inside = self.hull_tree.query(point, predicate="within")
+            # and whose centre it is (a goal beside a wall of it, in the hull, is that spot)
+            inside = [i for i in self.hull_tree.query(point, predicate="within")
+                      if self.footprints[int(i)].centroid.distance(point) <= 1.0]
         if not len(inside):
             return (float(target[0]), float(target[1])), False
         footprint = self.footprints[int(inside[0])]

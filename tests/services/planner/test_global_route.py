@@ -110,6 +110,8 @@ def test_a_building_whose_centre_is_in_its_courtyard_is_approached_at_its_wall()
     (x, y), moved = approach(centre, toward=(30.0, -20.0))  # a building goal, the robot south of it
     assert moved and abs(x - 30.0) < 1e-6 and abs(y + 1.0) < 1e-6  # at its south wall
     assert approach(centre) == (centre, False)  # a thing standing in the courtyard is where it is
+    # a spot beside one of its inner walls (a goal "on the north side" of it) is that spot
+    assert approach((30.0, 30.0), toward=(30.0, -20.0)) == ((30.0, 30.0), False)
 
 
 def test_a_trail_that_goes_the_long_way_round_gives_way_to_the_map(network):
