@@ -222,21 +222,20 @@ class MoverTracker:
             return (x, y), (length, width)
         c = self.config
         ux, uy = math.cos(track.yaw), math.sin(track.yaw)
-        away_x, away_y = (x - self._sensor_xy[0], y - self._sensor_xy[1]) if self._sensor_xy is not None else (0.0, 0.0)
-        along = math.copysign(1.0, away_x * ux + away_y * uy) * (self._sensor_xy is not None)
-        across = math.copysign(1.0, -away_x * uy + away_y * ux) * (self._sensor_xy is not None)
+        along = across = 0.0  # with no sensor position: evenly about the faces seen
+        if self._sensor_xy is not None:
+            dx, dy = x - self._sensor_xy[0], y - self._sensor_xy[1]
+            along, across = math.copysign(1.0, dx * ux + dy * uy), math.copysign(1.0, dy * ux - dx * uy)
         grow_l, grow_w = max(0.0, c.vehicle_length_m - length), max(0.0, c.vehicle_width_m - width)
         x += along * ux * grow_l / 2 - across * uy * grow_w / 2
         y += along * uy * grow_l / 2 + across * ux * grow_w / 2
         return (x, y), (length + grow_l, width + grow_w)
 
-    def _box(self, track: Track) -> Box3D:
-        (x, y), (length, width) = self._footprint(track)
-        return Box3D(
-            center=Vec3(x=x, y=y, z=float(track.z)),
-            size=Vec3(x=length, y=width, z=float(track.size[2])),
-            yaw=float(track.yaw),
-        )
+    @staticmethod
+    def _box(track: Track) -> Box3D:
+        """The box of the track's newest history row (`_seen` wrote it this scan)."""
+        _, x, y, z, length, width, height, yaw = track.history[-1]
+        return Box3D(center=Vec3(x=x, y=y, z=z), size=Vec3(x=length, y=width, z=height), yaw=yaw)
 
     def message(self, stamp: float) -> MoverTracks:
         tracks = [
