@@ -408,7 +408,7 @@ class GraphSnapshot(Message):
 class NavGoal(Message):
     """A resolved goal: where to go, and the instruction it came from."""
 
-    SCHEMA_VERSION: ClassVar[int] = 2  # 2: look_around
+    SCHEMA_VERSION: ClassVar[int] = 3  # 2: look_around; 3: search
 
     frame: str = "map"
     goal_id: str
@@ -422,6 +422,11 @@ class NavGoal(Message):
     # on arrival, turn once on the spot before reporting it reached: the target is a thing that
     # may have moved or be new, and what the camera sees then may be a better match
     look_around: bool = False
+    # where to look next, in order, once at the target with nothing better sent: the places
+    # round the building of "the X by Y" when no X is mapped by it. The goal stays under way
+    # while the robot goes from one to the next, and fails after the last; a better target
+    # comes as the same goal sent again
+    search: list[Vec3] = Field(default_factory=list)
 
 
 class LLMSetting(Message):

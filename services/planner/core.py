@@ -175,10 +175,11 @@ class Navigator:
         self._local_stamp = -math.inf
         self._looking: tuple[float, float, tuple[float, float]] | None = None  # since, from yaw, where
         self._looked: set[str] = set()  # the goals it has looked around at (once a goal)
+        self._leg = 0  # 0: going to the goal's target; k: to the k-th of its places to look (`NavGoal.search`)
         self._arrival: tuple[float, str] = (0.0, "")  # how far from the goal it stopped, and why
         self.last_map_ms = 0.0  # the last sweep's map update, wall clock (for the health report and the bench)
         self.counts: dict[str, int] = {"local_plans": 0, "local_resumed": 0, "local_failures": 0, "replans": 0,
-                                       "no_progress": 0, "traffic_waits": 0, "lane_exits": 0}
+                                       "no_progress": 0, "traffic_waits": 0, "lane_exits": 0, "search_places": 0}
 
     # --- inputs ---------------------------------------------------------------------------
     def on_goal(self, goal: NavGoal) -> None:
@@ -188,7 +189,7 @@ class Navigator:
             return
         self.goal, self.route, self._planner, self._local, self._target = goal, None, None, None, None
         self.state, self.reason, self._failures, self._replans = NavState.PLANNING, "", 0, 0
-        self._nearest, self._looking, self._progress = None, None, None
+        self._nearest, self._looking, self._progress, self._leg = None, None, None, 0
 
     def on_ego(self, ego: EgoState) -> None:
         self._ego = ego
@@ -217,11 +218,12 @@ class Navigator:
         if ego is None:
             return Step(self._status(stamp, reason="waiting for the ego state"))
         here = (ego.pose.x, ego.pose.y)
-        goal_xy = (self.goal.target.x, self.goal.target.y)
+        leg = self.goal.target if self._leg == 0 else self.goal.search[self._leg - 1]
+        goal_xy = (leg.x, leg.y)
         if self._target is None:  # once per goal: the footprint search is not free
             # a building is reached at any side: the robot's own; an object mapped inside a
             # wall at the side nearest to it
-            building = (self.goal.target_node or "").startswith("building/")
+            building = self._leg == 0 and (self.goal.target_node or "").startswith("building/")
             self._target = self.approach(goal_xy, toward=here if building else None)
         target, moved = self._target
         to_target = math.hypot(here[0] - target[0], here[1] - target[1])
@@ -238,9 +240,10 @@ class Navigator:
         if self.route is None:
             if self._planner is None:
                 self._planner = self.make_planner()
-            self.route = self._planner.plan(here, target, self.goal.target_node)
+            self.route = self._planner.plan(here, target, self.goal.target_node if self._leg == 0 else None)
             if self.route is None:
-                self._finish(NavState.FAILED, "no route to the goal on the driven trajectory or the map")
+                if not self._next_place("no route there"):
+                    self._finish(NavState.FAILED, "no route to the goal on the driven trajectory or the map")
                 return Step(self._status(stamp))
             self._network_route = self.route.waypoints
             if self.kerbside is not None:
@@ -341,7 +344,8 @@ class Navigator:
         """The way from here to `ahead` is blocked: the route planned again without it (False,
         and the goal failed, after `max_replans`)."""
         if self._replans >= self.config.max_replans:
-            self._finish(NavState.FAILED, f"the way is blocked: {reason}")
+            if not self._next_place(f"the way there is blocked ({reason})"):
+                self._finish(NavState.FAILED, f"the way is blocked: {reason}")
             return False
         if self._network_route is not None and self.route is not None and self.route.waypoints is not self._network_route:
             # the routers block the ways they gave: the stretch of the route as they gave it
@@ -375,8 +379,32 @@ class Navigator:
             self._looking = (stamp, ego.pose.yaw, (ego.pose.x, ego.pose.y))
             self._arrival = (remaining, reason)
             return self._look_around(stamp)
-        self._finish(NavState.REACHED, reason)
+        return self._done_here(stamp, remaining, reason)
+
+    def _done_here(self, stamp: float, remaining: float, reason: str) -> Step:
+        """Arrived (and looked around): on to the next place to look if the goal has one, else
+        reached, or failed when it was the last place to look (nothing better was sent)."""
+        if self._next_place("looked there"):
+            return Step(self._status(stamp))
+        if self.goal.search:
+            self._finish(NavState.FAILED, f"looked at {len(self.goal.search) + 1} places by the target: "
+                                          "nothing that answers the goal was found")
+        else:
+            self._finish(NavState.REACHED, reason)
         return Step(self._status(stamp, remaining=remaining))
+
+    def _next_place(self, why: str) -> bool:
+        """Off to the goal's next place to look (`NavGoal.search`), if it has one left: planned
+        afresh from here; False when there is none."""
+        if self.goal is None or self._leg >= len(self.goal.search):
+            return False
+        self._leg += 1
+        self.route, self._local, self._target, self._network_route = None, None, None, None
+        self._failures, self._replans, self._nearest, self._progress = 0, 0, None, None
+        self.state = NavState.PLANNING
+        self.reason = f"{why}; looking for it at place {self._leg} of {len(self.goal.search)}"
+        self.counts["search_places"] += 1
+        return True
 
     def _look_around(self, stamp: float) -> Step:
         """One turn on the spot where the robot arrived, as a reference trajectory for the
@@ -387,8 +415,7 @@ class Navigator:
         remaining, reason = self._arrival
         if turned >= 2 * math.pi - 1e-9:
             self._looking = None
-            self._finish(NavState.REACHED, f"{reason}; looked around" if reason else "looked around")
-            return Step(self._status(stamp, remaining=remaining))
+            return self._done_here(stamp, remaining, f"{reason}; looked around" if reason else "looked around")
         self.state = NavState.NAVIGATING
         times = np.linspace(0.0, (2 * math.pi - turned) / rate, 16)
         heading = yaw + turned + rate * times

@@ -268,7 +268,7 @@ class Backend:
                                  "relevance": hit.relevance}
                 record.sent = record.sent.model_copy(update={
                     "stamp": self.now(), "target_node": hit.node_id, "target": Vec3(x=hit.x, y=hit.y, z=hit.z),
-                    "lat": hit.lat, "lon": hit.lon})
+                    "lat": hit.lat, "lon": hit.lon, "search": [Vec3(x=x, y=y, z=hit.z) for x, y in hit.search]})
                 self.regrounded += 1
                 self.ctx.health_extra["regrounded"] = self.regrounded
                 self.ctx.log.info("goal %s now to %r (was %r): the graph at seq %d has a better match",

@@ -205,7 +205,8 @@ def create_app(backend: RetrievalBackend) -> FastAPI:
                               target=Vec3(x=best.x, y=best.y, z=best.z), lat=best.lat, lon=best.lon,
                               tolerance_m=request.tolerance_m or backend.tolerance_m,
                               look_around=(backend.look_around and asks_for_a_thing(answer)
-                                           if request.look_around is None else request.look_around))
+                                           if request.look_around is None else request.look_around),
+                              search=[Vec3(x=x, y=y, z=best.z) for x, y in best.search])
         backend.send_goal(record.sent)
         return {**goal_json(record), "alternatives": body["hits"][1:], "explanation": body["explanation"],
                 "summary": answer.summary, "spatial": answer.spatial,

@@ -83,6 +83,10 @@ class RetrievalConfig(BaseModel):
         0.78, ge=0, le=1, description='"X by Y" with the embedded scorer: when nothing in reach of Y is at least this '
                                       "relevant to X (the kind asked for scores 0.82 and more, other things 0.6-0.72), "
                                       "the goal is Y itself, to look for X there")
+    search_offset_m: float = Field(
+        3.0, gt=0, description='"X by Y" gone to Y to look for X: the places to look next lie this far outside '
+                               "Y's outline")
+    search_spacing_m: float = Field(12.0, gt=0, description="and this far apart along it")
     evidence_observations: float = Field(
         0.5, ge=0, description="an object observed n times is n / (n + this) as relevant as its words make it: one "
                                "false detection is not a potted plant seen 125 times (0: every node as sure)")
@@ -102,6 +106,9 @@ class Hit:
     relevance: float  # s(n): the model's relevance of the node itself
     path: list[str]  # from the root down to the node
     path_score: float  # Λ(ζ)
+    # where to look next, in order, if what was asked for is not found at x, y: round the
+    # anchor of "X by Y" when nothing of X's kind is mapped by it (`spatial.search_tour`)
+    search: list[tuple[float, float]] = field(default_factory=list)
 
 
 @dataclass

@@ -299,7 +299,9 @@ class SpatialResolver:
         ("north of X") goes to that side of X's outline; a street to its point nearest the
         robot; a building to the building (the planner stops on the robot's side of it). The
         hit's score and relevance are 0: whatever of the asked kind the graph maps there
-        later is a better target (`goals.better_target`). The other candidates follow it."""
+        later is a better target (`goals.better_target`). Should nothing turn up there, the
+        hit's `search` is where to look next: round a building's outline (`search_tour`), or
+        along the side asked for. The other candidates follow it."""
         anchor = anchors[0]
         node = view.nodes[anchor.node_id]
         x, y = node.position.x, node.position.y
@@ -317,6 +319,10 @@ class SpatialResolver:
             x, y = near.x, near.y
         hit = self.retriever._hit(view, anchor.node_id, 0.0, 0.0, [a.node_id for a in anchors], 0.0)
         hit.x, hit.y = float(x), float(y)
+        if relation.kind != "between":
+            c = self.config
+            hit.search = search_tour(region, (hit.x, hit.y), c.search_offset_m, c.search_spacing_m,
+                                     relation.bearing if relation.kind == "side" else None, coming_from=location)
         answer.hits = [hit, *[h for h in answer.hits if h.node_id != anchor.node_id]][:k]
         where = _RELATION_WORDS.get(relation.kind, relation.kind.replace("_", " "))
         why = f"no {query.target} mapped {where} {' and '.join(a.label for a in anchors)}: going there to look for one"
@@ -487,6 +493,49 @@ class SpatialResolver:
             depth=len(answer.levels), candidates=len(ids),
             top=[{"id": n, "label": view.nodes[n].label, "relevance": round(scores.scores.get(n, 0.0), 4)} for n in top],
             opened=[], backend=scores.backend, degraded=scores.degraded, reason=scores.reason or asked))
+
+
+def search_tour(region, start: tuple[float, float], offset_m: float, spacing_m: float, bearing: float | None = None,
+                coming_from: tuple[float, float] | None = None, max_places: int = 40) -> list[tuple[float, float]]:
+    """Places round an outline to look for something not mapped by it, in the order to visit
+    them from `start`: points `spacing_m` apart on the outline pushed `offset_m` out (a
+    building of several parts: round their convex hull), each next the nearest not yet
+    visited, so the robot walks round the building rather than to and fro. With a `bearing`
+    ("on the north side of"), only those on that side: seen from the outline's centre within
+    67.5° of it. The point nearest `start` is left out: the robot looks there first. Which way
+    round is a guess; arriving from `coming_from`, it goes on the way it came rather than
+    turning back. Empty for a shape with no outline (a street, a point)."""
+    if region.geom_type not in ("Polygon", "MultiPolygon") or region.is_empty:
+        return []
+    grown = region.buffer(offset_m)
+    if grown.geom_type != "Polygon":
+        grown = grown.convex_hull
+    ring = grown.exterior
+    count = min(max(3, math.ceil(ring.length / spacing_m)), max_places)
+    places = np.array([ring.interpolate(i * ring.length / count).coords[0] for i in range(count)])
+    if bearing is not None:
+        centre = region.centroid
+        seen = np.arctan2(places[:, 1] - centre.y, places[:, 0] - centre.x)
+        places = places[np.cos(seen - bearing) >= math.cos(math.radians(67.5))]
+    if len(places) == 0:
+        return []
+    left = [tuple(map(float, p)) for p in places]
+    here = min(left, key=lambda p: math.hypot(p[0] - start[0], p[1] - start[1]))
+    left.remove(here)
+    tour = []
+    if coming_from is not None and len(left) >= 2:
+        ux, uy = here[0] - coming_from[0], here[1] - coming_from[1]
+        # of the two places beside this one, the one ahead
+        x0, y0 = here
+        two = sorted(left, key=lambda p: math.hypot(p[0] - x0, p[1] - y0))[:2]
+        here = max(two, key=lambda p: (p[0] - x0) * ux + (p[1] - y0) * uy)
+        left.remove(here)
+        tour.append(here)
+    while left:
+        here = min(left, key=lambda p: math.hypot(p[0] - here[0], p[1] - here[1]))
+        left.remove(here)
+        tour.append(here)
+    return tour
 
 
 def _falloff(d: float, flat_m: float, scale_m: float) -> float:

@@ -236,6 +236,37 @@ def test_a_goal_that_asks_to_look_around_is_reached_after_one_turn_on_the_spot(n
     assert nav.step(600.0 + 2 * np.pi / rate).status.state == NavState.REACHED
 
 
+def test_a_goal_with_places_to_look_goes_to_each_in_turn_then_fails_and_a_better_target_ends_the_search(network):
+    """"The X by Y" with no X mapped by Y: at the target (Y's near side) the robot looks round,
+    then goes on to each place to look in turn, the goal under way all along; a place it has no
+    route to is passed over; after the last it fails with the reason. The same goal sent again
+    with the X seen meanwhile (no places to look) is reached there."""
+    places = [Vec3(x=-25.0, y=-20.0), Vec3(x=205.0, y=0.0), Vec3(x=-45.0, y=-20.0)]  # 205, 0: an isolated footway
+    nav = navigator(network)
+    nav.on_goal(NavGoal(goal_id="g1", target=Vec3(x=38.0, y=25.0), tolerance_m=2.0, look_around=True, search=places))
+    statuses, plans, end = follow(nav, (-55.0, -20.0), steps=1500)
+    assert statuses[-1].state == NavState.FAILED and "nothing that answers the goal" in statuses[-1].reason
+    assert all(s.state in (NavState.PLANNING, NavState.NAVIGATING) for s in statuses[:-1])
+    assert sum(s.reason == "looking around at the goal" for s in statuses) == int(np.ceil(2 * np.pi / nav.config.look_around_rad_s))
+    # one plan to the target, one to each place it could reach: it was at each
+    ends = [p.waypoints[-1, :2] for p in plans]
+    assert len(ends) == 3
+    for want, got in zip([(38.0, 25.0), (-25.0, -20.0), (-45.0, -20.0)], ends, strict=True):
+        assert np.hypot(got[0] - want[0], got[1] - want[1]) <= 2.0
+    assert np.hypot(end[0] + 45.0, end[1] + 20.0) <= 2.0
+    assert any("place 1 of 3" in s.reason for s in statuses) and any("no route there" in s.reason for s in statuses)
+    assert nav.counts["search_places"] == 3
+
+    # the X seen on the way: the goal sent again to it, without places to look, is reached there
+    nav = navigator(network)
+    nav.on_goal(NavGoal(goal_id="g2", target=Vec3(x=38.0, y=25.0), tolerance_m=2.0, search=places))
+    statuses, _, end = follow(nav, (-55.0, -20.0), steps=20)
+    assert statuses[-1].state == NavState.NAVIGATING
+    nav.on_goal(NavGoal(goal_id="g2", target=Vec3(x=-25.0, y=-20.0), tolerance_m=2.0))
+    statuses, _, end = follow(nav, end, steps=400)
+    assert statuses[-1].state == NavState.REACHED and np.hypot(end[0] + 25.0, end[1] + 20.0) <= 2.0
+
+
 def test_a_goal_without_look_around_is_reached_on_arrival(network):
     nav = navigator(network)
     nav.on_goal(NavGoal(goal_id="g1", target=Vec3(x=38.0, y=25.0), tolerance_m=2.0))

@@ -216,3 +216,19 @@ async def test_a_goal_at_a_thing_asks_the_robot_to_look_around_on_arrival(client
     backend.look_around = False  # the service's setting
     await client.post("/v1/goals", json={"instruction": "the mailbox"}, headers=AUTH)
     assert backend.sent[-1].look_around is False
+
+
+async def test_a_goal_for_something_not_mapped_by_its_anchor_carries_the_places_to_look_round_it(client, backend):
+    """"The vending machine near the Main Hall" with none in the graph: the goal goes
+    to the building, and its NavGoal lists the places round it to look next, as the reply's
+    target does; a goal for something mapped has none."""
+    reply = await client.post("/v1/goals", json={"instruction": "the vending machine near the Main Hall"}, headers=AUTH)
+    assert reply.status_code == 201, reply.text
+    sent, target = backend.sent[-1], reply.json()["target"]
+    assert sent.target_node.startswith("building/") and target["node_id"] == sent.target_node
+    assert len(sent.search) >= 4 and sent.look_around
+    # 3 m outside the hall's walls, (-50, -10)-(-20, 20)
+    assert all(-53.5 <= p.x <= -16.5 and -13.5 <= p.y <= 23.5 for p in sent.search)
+    assert not any(-50 < p.x < -20 and -10 < p.y < 20 for p in sent.search)
+    await client.post("/v1/goals", json={"instruction": "the bench near the Main Hall"}, headers=AUTH)
+    assert backend.sent[-1].target_node.startswith("object/") and backend.sent[-1].search == []

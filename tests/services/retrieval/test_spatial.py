@@ -4,9 +4,13 @@ their direction; the answer says which anchors and relations it used."""
 
 from __future__ import annotations
 
+import math
+
 import pytest
+from shapely.geometry import Point, box
 
 from services.retrieval.core import GraphView, Retriever
+from services.retrieval.spatial import Shapes, search_tour
 from shared.llm import EmbeddedModel
 from shared.llm_chat import ChatModel, LLMSettings
 from tests.shared.openai_stub import running_stub
@@ -251,6 +255,12 @@ async def test_nothing_of_the_kind_by_the_anchor_sends_the_robot_to_the_anchor_t
         node = view.nodes[hit.node_id]
         assert (hit.x, hit.y) == (node.position.x, node.position.y)
     assert len(answer.hits) > 1 and all(h.node_id != hit.node_id for h in answer.hits[1:])  # the others, after it
+    # and where to look next should nothing turn up there: round the outline, 3 m out
+    outline = Shapes(view).of(hit.node_id)
+    assert len(hit.search) >= 2
+    assert all(outline.distance(Point(p)) == pytest.approx(3.0, abs=0.3) for p in hit.search)
+    if where is not None:  # only along the side asked for
+        assert all(p[1] > outline.centroid.y for p in hit.search)
 
 
 async def test_once_one_is_mapped_there_it_is_the_answer_and_the_goal_follows_it(tmp_path, embedded):
@@ -268,3 +278,20 @@ async def test_once_one_is_mapped_there_it_is_the_answer_and_the_goal_follows_it
                         target={"node_id": first.node_id, "x": first.x, "y": first.y, "score": first.score,
                                 "relevance": first.relevance}, answer={})
     assert better_target(record, answer.hits, margin=0.05).node_id == "object/news"
+
+
+def test_the_places_to_look_round_a_building_go_round_it_from_the_nearest_and_a_side_keeps_to_that_side():
+    block = box(0.0, 0.0, 40.0, 20.0)  # 40 x 20 m: 139 m round, 3 m out
+    tour = search_tour(block, (20.0, -3.0), offset_m=3.0, spacing_m=12.0)
+    assert len(tour) == 11  # 12 places 11.6 m apart, the one at the robot left out
+    assert all(block.distance(Point(p)) == pytest.approx(3.0, abs=0.05) for p in tour)
+    assert math.dist(tour[0], (20.0, -3.0)) < 12.0  # it starts beside the robot
+    steps = [math.dist(a, b) for a, b in zip(tour, tour[1:], strict=False)]
+    assert max(steps) < 12.0  # and walks round: no jump across the building
+    # arriving from the west it goes on eastward round it, from the east westward
+    for came_from, east in (((-10.0, -3.0), True), ((50.0, -3.0), False)):
+        way = search_tour(block, (20.0, -3.0), offset_m=3.0, spacing_m=12.0, coming_from=came_from)
+        assert (way[0][0] > 20.0) is east and max(math.dist(a, b) for a, b in zip(way, way[1:], strict=False)) < 12.0
+    north = search_tour(block, (20.0, 23.0), offset_m=3.0, spacing_m=12.0, bearing=math.pi / 2)
+    assert north and all(p[1] > 10.0 for p in north) and len(north) < len(tour)
+    assert search_tour(Point(0.0, 0.0), (5.0, 5.0), 3.0, 12.0) == []  # no outline: nowhere to go round
