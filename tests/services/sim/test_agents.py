@@ -83,3 +83,23 @@ def test_quasi_static_objects_stay_then_move_then_settle():
 def test_an_empty_network_is_an_error():
     with pytest.raises(ValueError):
         Crowd(nx.Graph(), None, lambda n: (0, 0), CrowdConfig(), np.random.default_rng(0))
+
+
+def test_routes_are_networkx_shortest_paths_by_edge_length():
+    """The crowd's router (scipy's Dijkstra on a sparse matrix) walks the paths networkx would,
+    by each edge's `length_m` where it has one, and finds none between two islands."""
+    from services.sim.agents import _Routes
+
+    graph, xy = grid(6)
+    rng = np.random.default_rng(3)
+    for a, b in graph.edges:
+        graph.edges[a, b]["length_m"] = float(rng.uniform(5.0, 15.0))
+    graph.add_edge((10, 10), (11, 10), length_m=4.0)  # an island
+    nodes = list(graph.nodes)
+    routes = _Routes(graph, nodes, lambda a, b, d: d["length_m"])
+    for _ in range(20):
+        start, goal = (nodes[i] for i in rng.integers(36, size=2))
+        want = nx.shortest_path(graph, start, goal, weight="length_m")
+        assert routes.path(start, goal) == want
+    assert routes.path((0, 0), (10, 10)) is None
+    assert routes.path((10, 10), (11, 10)) == [(10, 10), (11, 10)]
