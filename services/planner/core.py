@@ -92,6 +92,11 @@ class NavigatorConfig:
     # shortest route (plus `detour_slack_m`; `GlobalPlanner`)
     max_detour: float = 1.25
     detour_slack_m: float = 10.0
+    # a place to look (`NavGoal.search`) whose route is longer than this many times the way
+    # there as the crow flies (plus the slack) lies across something, a block or a fenced
+    # yard, and is passed over: the place 12 m on round a mall was 146 m away by its streets
+    search_detour: float = 2.5
+    search_detour_slack_m: float = 15.0
     voxel: VoxelMapConfig = field(default_factory=VoxelMapConfig)
     local: LocalPlannerConfig = field(default_factory=LocalPlannerConfig)
     # cars and cyclists: the trajectory ends before a lane one will be in (`traffic`)
@@ -245,6 +250,13 @@ class Navigator:
                 if not self._next_place("no route there"):
                     self._finish(NavState.FAILED, "no route to the goal on the driven trajectory or the map")
                 return Step(self._status(stamp))
+            crow = math.hypot(target[0] - here[0], target[1] - here[1])
+            if self._leg > 0 and self.route.length_m > self.config.search_detour * crow + self.config.search_detour_slack_m:
+                why = f"{self.route.length_m:.0f} m by the way there for {crow:.0f} m across"
+                self.route = None
+                if not self._next_place(why):
+                    self._finish(NavState.FAILED, self._searched_out(f"the last {why}"))
+                return Step(self._status(stamp))
             self._network_route = self.route.waypoints
             if self.kerbside is not None:
                 moved = self.kerbside(self.route.waypoints)
@@ -387,11 +399,14 @@ class Navigator:
         if self._next_place("looked there"):
             return Step(self._status(stamp))
         if self.goal.search:
-            self._finish(NavState.FAILED, f"looked at {len(self.goal.search) + 1} places by the target: "
-                                          "nothing that answers the goal was found")
+            self._finish(NavState.FAILED, self._searched_out())
         else:
             self._finish(NavState.REACHED, reason)
         return Step(self._status(stamp, remaining=remaining))
+
+    def _searched_out(self, passed: str = "") -> str:
+        return (f"looked by the target and at its {len(self.goal.search)} places to look"
+                f"{f' ({passed})' if passed else ''}: nothing that answers the goal was found")
 
     def _next_place(self, why: str) -> bool:
         """Off to the goal's next place to look (`NavGoal.search`), if it has one left: planned

@@ -5,6 +5,7 @@ a wall on the way is gone around."""
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -246,6 +247,7 @@ def test_a_goal_with_places_to_look_goes_to_each_in_turn_then_fails_and_a_better
     nav.on_goal(NavGoal(goal_id="g1", target=Vec3(x=38.0, y=25.0), tolerance_m=2.0, look_around=True, search=places))
     statuses, plans, end = follow(nav, (-55.0, -20.0), steps=1500)
     assert statuses[-1].state == NavState.FAILED and "nothing that answers the goal" in statuses[-1].reason
+    assert "its 3 places to look" in statuses[-1].reason
     assert all(s.state in (NavState.PLANNING, NavState.NAVIGATING) for s in statuses[:-1])
     assert sum(s.reason == "looking around at the goal" for s in statuses) == int(np.ceil(2 * np.pi / nav.config.look_around_rad_s))
     # one plan to the target, one to each place it could reach: it was at each
@@ -265,6 +267,20 @@ def test_a_goal_with_places_to_look_goes_to_each_in_turn_then_fails_and_a_better
     nav.on_goal(NavGoal(goal_id="g2", target=Vec3(x=-25.0, y=-20.0), tolerance_m=2.0))
     statuses, _, end = follow(nav, end, steps=400)
     assert statuses[-1].state == NavState.REACHED and np.hypot(end[0] + 25.0, end[1] + 20.0) <= 2.0
+
+
+def test_a_place_to_look_that_lies_across_a_building_is_passed_over(network):
+    """North of the Library from its south side: 21 m across, 130 m round by the footways. A
+    place to look that far round is not looked at; the next one is."""
+    nav = navigator(network)
+    places = [Vec3(x=15.0, y=18.0), Vec3(x=-25.0, y=-20.0)]
+    nav.on_goal(NavGoal(goal_id="g1", target=Vec3(x=15.0, y=-3.0), tolerance_m=2.0, search=places))
+    statuses, plans, end = follow(nav, (-55.0, -20.0), steps=1500)
+    passed = [s.reason for s in statuses if "m by the way there for" in s.reason]
+    way, across = (float(n) for n in re.match(r"(\d+) m by the way there for (\d+) m across", passed[0]).groups())
+    assert way > 120.0 and 19.0 <= across <= 25.0 and passed[0].endswith("looking for it at place 2 of 2")
+    assert len(plans) == 2 and np.hypot(end[0] + 25.0, end[1] + 20.0) <= 2.0  # the target, then place 2
+    assert statuses[-1].state == NavState.FAILED and "its 2 places to look" in statuses[-1].reason
 
 
 def test_a_goal_without_look_around_is_reached_on_arrival(network):
