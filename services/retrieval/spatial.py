@@ -270,14 +270,17 @@ class SpatialResolver:
         answer.hits = [self.retriever._hit(view, n, eta, own, [*path, n], g) for eta, own, g, _, n in ranked[:k]]
         if ranked:
             answer.summary = f"{view.nodes[ranked[0][4]].label}, {ranked[0][3]}"
-        if query.target and not model.is_llm and not self._kind_in_reach(view, query.target, ranked):
+        if query.target and not model.is_llm and not self._kind_in_reach(view, query.target, ranked[:1]):
             self._look_by_the_anchor(view, query, relation, region, anchors, location, answer, k)
 
     def _kind_in_reach(self, view: GraphView, target: str, ranked: list) -> bool:
-        """Whether one of the ranked candidates is the kind of thing asked for: as relevant as
-        the kind asked for scores (`embedded_kind_relevance`), or labelled with a name of the
-        category the words name (an embedding knows "bin" poorly: 0.62 for a trash can, less
-        than a tram stop's name; the category's "litter bin" says it is one)."""
+        """Whether the best of the ranked candidates (the caller passes it alone) is the kind
+        of thing asked for: as relevant as the kind asked for scores (`embedded_kind_relevance`),
+        or labelled with a name of the category the words name (an embedding knows "bin"
+        poorly: 0.62 for a trash can, less than a tram stop's name; the category's "litter bin"
+        says it is one). Only the best: a cafe 124 m off scores 0.80 for "the cafe table next to
+        the mall", and had it counted, the metro entrance at the mall's wall (0.63) would have
+        been the goal."""
         if max((r[1] for r in ranked), default=0.0) >= self.config.embedded_kind_relevance:
             return True
         wanted = _kinds(target)

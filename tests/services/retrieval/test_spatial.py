@@ -295,3 +295,25 @@ def test_the_places_to_look_round_a_building_go_round_it_from_the_nearest_and_a_
     north = search_tour(block, (20.0, 23.0), offset_m=3.0, spacing_m=12.0, bearing=math.pi / 2)
     assert north and all(p[1] > 10.0 for p in north) and len(north) < len(tour)
     assert search_tour(Point(0.0, 0.0), (5.0, 5.0), 3.0, 12.0) == []  # no outline: nowhere to go round
+
+
+async def test_the_kind_asked_for_is_looked_for_by_the_anchor_when_the_best_ranked_is_not_it(embedded):
+    """"The cafe table next to the mall", no cafe table mapped: the metro entrance at the mall's
+    wall ranks first on nearness, a cafe 35 m off scores as relevant as the kind asked for
+    (0.80) but ranks lower. The best-ranked is no cafe table: the goal is the mall, to look
+    (the changed world's small-002 went to the metro entrance, 34 m from the new table)."""
+    from shared.messages import GraphNode, NodeKind, Vec3
+
+    nodes = {n.id: n for n in (
+        GraphNode(id="building/mall", kind=NodeKind.BUILDING, label="Kauppakeskus Citycenter", position=Vec3(x=0.0, y=0.0),
+                  attributes={"names": ["Kauppakeskus Citycenter"], "building_kind": "retail"}),
+        GraphNode(id="place/metro", kind=NodeKind.PLACE, label="metro entrance", position=Vec3(x=3.0, y=0.0),
+                  attributes={"names": ["metro entrance"], "place_kind": "subway_entrance"}),
+        GraphNode(id="place/cafe", kind=NodeKind.PLACE, label="Espresso House", position=Vec3(x=35.0, y=0.0),
+                  attributes={"names": ["Espresso House"], "place_kind": "cafe"}))}
+    answer = await Retriever().query(GraphView(nodes, []), "take me to the cafe table next to Kauppakeskus Citycenter",
+                                     embedded, k=3, location=(-10.0, -10.0))
+    ranked = [(h.node_id, h.relevance) for h in answer.hits]
+    assert answer.hits[0].node_id == "building/mall" and answer.hits[0].relevance == 0.0, ranked
+    assert [h.node_id for h in answer.hits[1:]] == ["place/metro", "place/cafe"], ranked
+    assert answer.hits[2].relevance >= 0.78 and "no cafe table mapped" in answer.summary
