@@ -296,7 +296,7 @@ async def _tracks_for(tracks: Any, stamp: float, timeout: float, newest: list | 
             return None
         try:
             got = await tracks.recv(timeout=remaining)
-        except TimeoutError:
+        except (TimeoutError, StopAsyncIteration):  # or the bus closed under it: the simulator is stopping
             return None
         if newest is not None:
             newest[0] = got.message
