@@ -192,9 +192,15 @@ class Navigator:
             if self.goal is not None and goal.goal_id == self.goal.goal_id:
                 self._finish(NavState.CANCELLED, "cancelled")
             return
-        self.goal, self.route, self._planner, self._local, self._target = goal, None, None, None, None
-        self.state, self.reason, self._failures, self._replans = NavState.PLANNING, "", 0, 0
-        self._nearest, self._looking, self._progress, self._leg = None, None, None, 0
+        self.goal, self._planner, self._looking, self._leg = goal, None, None, 0
+        self._start_leg()
+        self.state, self.reason = NavState.PLANNING, ""
+
+    def _start_leg(self) -> None:
+        """Forget the way to the last place: the next one (the goal's target, or a place to
+        look) is planned afresh from where the robot is; the global planner's blocked ways stay."""
+        self.route, self._local, self._target, self._network_route = None, None, None, None
+        self._failures, self._replans, self._nearest, self._progress = 0, 0, None, None
 
     def on_ego(self, ego: EgoState) -> None:
         self._ego = ego
@@ -414,8 +420,7 @@ class Navigator:
         if self.goal is None or self._leg >= len(self.goal.search):
             return False
         self._leg += 1
-        self.route, self._local, self._target, self._network_route = None, None, None, None
-        self._failures, self._replans, self._nearest, self._progress = 0, 0, None, None
+        self._start_leg()
         self.state = NavState.PLANNING
         self.reason = f"{why}; looking for it at place {self._leg} of {len(self.goal.search)}"
         self.counts["search_places"] += 1
