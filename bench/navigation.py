@@ -341,11 +341,12 @@ def _has_table(db: sqlite3.Connection, name: str) -> bool:
 
 async def episodes(variant: Variant, trial: int, graph: Path, map_file: Path | None, tasks_file: Path,
                    tasks: list[Task], seed: int, out: Path, wall_limit_s: float, before: Session | None = None,
-                   bars: PhaseBars | None = None) -> Session:
+                   bars: PhaseBars | None = None, pace: float | None = None) -> Session:
     """Run the episodes of one variant and trial: all of them, or with `before` (an earlier run
     of them cut short, `--resume`) the ones it did not score, on the graph store as that run
     left it; each episode keeps its index and so its seeds. After every scored episode the run
-    so far is written to its `episodes.json`, so that a run cut short loses nothing it scored."""
+    so far is written to its `episodes.json`, so that a run cut short loses nothing it scored.
+    `pace` caps the simulated seconds per wall second (None: as fast as the stack goes)."""
     work = out / "runs" / f"{variant.name}-{trial}"
     store = work / "graph.sqlite"
     if before is not None and not before.results:
@@ -358,6 +359,8 @@ async def episodes(variant: Variant, trial: int, graph: Path, map_file: Path | N
     log_file = work / ("services.log" if first == 0 else f"services-from-{first}.log")
     env = {**base_env(map_file, seed, trial), **variant.graph_env, **variant.env, "CAUSALNAV_SIM__FIRST_TASK": str(first),
            "CAUSALNAV_SIM__TASKS": str(tasks_file.resolve()), "CAUSALNAV_GRAPH__STORE": str(store.resolve())}
+    if pace is not None:
+        env["CAUSALNAV_SIM__LOCKSTEP_MAX_RTF"] = str(pace)
     done = [first]
     by_id = {t.id: t for t in tasks}
 
@@ -423,8 +426,10 @@ def joined(before: Session | None, after: Session) -> Session:
 
 
 # the health extras that hold a cycle's latency: (service, extra, the name in the tables)
-LATENCY_EXTRAS = (("sim", "loop_ms", "loop_sensor_to_command"), ("perception", "sweep_ms", "perception_sweep"),
-                  ("planner", "cycle_ms", "planner_cycle"))
+# (the loop's two branches are the simulator's too: it waits for whichever comes back last)
+LATENCY_EXTRAS = (("sim", "loop_ms", "loop_sensor_to_command"), ("sim", "loop_tracks_ms", "loop_sweep_to_tracks"),
+                  ("sim", "loop_command_ms", "loop_tick_to_command"), ("perception", "sweep_ms", "perception_sweep"),
+                  ("perception", "sweep_queued_ms", "perception_queue"), ("planner", "cycle_ms", "planner_cycle"))
 
 
 def write_run(session: Session, path: Path) -> None:
@@ -446,7 +451,9 @@ def read_run(path: Path) -> Session | None:
         data = json.loads(path.read_text())
         results = [EpisodeResult.model_validate(r) for r in data["results"]]
         latency = data.get("latency_ms", {})
-        health = {service: [{key: float(v)} for v in latency.get(name, [])] for service, key, name in LATENCY_EXTRAS}
+        health: dict[str, list[dict]] = {}
+        for service, key, name in LATENCY_EXTRAS:
+            health.setdefault(service, []).extend({key: float(v)} for v in latency.get(name, []))
         return Session(results=results, goals=list(data.get("goals", [])), solve_ms=[float(v) for v in latency.get("control_solve", [])],
                        health=health, cpu_s={str(k): float(v) for k, v in data.get("cpu_s", {}).items()},
                        sim_s=float(data["sim_s"]), wall_s=float(data["wall_s"]),
@@ -530,14 +537,15 @@ def percentiles(values: list[float]) -> dict[str, float | None]:
 
 
 def latency_samples(sessions: list[Session]) -> dict[str, list[float]]:
-    """Per-cycle wall latency, ms. The loop (the simulator's sweep published → control's
-    command and perception's tracks for it back) and control's solve per cycle; perception's
-    sweep and the planner's cycle as their health reports them, once a second."""
+    """Per-cycle wall latency, ms, as each service's health reports it, once a second: the
+    loop (the simulator's sweep published → control's command and perception's tracks for it
+    back) and each of its branches, perception's sweep and how long it waited in perception's
+    queue, the planner's cycle; and control's solve, every cycle."""
     def extras(service: str, key: str) -> list[float]:
         return [float(e[key]) for s in sessions for e in s.health.get(service, []) if isinstance(e.get(key), int | float)]
 
-    return {"loop_sensor_to_command": extras("sim", "loop_ms"), "perception_sweep": extras("perception", "sweep_ms"),
-            "planner_cycle": extras("planner", "cycle_ms"), "control_solve": [ms for s in sessions for ms in s.solve_ms]}
+    samples = {name: extras(service, key) for service, key, name in LATENCY_EXTRAS}
+    return {**samples, "control_solve": [ms for s in sessions for ms in s.solve_ms]}
 
 
 def latency_table(sessions: list[Session]) -> dict[str, dict[str, float | None]]:
@@ -612,7 +620,10 @@ def write_tables(summary: dict[str, Any], out: Path) -> list[Path]:
         written += [out / f"{table}.md", out / f"{table}.csv", out / f"{table}.png"]
     if summary.get("table4"):
         rows = [[name, v["p50"], v["p95"], v["samples"]] for name, v in summary["table4"].items()]
-        text = markdown_table(rows, ["cycle", "p50 ms", "p95 ms", "samples"]) + "\n"
+        pace = summary.get("pace")
+        text = (f"Episodes paced at {pace}x real time at most.\n\n" if pace else
+                "Episodes flat out: the simulator keeps every core busy (`--pace 1` for the robot's pace).\n\n")
+        text += markdown_table(rows, ["cycle", "p50 ms", "p95 ms", "samples"]) + "\n"
         if cpu := summary.get("cpu_s_per_sim_s"):
             # what bounds the real-time factor on a given machine: cores / the total
             text += "\n" + markdown_table([[name, v] for name, v in cpu.items()], ["service", "CPU s per simulated s"]) + "\n"
@@ -710,7 +721,7 @@ async def bench(args: argparse.Namespace) -> dict[str, Any]:
         log(f"== changed world: {len(changed)} tasks for objects new on day 1")
     summary: dict[str, Any] = {"table1": {}, "table3": {}, "table4": {}, "ablation": {}, "realtime_factor": None,
                                "tasks": len(tasks), "trials": trials, "seed": args.seed, "exploration": {},
-                               "goals_resolved": {}, "unfinished_sessions": 0}
+                               "goals_resolved": {}, "unfinished_sessions": 0, "pace": args.pace}
     sessions: dict[str, list[Session]] = {}
     with PhaseBars() as bars:
         for variant in variants:
@@ -733,7 +744,7 @@ async def bench(args: argparse.Namespace) -> dict[str, Any]:
                     log(f"== {variant.name}, trial {trial + 1}: the finished run in {out / 'runs'} (--resume)")
                 else:
                     session = await episodes(variant, trial, graph, args.map, v_file, v_tasks, args.seed, out, limit,
-                                               session, bars)
+                                               session, bars, args.pace)
                 sessions.setdefault(variant.name, []).append(session)
                 summary["unfinished_sessions"] += not session.finished
             results = [r.model_dump(mode="json") for s in sessions.get(variant.name, []) for r in s.results]
@@ -802,6 +813,10 @@ def main(argv: list[str] | None = None) -> int:
                              "area the exploration covers (default 150; 0: anywhere)")
     parser.add_argument("--changed-tasks", type=Path,
                         help="tasks for the changed-world table (default: made for objects new on day 1)")
+    parser.add_argument("--pace", type=float,
+                        help="episodes at most this many times faster than real time (1: the robot's pace, for "
+                             "Table IV's latencies without a simulator running flat out beside the stack; default: "
+                             "as fast as the stack goes)")
     parser.add_argument("--out", type=Path, default=Path("var/bench/latest"))
     parser.add_argument("--cache", type=Path, default=CACHE, help=f"explored graphs, reused (default {CACHE})")
     args = parser.parse_args(argv)
@@ -813,6 +828,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"no task file {args.tasks}")
     if args.map is not None and not args.map.exists():
         parser.error(f"no map file {args.map}")
+    if args.pace is not None and args.pace <= 0:
+        parser.error(f"--pace must be above 0, not {args.pace}")
     try:
         summary = asyncio.run(bench(args))
     except RuntimeError as exc:

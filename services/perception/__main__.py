@@ -79,7 +79,7 @@ async def main(ctx: ServiceContext) -> None:
 
     async def pump(key: str, kind: type, heavy: bool) -> None:
         async for received in bus.subscribe(key, kind, queue_size=QUEUE):
-            inbox.put(key, received.message, newest_only=heavy and options.keep_up)
+            inbox.put(key, received, newest_only=heavy and options.keep_up)
 
     for key, kind, _, heavy in inputs:
         ctx.spawn(pump(key, kind, heavy), f"pump {key}")
@@ -89,12 +89,16 @@ async def main(ctx: ServiceContext) -> None:
     # (a sweep takes tens of milliseconds; health and liveliness must not wait for it).
     try:
         while True:
-            key, message = await inbox.get()
+            key, received = await inbox.get()
+            message = received.message
             started = time.perf_counter()
+            # how long it waited behind the messages before it (both clocks are monotonic)
+            queued_ms = (time.monotonic() - received.received_at) * 1e3
             for output in await asyncio.to_thread(handlers[key], message):
                 publishers[type(output)].put(output)
             if isinstance(message, PointCloud):
                 ctx.health_extra["sweep_ms"] = round((time.perf_counter() - started) * 1e3, 2)
+                ctx.health_extra["sweep_queued_ms"] = round(queued_ms, 2)
                 ctx.health_extra.update(core.health())
                 ctx.worker_cpu_s.update(core.worker_cpu_s())
                 ctx.health_extra.update({k: round(v, 2) for k, v in core.stage_ms.items()})

@@ -169,7 +169,12 @@ async def main(ctx: ServiceContext) -> None:
     wall_start = time.monotonic()
     sim_start = sim.stamp
     output = None
+    tick_due = time.monotonic()  # lockstep at a capped pace: when the next tick may start
     while True:
+        if options.lockstep and options.lockstep_max_rtf is not None:
+            # each tick no sooner than dt / cap after the last one (never a burst to catch up)
+            await asyncio.sleep(max(0.0, tick_due - time.monotonic()))
+            tick_due = time.monotonic() + options.dt / options.lockstep_max_rtf
         stamp = sim.stamp
         clock_pub.put(ClockTick(stamp=stamp, tick=sim.tick, dt=options.dt, lockstep=options.lockstep))
         if output is not None:
@@ -206,6 +211,11 @@ async def main(ctx: ServiceContext) -> None:
             await asyncio.sleep(max(0.0, due - time.monotonic()))
             if (latest := commands.latest()) is not None:
                 command = latest.message
+        if options.lockstep and options.lockstep_max_rtf is not None:
+            # paced, there is time to step after the stack has answered: the next sweep's ray
+            # cast then stays off the cores the stack's loop runs on, as a robot's sensors would
+            if answers := [t for t in (tracks_back, planner_back) if t is not None]:
+                await asyncio.wait(answers)
         output = None
         if explorer is not None:
             # the autopilot drives (from the true pose); perception and the graph map what it passes
@@ -244,6 +254,10 @@ async def main(ctx: ServiceContext) -> None:
                 timeouts += not await planner_back
             # the stack's loop: from the sweep published to its tracks and the tick's command back
             ctx.health_extra["loop_ms"] = round((max(command_back, arrived or time.perf_counter()) - waited) * 1e3, 2)
+            # its two branches: which of them the loop waits for
+            ctx.health_extra["loop_command_ms"] = round((command_back - waited) * 1e3, 2)
+            if arrived is not None and tracks_back is not None:
+                ctx.health_extra["loop_tracks_ms"] = round((arrived - waited) * 1e3, 2)
         ctx.health_extra.update(
             sim_time=round(sim.stamp, 3), tick=sim.tick, lockstep_timeouts=timeouts, phase=phase.phase.value,
             tick_ms=round(output.timings_ms["tick_ms"], 2), contacts=sim.contacts.count,

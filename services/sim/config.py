@@ -36,6 +36,11 @@ class SimOptions(BaseModel):
         description="lockstep: the first tick waits until these services report ready (what is sensed before "
                     "a service is up is lost to it)")
     ready_timeout_s: float = Field(120.0, gt=0, description="lockstep: wall seconds to wait for them, then go on")
+    lockstep_max_rtf: float | None = Field(
+        None, gt=0, description="lockstep: at most this many simulated seconds per wall second (1: the robot's own "
+                                "pace), and each step only once the stack has answered the last sweep. Flat out "
+                                "(None) the next step's ray cast runs beside the stack's loop and every core is busy; "
+                                "paced, the loop's latency is the one the stack has on a robot")
     explore: Literal["off", "first", "only"] = Field(
         "off", description="with tasks: the autopilot first drives past every task's target, so that perception "
                            "and the graph map the area, then runs the tasks ('first') or stops ('only')")

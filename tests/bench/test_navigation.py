@@ -107,6 +107,8 @@ def test_bad_options_are_refused(tmp_path, capsys):
     assert exit_.value.code == 2 and "teleport" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["--tasks", str(tmp_path / "missing.json"), "--out", str(tmp_path)])
+    with pytest.raises(SystemExit):
+        main(["--pace", "0", "--out", str(tmp_path)])
     assert not (tmp_path / "summary.json").exists()
 
 
@@ -156,7 +158,11 @@ def test_the_summary_so_far_is_written_after_every_variant(tmp_path):
     written = json.loads((tmp_path / "summary.json").read_text())
     assert written["realtime_factor"] == 2.0 and written["table4"]["control_solve"]["samples"] == 2
     assert written["cpu_s_per_sim_s"] == {"perception": 0.4, "sim": 0.3, "total": 0.7}
-    assert "| perception | 0.4 |" in (tmp_path / "table4.md").read_text()
+    table4 = (tmp_path / "table4.md").read_text()
+    assert "| perception | 0.4 |" in table4 and "Episodes flat out" in table4
+    summary["pace"] = 1.0  # --pace 1: Table IV says the episodes ran at the robot's pace
+    write_summary(summary, {"causalnav": [session]}, tmp_path, time.monotonic(), quiet=True)
+    assert "paced at 1.0x real time" in (tmp_path / "table4.md").read_text()
     assert list(csv.reader((tmp_path / "cpu.csv").open()))[-1] == ["total", "0.7"]
     assert (tmp_path / "table1.md").exists() and (tmp_path / "latency.png").exists()
 
@@ -179,8 +185,8 @@ def test_a_finished_run_is_taken_back_with_its_scores_and_latencies(tmp_path):
     work = tmp_path / "runs" / "causalnav-1"
     work.mkdir(parents=True)
     scored = _scored(tasks)
-    latency = {"loop_sensor_to_command": [30.0, 40.0], "perception_sweep": [20.0], "planner_cycle": [15.0],
-               "control_solve": [2.0, 3.0, 4.0]}
+    latency = {"loop_sensor_to_command": [30.0, 40.0], "loop_sweep_to_tracks": [28.0, 40.0], "loop_tick_to_command": [30.0, 9.0],
+               "perception_sweep": [20.0], "perception_queue": [1.5], "planner_cycle": [15.0], "control_solve": [2.0, 3.0, 4.0]}
     episodes = {"results": scored, "goals": [], "sim_s": 50.0, "wall_s": 25.0, "latency_ms": latency,
                 "finished": True, "why": ""}
     (work / "episodes.json").write_text(json.dumps(episodes))

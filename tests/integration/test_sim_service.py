@@ -98,6 +98,38 @@ async def test_lockstep_advances_only_with_commands_and_scores_an_episode(campus
     assert "all episodes done" in output
 
 
+async def test_lockstep_at_a_capped_pace_never_runs_faster_than_the_cap(campus_file, hub_env, make_bus):  # noqa: F811
+    """Answered at once, lockstep goes as fast as the machine; capped at 2x real time a tick
+    of 0.1 s takes at least 50 ms of wall time (slower is allowed: a busy machine)."""
+    import time
+
+    robot = f"pace{free_port()}"
+    bus = await make_bus()
+    clock = bus.subscribe("causalnav/sim/clock", ClockTick, queue_size=1024)
+    cmd = bus.publisher(f"causalnav/{robot}/control/cmd", ControlCommand)
+    process = spawn(
+        [sys.executable, "-m", "services.sim", "--map", str(campus_file), "--lockstep", "--seed", "2"],
+        env=sim_env(hub_env, robot, CAUSALNAV_SIM__LOCKSTEP_MAX_RTF="2", CAUSALNAV_SIM__CMD_TIMEOUT_S="0.3"),
+    )
+    try:
+        tick = (await clock.recv(timeout=60)).message
+        assert await cmd.wait_for_subscribers(10)
+        while clock.take_all():  # ticks that timed out before the command's route was up
+            pass
+        tick = (await clock.recv(timeout=5)).message
+        first, started = tick, time.monotonic()
+        for _ in range(20):
+            cmd.put(ControlCommand(stamp=tick.stamp, linear=0.0, angular=0.0))
+            tick = (await clock.recv(timeout=5)).message
+        elapsed = time.monotonic() - started
+        assert tick.tick == first.tick + 20
+        assert tick.stamp - first.stamp == pytest.approx(2.0, abs=1e-6)
+        assert elapsed >= 20 * 0.05 * 0.98, f"20 ticks in {elapsed:.2f} s: faster than 2x real time"
+    finally:
+        code = stop(process)
+    assert code == 0, process.stdout.read()
+
+
 async def test_lockstep_waits_for_the_services_to_be_ready_before_its_first_tick(campus_file, hub_env, make_bus):  # noqa: F811
     robot = f"rdy{free_port()}"
     bus = await make_bus()
