@@ -378,7 +378,9 @@ async def episodes(variant: Variant, trial: int, graph: Path, map_file: Path | N
                 p = goal["planner"]
                 resolved += f"; planner {p['state']}" + (f" ({p['reason']})" if p["reason"] else "")
         log(f"   [{variant.name} trial {trial + 1}] {done[0]}/{len(tasks)} {result.task_id} ({result.range}): {verdict}, "
-            f"SPL {result.spl:.2f}, {result.path_length_m:.0f} m for {result.shortest_path_m:.0f} m, "
+            f"SPL {result.spl:.2f}, {result.path_length_m:.0f} m for {result.shortest_path_m:.0f} m"
+            + (f" (free way {result.free_path_m:.0f} m, SPL {result.spl_free:.2f}), "
+               if result.free_path_m is not None and result.spl_free is not None else ", ") +
             f"{result.collisions} collisions{with_what(result)}, {result.time_s:.0f} s, {result.final_distance_m:.1f} m off; "
             f"{resolved}")
         so_far = joined(before, now)
@@ -523,6 +525,9 @@ def summarise(results: list[dict[str, Any]], ranges: tuple[str, ...] = RANGES) -
             continue
         table[name] = {"SR": round(100.0 * np.mean([r["success"] for r in rows]), 1),
                        "SPL": round(100.0 * np.mean([r["spl"] for r in rows]), 1),
+                       # on the free way, where every episode has it (not in runs before 12-24)
+                       **({"SPL_free": round(100.0 * np.mean([r["spl_free"] for r in rows]), 1)}
+                          if all(r.get("spl_free") is not None for r in rows) else {}),
                        "CC": round(float(np.mean([r["collisions"] for r in rows])), 2),
                        "TL": round(float(np.mean([r["path_length_m"] for r in rows])), 1),
                        "episodes": len(rows)}
@@ -596,9 +601,9 @@ def write_tables(summary: dict[str, Any], out: Path) -> list[Path]:
     for table in ("table1", "table3"):
         if not summary.get(table):
             continue
-        header = ["variant", "range", "SR %", "SPL %", "CC", "TL m", "episodes"]
-        rows = [[VARIANTS[v].title if v in VARIANTS else v, r, m["SR"], m["SPL"], m["CC"], m["TL"], m["episodes"]]
-                for v, by_range in summary[table].items() for r, m in by_range.items()]
+        header = ["variant", "range", "SR %", "SPL %", "SPL free way %", "CC", "TL m", "episodes"]
+        rows = [[VARIANTS[v].title if v in VARIANTS else v, r, m["SR"], m["SPL"], m.get("SPL_free", ""), m["CC"], m["TL"],
+                 m["episodes"]] for v, by_range in summary[table].items() for r, m in by_range.items()]
         (out / f"{table}.md").write_text(markdown_table(rows, header) + "\n")
         with (out / f"{table}.csv").open("w", newline="") as f:
             csv.writer(f).writerows([header, *rows])

@@ -538,7 +538,8 @@ class Health(Message):
 class EpisodeResult(Message):
     """The simulator's score of one finished task (ground truth: `causalnav/sim/truth/...`)."""
 
-    SCHEMA_VERSION: ClassVar[int] = 3  # 2: the trail, the contacts' places, the target; 3: what each contact was with
+    # 2: the trail, the contacts' places, the target; 3: what each contact was with; 4: the free way
+    SCHEMA_VERSION: ClassVar[int] = 4
 
     index: int
     task_id: str
@@ -552,6 +553,9 @@ class EpisodeResult(Message):
     time_s: float
     timed_out: bool = False
     final_distance_m: float
+    # the robot's shortest free way and SPL on it (None from an older simulator)
+    free_path_m: float | None = None
+    spl_free: float | None = None
     # the episode's picture, in the simulator's map frame (empty from an older simulator)
     trail: list[tuple[float, float]] = Field(default_factory=list, description="where the robot went, every 0.5 m")
     contacts_at: list[tuple[float, float]] = Field(default_factory=list, description="where each contact began")

@@ -20,6 +20,7 @@ import numpy as np
 from shapely.geometry import Point
 
 from services.sim.core import Simulation
+from services.sim.geodesic import free_space_path_m
 from services.sim.robot import RobotState
 from services.sim.scoring import STOP_SPEED_MPS, SUCCESS_RADIUS_M, EpisodeScore, score_episode
 from services.sim.tasks import PlacedTask, Task, snap_start
@@ -86,6 +87,7 @@ class EpisodeRunner:
         self._still_since: float | None = None  # inside the success radius
         self._idle_since: float | None = None  # anywhere
         self._shortest = 0.0
+        self._free: float | None = None
         self._limit = 0.0
         self._outline = None  # a building target's footprint: reaching the building is reaching it
 
@@ -115,7 +117,19 @@ class EpisodeRunner:
         target = task.task.target
         self._outline = next((b.footprint for b in self.sim.world.buildings if b.id == target.id), None) \
             if target.kind == "building" and target.id else None
+        self._free = self.free_path_m(task, (sx, sy), self._outline)
         return task
+
+    def free_path_m(self, task: PlacedTask, start_xy: tuple[float, float], outline=None) -> float | None:
+        """The robot's shortest free way from `start_xy` to the task's target (to `outline`, a
+        building's footprint, when given), searched round the walking route; None if none."""
+        walk = self.sim.world.walk_network.largest_component()
+        try:
+            route = walk.shortest_path(task.start_xy, task.target_xy)[0]
+        except nx.NetworkXNoPath:
+            route = None
+        return free_space_path_m(self.sim.static, start_xy, task.target_xy, self.sim.config.limits.radius_m,
+                                 via=route, target_area=outline)
 
     def clear_of_obstacles(self, x: float, y: float, margin_m: float = 0.1, search_m: float = 3.0) -> tuple[float, float]:
         """The start itself, or the nearest point within `search_m` where the robot touches no
@@ -176,6 +190,7 @@ class EpisodeRunner:
             range=task.task.range,
             success_radius_m=self.policy.success_radius_m,
             distance_m=distance,
+            free_path_m=self._free,
         ).model_copy(update={
             "trail": [(round(x, 2), round(y, 2)) for x, y in self.sim.path.path()],
             "contacts_at": [e.where for e in self.sim.contacts.events if e.where is not None],

@@ -8,6 +8,11 @@ Pure core: no clock, no I/O.
   success; neither is declaring done 12 m away.
 * **SPL** = S * l* / max(l, l*): l* the shortest walking-network path from start to target, l
   the length the robot travelled (TL).
+* **SPL on the free way** (`spl_free`): the same with l* the shorter of that path and the
+  robot's free way among the buildings and objects (`geodesic.free_space_path_m`; to a
+  building's outline for a building). Stricter: across a square the map draws no path over
+  the walking path can be several times the way a robot drives, and SPL on it calls any
+  drive shorter than it optimal; a robot that keeps to the paths scores under 1 on this one.
 * **CC**: collisions counted as contact *events*, not ticks (`ContactCounter`): grazing along
   one wall for 50 ticks is one event; touching two pedestrians at once is two.
 """
@@ -192,6 +197,8 @@ class EpisodeScore(BaseModel):
     spl: float = Field(ge=0, le=1)
     path_length_m: float = Field(ge=0, description="TL: length travelled")
     shortest_path_m: float = Field(ge=0, description="l*: shortest walking-network path")
+    free_path_m: float | None = Field(None, ge=0, description="the robot's shortest free way (None: not measured)")
+    spl_free: float | None = Field(None, ge=0, le=1, description="SPL with l* the shorter of the two")
     collisions: int = Field(ge=0, description="CC: contact events")
     time_s: float = Field(ge=0)
     timed_out: bool = False
@@ -220,12 +227,14 @@ def score_episode(
     success_radius_m: float = SUCCESS_RADIUS_M,
     stop_speed_mps: float = STOP_SPEED_MPS,
     distance_m: float | None = None,
+    free_path_m: float | None = None,
 ) -> EpisodeScore:
     """The score of one finished episode.
 
     A timed-out episode still succeeds if the robot stands still inside the success radius
     at the end (it did stop there); one still moving at the timeout fails. `distance_m`, when
     given, is the distance to the target (a building's: to its outline), else to target_xy.
+    `free_path_m`, when given, is the robot's shortest free way, for `spl_free`.
     """
     distance = distance_m if distance_m is not None else math.hypot(
         float(final_xy[0]) - float(target_xy[0]), float(final_xy[1]) - float(target_xy[1])
@@ -239,6 +248,8 @@ def score_episode(
         spl=spl(success, shortest_path_m, path_length_m),
         path_length_m=path_length_m,
         shortest_path_m=shortest_path_m,
+        free_path_m=free_path_m,
+        spl_free=None if free_path_m is None else spl(success, min(shortest_path_m, free_path_m), path_length_m),
         collisions=collisions,
         time_s=time_s,
         timed_out=timed_out,

@@ -67,6 +67,31 @@ def test_standing_still_far_away_times_out_and_fails(sim):
     assert score.time_s == pytest.approx(2.0, abs=0.11)
 
 
+def test_spl_on_the_free_way_is_scored_beside_spl_on_the_walking_path(sim):
+    # from the campus walk south of the Library to the lawn east of it: the walk goes on to B
+    # and up to the target's side (40 + 45 = 85 m); a robot drives round the Library's
+    # south-east corner (about 62 m)
+    placed = place_tasks(parse_tasks([task(sim, (0.0, -20.0), (35.0, 25.0))]), sim)
+    runner = EpisodeRunner(sim, placed, EpisodePolicy(settle_s=1.0))
+    started = runner.start_next()
+    corner = (30.0 + 0.35, -0.35)
+    around = math.dist(started.start_xy, corner) + math.dist(corner, started.target_xy)
+    score = None
+    for _ in range(1500):  # drive round the corner, stop on the lawn
+        x, y = sim.state.x, sim.state.y
+        aim = (31.5, -1.5) if y < -1.5 else (35.0, 22.0)
+        heading = math.atan2(aim[1] - y, aim[0] - x)
+        turn = math.atan2(math.sin(heading - sim.state.yaw), math.cos(heading - sim.state.yaw))
+        arrived = math.dist((x, y), (35.0, 22.0)) < 0.5
+        sim.step(0.0 if arrived else 1.0, 0.0 if arrived else 2.0 * turn)
+        if (score := runner.after_step()) is not None:
+            break
+    assert score is not None and score.success and score.collisions == 0
+    assert score.shortest_path_m == pytest.approx(85.0, abs=0.5) and score.spl == 1.0  # shorter than the walk
+    assert around <= score.free_path_m < around * 1.03
+    assert score.spl_free == pytest.approx(score.free_path_m / max(score.path_length_m, score.free_path_m))
+
+
 def test_a_robot_stopped_away_from_its_target_gives_up_before_the_time_limit(sim):
     placed = place_tasks(parse_tasks([task(sim, (-60.0, -20.0), (40.0, 30.0))]), sim)
     runner = EpisodeRunner(sim, placed, EpisodePolicy(give_up_s=3.0))
@@ -117,6 +142,9 @@ def test_a_building_target_is_reached_at_its_outline_not_only_at_one_door(sim):
     west = (minx - 2.0, cy)  # 2 m off the other side: far from the target point, at the building
     assert math.hypot(runner.current.target_xy[0] - west[0], runner.current.target_xy[1] - west[1]) > 20.0
     assert runner.distance_to_target(*west) == pytest.approx(2.0, abs=0.5)
+    # the free way ends at the Library's west wall (x = 0), not at the target point beyond it
+    start = runner.current.start_xy
+    assert runner._free == pytest.approx(math.dist(start, (minx - 0.35, max(miny, min(maxy, start[1])))), rel=0.03)
 
 
 def test_a_start_against_a_wall_is_moved_clear_of_it(sim):
