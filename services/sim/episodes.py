@@ -11,6 +11,7 @@ shell calls `after_step` with each step's output and publishes what it returns.
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -81,6 +82,7 @@ class EpisodeRunner:
         self.sim = sim
         self.tasks = tasks
         self.policy = policy or EpisodePolicy()
+        self._walk: tuple[object, WalkNetwork] | None = None
         self.index = first - 1
         self.scores: list[EpisodeScore] = []
         self._started_at = 0.0
@@ -90,6 +92,21 @@ class EpisodeRunner:
         self._free: float | None = None
         self._limit = 0.0
         self._outline = None  # a building target's footprint: reaching the building is reaching it
+
+    @property
+    def walk(self) -> WalkNetwork:
+        """The largest part of the world's walking network (built once per world: its spatial
+        indexes with it)."""
+        if self._walk is None or self._walk[0] is not self.sim.world:
+            self._walk = (self.sim.world, self.sim.world.walk_network.largest_component())
+        return self._walk[1]
+
+    def outline_of(self, task: PlacedTask):
+        """A building target's footprint (reaching the building is reaching it), else None."""
+        target = task.task.target
+        if target.kind != "building" or not target.id:
+            return None
+        return next((b.footprint for b in self.sim.world.buildings if b.id == target.id), None)
 
     @property
     def current(self) -> PlacedTask | None:
@@ -108,24 +125,34 @@ class EpisodeRunner:
         sx, sy = self.clear_of_obstacles(*task.start_xy)
         self.sim.reseed(self.index, clear_of=(sx, sy))  # per-episode seeds: episode i is the same whatever ran before
         self.sim.reset_robot(RobotState(sx, sy, task.start_yaw, 0.0, 0.0))
-        walk = self.sim.world.walk_network.largest_component()
-        self._shortest = task.task.shortest_path_m or walk.shortest_path(task.start_xy, task.target_xy)[1]
-        self._limit = self.policy.base_time_s + self.policy.seconds_per_metre * self._shortest
+        declared = task.task.shortest_path_m or self.walk.shortest_path(task.start_xy, task.target_xy)[1]
+        self._limit = self.policy.base_time_s + self.policy.seconds_per_metre * declared
         self._started_at = self.sim.stamp
         self._still_since = None
         self._idle_since = None
-        target = task.task.target
-        self._outline = next((b.footprint for b in self.sim.world.buildings if b.id == target.id), None) \
-            if target.kind == "building" and target.id else None
+        self._outline = self.outline_of(task)
+        self._shortest = self.walking_path_m(task, self._outline)
         self._free = self.free_path_m(task, (sx, sy), self._outline)
         return task
+
+    def walking_path_m(self, task: PlacedTask, outline=None) -> float:
+        """SPL's l*: the task's walking path (as its file has it, else measured), or for a
+        building (`outline`, its footprint) the walk to the nearest side of it when that is
+        shorter: any side reaches the building, and a task file written before the task maker
+        knew that holds the way to one door, which can be far longer than the way to the
+        nearest wall (and would let a robot's SPL round up to 1)."""
+        declared = task.task.shortest_path_m or self.walk.shortest_path(task.start_xy, task.target_xy)[1]
+        if outline is None:
+            return declared
+        with contextlib.suppress(nx.NetworkXNoPath):
+            return min(declared, self.walk.path_length_to_area(task.start_xy, outline))
+        return declared
 
     def free_path_m(self, task: PlacedTask, start_xy: tuple[float, float], outline=None) -> float | None:
         """The robot's shortest free way from `start_xy` to the task's target (to `outline`, a
         building's footprint, when given), searched round the walking route; None if none."""
-        walk = self.sim.world.walk_network.largest_component()
         try:
-            route = walk.shortest_path(task.start_xy, task.target_xy)[0]
+            route = self.walk.shortest_path(task.start_xy, task.target_xy)[0]
         except nx.NetworkXNoPath:
             route = None
         return free_space_path_m(self.sim.static, start_xy, task.target_xy, self.sim.config.limits.radius_m,

@@ -2,7 +2,8 @@
 
 Targets are the map's outdoor objects (labelled, with the nearest named building as their
 landmark for phrases like "the bench near the main library") and its named buildings (the
-robot's goal is the walking-network point nearest the footprint). Starts are walking-network
+robot's goal is the walking-network point nearest the footprint, and a building is reached at
+any side of it: its walking distance is to the nearest side). Starts are walking-network
 nodes. Tasks fall near the paper's 40 / 85 / 140 m walking distances. An object its description
 could not tell from another is no target: one of its kind 10-40 m off, or, with no building to
 name it by, one elsewhere in the area or a kind the crowd parks anywhere (scooters, carts).
@@ -15,6 +16,7 @@ import math
 import sys
 from pathlib import Path
 
+import networkx as nx
 import numpy as np
 from shapely.geometry import Point
 from shapely.ops import nearest_points
@@ -98,8 +100,10 @@ def candidates_from_world(world: World, max_starts: int = 400, seed: int = 0,
             continue
         lat, lon, _ = world.frame.to_wgs84(gx, gy, 0.0)
         aliases = tuple(v for k, v in b.names.items() if v != b.name)
+        parts = getattr(b.footprint, "geoms", [b.footprint])
+        outline = tuple(tuple((float(x), float(y)) for x, y, *_ in part.exterior.coords) for part in parts)
         targets.append(TargetCandidate(id=b.id, label=b.names.get("name:en", b.name), kind="building", category=b.kind,
-                                       xy=(gx, gy), lat=float(lat), lon=float(lon), aliases=aliases))
+                                       xy=(gx, gy), lat=float(lat), lon=float(lon), aliases=aliases, outline=outline))
     def off_the_road(x: float, y: float) -> bool:
         return world.road_network.distance_to(Point(x, y)) >= ROAD_CLEARANCE_M
 
@@ -147,7 +151,14 @@ def main(argv: list[str] | None = None) -> int:
         except Exception:  # no path between the two
             return None
 
-    tasks = generate_tasks(candidates, shortest, args.seed, per_range=args.per_range, max_path_queries=20_000)
+    def to_outline(a, footprint):
+        try:
+            return walk.path_length_to_area(a, footprint)
+        except nx.NetworkXNoPath:  # the building's paths are not joined to the start
+            return None
+
+    tasks = generate_tasks(candidates, shortest, args.seed, per_range=args.per_range, max_path_queries=20_000,
+                           path_to_outline_fn=to_outline)
     dump_tasks(tasks, args.out)
     by_range: dict[str, int] = {}
     for t in tasks:

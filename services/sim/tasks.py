@@ -19,7 +19,8 @@ entry raises `TaskFileError` naming the file, the task (id and index) and the fi
 
 Geodesy and the walking network belong to the world: `snap_start` takes the caller's
 `to_enu(lat, lon) -> (x, y)` and `snap_fn(x, y) -> ((x', y'), distance_m)`, and
-`generate_tasks` the caller's `shortest_path_fn(start_xy, target_xy) -> metres | None`.
+`generate_tasks` the caller's `shortest_path_fn(start_xy, target_xy) -> metres | None` (and
+`path_to_outline_fn(start_xy, footprint) -> metres | None` for a building reached at any side).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+import shapely
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 from scipy.spatial import cKDTree
@@ -46,6 +48,7 @@ ToEnu = Callable[[float, float], Sequence[float]]
 ToLatLon = Callable[[float, float], Sequence[float]]
 SnapFn = Callable[[float, float], tuple[Sequence[float], float]]
 ShortestPathFn = Callable[[XY, XY], float | None]
+PathToOutlineFn = Callable[[XY, Any], float | None]  # (start, a shapely footprint) -> metres
 
 
 class TaskFileError(ValueError):
@@ -235,6 +238,8 @@ class TargetCandidate(BaseModel):
     `xy` is where the robot should end up (for a building, a reachable point by it, not a
     centroid deep inside a large footprint). `near` names a landmark for spatial phrasing
     ("the bench near the main library"); with `near_xy` the phrasing may use a direction too.
+    `outline`, for a building: the outer ring of each part of its footprint. The building is
+    reached at any side of it, so a start's distance is taken to the outline, not to `xy`.
     """
 
     model_config = ConfigDict(extra="ignore", frozen=True, coerce_numbers_to_str=True)
@@ -249,6 +254,13 @@ class TargetCandidate(BaseModel):
     near: str | None = None
     near_xy: XY | None = None
     aliases: tuple[str, ...] = ()
+    outline: tuple[tuple[XY, ...], ...] = ()
+
+    def footprint(self):
+        """The outline as one shapely geometry, or None without one."""
+        if not self.outline:
+            return None
+        return shapely.union_all([shapely.Polygon(ring) for ring in self.outline])
 
 
 class StartCandidate(BaseModel):
@@ -373,6 +385,7 @@ def generate_tasks(
     to_latlon: ToLatLon | None = None,
     strict: bool = False,
     min_start_m: float = 15.0,
+    path_to_outline_fn: PathToOutlineFn | None = None,
 ) -> list[Task]:
     """Tasks whose shortest walking path falls within ±tolerance of each range's nominal length.
 
@@ -387,6 +400,11 @@ def generate_tasks(
     wanted task) comes back short, or raises ValueError with `strict`. A start closer than
     `min_start_m` in a straight line to its target is never used: the robot would stand inside
     the success radius (10 m) at once, whatever the walking path.
+
+    A target with an `outline` (a building) is reached at any side: the straight-line tests
+    measure to the outline, and the walking length is `path_to_outline_fn(start_xy, footprint)`
+    when given (else `shortest_path_fn` to its `xy`). A start 1 m from a museum's back wall is
+    no 140 m task because the way to its front door is 140 m.
     """
     ranges = dict(NOMINAL_RANGES_M if ranges is None else ranges)
     if per_range < 0:
@@ -424,6 +442,7 @@ def generate_tasks(
         "object": [i for i, t in enumerate(targets) if t.kind == "object"],
         "building": [i for i, t in enumerate(targets) if t.kind == "building"],
     }
+    footprints = {i: t.footprint() for i, t in enumerate(targets) if t.outline}
     budget = max_path_queries if max_path_queries is not None else 200 * per_range
     path_cache: dict[tuple[int, int], float | None] = {}
     used_pairs: set[tuple[int, int]] = set()
@@ -445,10 +464,17 @@ def generate_tasks(
                 kind = "building" if kind == "object" else "object"
             ti = rng.choice(pools[kind])
             target = targets[ti]
+            footprint = footprints.get(ti)
             if ti not in reach:
-                near = tree.query_ball_point(target.xy, r=high)
-                reach[ti] = sorted(int(s) for s in near
-                                   if np.hypot(*(start_xy[int(s)] - target.xy)) >= min_start_m)
+                if footprint is None:
+                    near = tree.query_ball_point(target.xy, r=high)
+                    gap = np.hypot(*(start_xy[near] - target.xy).T) if near else np.zeros(0)
+                else:  # within `high` of the outline: within that plus its size of `xy`
+                    ring = np.concatenate([np.asarray(r, float) for r in target.outline])
+                    size = float(np.max(np.hypot(*(ring - target.xy).T)))
+                    near = tree.query_ball_point(target.xy, r=high + size)
+                    gap = shapely.distance(shapely.points(start_xy[near]), footprint) if near else np.zeros(0)
+                reach[ti] = sorted(int(s) for s, g in zip(near, gap, strict=True) if min_start_m <= g <= high)
             options = [s for s in reach[ti] if (s, ti) not in tried and (s, ti) not in used_pairs]
             if not options:
                 pools[kind].remove(ti)  # no start left for this target in this range
@@ -458,9 +484,11 @@ def generate_tasks(
             key = (si, ti)
             if key not in path_cache:
                 queries += 1
-                length = shortest_path_fn(
-                    (float(start_xy[si, 0]), float(start_xy[si, 1])), target.xy
-                )
+                here = (float(start_xy[si, 0]), float(start_xy[si, 1]))
+                if footprint is not None and path_to_outline_fn is not None:
+                    length = path_to_outline_fn(here, footprint)
+                else:
+                    length = shortest_path_fn(here, target.xy)
                 path_cache[key] = (
                     float(length) if length is not None and math.isfinite(length) else None
                 )

@@ -257,6 +257,39 @@ class WalkNetwork:
     def path_length(self, a, b) -> float:
         return self.shortest_path(a, b)[1]
 
+    def path_length_to_area(self, a, area, slack_m: float = 5.0, step_m: float = 1.0) -> float:
+        """The shortest way from `a` (a node or a point, snapped as in `shortest_path`) to a
+        shapely geometry: along the network, then straight off it, from a point no more than
+        `slack_m` farther from the geometry than the network's nearest point (a longer straight
+        line would cut across whatever stands between). A building is reached at any side of it:
+        the way to the building is this, not the way to one door. Raises
+        `networkx.NetworkXNoPath` if the part of the network `a` is on does not come near."""
+        if len(self) == 0:
+            raise nx.NetworkXNoPath("the network is empty")
+        reach_m = self.distance_to(area) + slack_m
+        near = self.edges_near(area, reach_m)
+        src = self._endpoint(a)
+        ends = {n for edge in near for n in edge}
+        dist, _ = self._dijkstra({n: c for n, c, _ in src[0]}, ends, cutoff=math.inf)
+        best = math.inf
+        for u, v in near:
+            line = self.graph.edges[u, v]["geometry"]
+            length = float(line.length)
+            along = np.linspace(0.0, length, max(2, int(math.ceil(length / step_m)) + 1))
+            off = shapely.distance(shapely.line_interpolate_point(line, along), area)
+            cost = np.full(len(along), math.inf)
+            if u in dist:
+                cost = np.minimum(cost, dist[u] + along)
+            if v in dist:
+                cost = np.minimum(cost, dist[v] + length - along)
+            if src[1] is not None and set(src[1][:2]) == {u, v}:  # the start lies on this edge
+                cost = np.minimum(cost, np.abs(along - src[1][2]))
+            cost[off > reach_m] = math.inf  # the edge comes near, this point of it does not
+            best = min(best, float(np.min(cost + off)))
+        if not math.isfinite(best):
+            raise nx.NetworkXNoPath("the area's part of the network is not joined to the start")
+        return best
+
     def _endpoint(self, p):
         """`([(node, cost to reach it, polyline from the point to it)], (u, v, along) or None)`."""
         if isinstance(p, (tuple, list, np.ndarray)):

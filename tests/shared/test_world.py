@@ -236,3 +236,30 @@ def test_walk_network_from_polylines():
     assert net.shortest_path((1.5, 2.0), (3.0, 4.0))[1] == pytest.approx(2.5)
     assert net.snap(3.0, 6.0) == ((3.0, 4.0), pytest.approx(2.0))
     assert net.distance_to(Point(7.0, 2.0)) == pytest.approx(1.0)
+
+
+def test_path_length_to_area_reaches_the_nearest_side_not_one_door():
+    # a square block with a path round three sides of it; the start is on the west side
+    net = WalkNetwork.from_polylines([
+        ([1, 2], np.array([[0.0, 0.0], [0.0, 40.0]]), {}),     # west, x = 0
+        ([2, 3], np.array([[0.0, 40.0], [40.0, 40.0]]), {}),   # north, y = 40
+        ([3, 4], np.array([[40.0, 40.0], [40.0, 0.0]]), {}),   # east, x = 40
+        ([5, 6], np.array([[100.0, 0.0], [100.0, 10.0]]), {}),  # a path nobody can walk to
+    ])
+    block = shapely.box(5.0, 5.0, 35.0, 35.0)
+    # from the west path at y = 20 the block is 5 m straight across
+    assert net.path_length_to_area((0.0, 20.0), block) == pytest.approx(5.0)
+    # from the end of the west path: straight off it to the block's corner
+    assert net.path_length_to_area(1, block) == pytest.approx(math.hypot(5.0, 5.0), abs=0.1)
+    # a building seen only from the east path: round by the north side
+    # (the nearest path is 2 m off, so the last straight line is at most 7 m: it leaves the
+    # east path at y = 30 + sqrt(7² - 2²) for the block's corner, not the north path for its
+    # far side across the first block)
+    east = shapely.box(42.0, 10.0, 50.0, 30.0)
+    leave = 30.0 + math.sqrt(7.0**2 - 2.0**2)
+    assert net.path_length_to_area((0.0, 20.0), east) == pytest.approx(20 + 40 + (40 - leave) + 7.0, abs=0.1)
+    # the door nearest the block's centre is on no path at all: walking to the block is shorter
+    # than walking to a point on the east path
+    assert net.path_length_to_area((0.0, 20.0), block) < net.shortest_path((0.0, 20.0), (40.0, 20.0))[1]
+    with pytest.raises(nx.NetworkXNoPath):
+        net.path_length_to_area((0.0, 20.0), shapely.box(102.0, 2.0, 104.0, 4.0))  # by a path the start cannot reach

@@ -145,6 +145,17 @@ def test_a_building_target_is_reached_at_its_outline_not_only_at_one_door(sim):
     # the free way ends at the Library's west wall (x = 0), not at the target point beyond it
     start = runner.current.start_xy
     assert runner._free == pytest.approx(math.dist(start, (minx - 0.35, max(miny, min(maxy, start[1])))), rel=0.03)
+    # and so does SPL's shortest path: a task file's way to the door beyond the building, here
+    # 200 m, gives way to the walk to its nearest side
+    walk = sim.world.walk_network.largest_component()
+    to_wall = walk.path_length_to_area(start, building.footprint)
+    assert to_wall < walk.shortest_path(start, runner.current.target_xy)[1]
+    assert runner._shortest == pytest.approx(to_wall)
+    spec["shortest_path_m"] = 200.0
+    runner = EpisodeRunner(sim, place_tasks(parse_tasks([spec]), sim))
+    runner.start_next()
+    assert runner._shortest == pytest.approx(to_wall)
+    assert runner._limit == pytest.approx(runner.policy.base_time_s + runner.policy.seconds_per_metre * 200.0)
 
 
 def test_a_start_against_a_wall_is_moved_clear_of_it(sim):

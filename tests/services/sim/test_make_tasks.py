@@ -110,3 +110,25 @@ def test_no_task_starts_the_robot_on_a_road(campus_file):
     assert any(roads.distance(Point(walk.node_xy(n))) < ROAD_CLEARANCE_M for n in walk.graph.nodes)  # there are such
     starts = candidates_from_world(world).starts
     assert starts and all(roads.distance(Point(s.xy)) >= ROAD_CLEARANCE_M for s in starts)
+
+
+def test_a_building_task_is_as_long_as_the_way_to_the_nearest_side_of_it(campus_file, tmp_path):
+    from shapely.geometry import Point
+
+    from services.sim.tasks import load_tasks
+
+    world = load_world(campus_file, seed=0)
+    walk = world.walk_network.largest_component()
+    out = tmp_path / "tasks.json"
+    assert main(["--map", str(campus_file), "--out", str(out), "--per-range", "4"]) == 0
+    buildings = [t for t in load_tasks(out) if t.target.kind == "building"]
+    assert buildings
+    hall = next(t for t in candidates_from_world(world).targets if t.kind == "building")
+    assert hall.outline and hall.footprint().equals(world.building(hall.label).footprint)
+    for t in buildings:
+        footprint = next(b.footprint for b in world.buildings if b.id == t.target.id)
+        start = tuple(world.frame.xy_from_lonlat([[t.start.lon, t.start.lat]])[0])
+        assert t.shortest_path_m == round(walk.path_length_to_area(start, footprint), 3)
+        assert footprint.distance(Point(start)) >= 15.0  # not beside it from the start
+        assert t.shortest_path_m <= walk.shortest_path(start, world.frame.xy_from_lonlat(
+            [[t.target.lon, t.target.lat]])[0])[1] + 10.0

@@ -4,6 +4,7 @@ import math
 import networkx as nx
 import numpy as np
 import pytest
+import shapely
 import yaml
 
 from services.sim.tasks import (
@@ -273,3 +274,28 @@ def test_direction_words():
     assert direction_word(0, 1) == "north"
     assert direction_word(-1, -1) == "south-west"
     assert direction_word(1, -0.1) == "east"
+
+
+def test_a_building_is_reached_at_any_side_of_its_outline(path_fn):
+    # a 60 m block; its door (xy) is on the south side; starts on a line to its north
+    block = ((40.0, 40.0), (100.0, 40.0), (100.0, 100.0), (40.0, 100.0), (40.0, 40.0))
+    museum = TargetCandidate(id="b", label="Museum", kind="building", xy=(70.0, 35.0), outline=(block,))
+    starts = tuple(StartCandidate(xy=(70.0, 100.0 + d)) for d in (2.0, 10.0, 20.0, 30.0, 45.0))
+    candidates = TaskCandidates(targets=(museum,), starts=starts)
+
+    def round_the_block(a, b):  # to the door: round the block from the north
+        return 60.0 + 2 * 30.0 + (a[1] - 100.0)
+
+    def to_outline(a, footprint):
+        return footprint.distance(shapely.Point(a))
+
+    tasks = generate_tasks(candidates, round_the_block, 0, per_range=5, ranges={"small": 40.0}, tolerance=0.6,
+                           max_per_target=5, to_latlon=fake_latlon, path_to_outline_fn=to_outline)
+    # 2 m and 10 m from the back wall are inside the success radius at once, whatever the way
+    # to the door; 20, 30 and 45 m are small tasks by their way to the wall, not 140 m ones
+    assert sorted(t.shortest_path_m for t in tasks) == [20.0, 30.0, 45.0]
+    # without the outline the same starts are 120-165 m ways to the door: none is small
+    door_only = candidates.model_copy(update={"targets": (museum.model_copy(update={"outline": ()}),)})
+    assert generate_tasks(door_only, round_the_block, 0, per_range=5, ranges={"small": 40.0}, tolerance=0.6,
+                          max_per_target=5, to_latlon=fake_latlon) == []
+    assert museum.footprint().area == pytest.approx(3600.0)
