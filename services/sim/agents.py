@@ -44,6 +44,11 @@ class CrowdConfig:
     lateral_offset_m: float = 1.0
     vehicle_speed: tuple[float, float] = (6.0, 1.5)
     intersection_stop_s: tuple[float, float] = (1.0, 6.0)
+    # a car pulls away from a stop and brakes for the junction it stops at, as a town car does
+    # (0 to 6 m/s in 2.4 s, 6 m/s to standing in 6 m): one that went from standing to full
+    # speed in one tick gave a robot crossing in front of it a second less than a real one
+    vehicle_accel_mps2: float = 2.5
+    vehicle_brake_mps2: float = 3.0
     quasi_static_dwell_s: tuple[float, float] = (60.0, 600.0)
     quasi_static_move_m: tuple[float, float] = (5.0, 25.0)
     quasi_static_speed: float = 1.0
@@ -64,6 +69,7 @@ class Agent:
     y: float
     yaw: float = 0.0
     speed: float = 0.0  # cruising speed when moving
+    pace: float = 0.0  # a vehicle's speed now (it speeds up to `speed` and brakes for stops)
     vx: float = 0.0
     vy: float = 0.0
     # the route ahead: (graph node, its position), nearest first
@@ -222,7 +228,7 @@ class Crowd:
         c = self.config
         if agent.wait_s > 0.0:
             agent.wait_s = max(0.0, agent.wait_s - dt)
-            agent.vx = agent.vy = 0.0
+            agent.vx = agent.vy = agent.pace = 0.0
             if agent.wait_s == 0.0 and agent.kind is AgentKind.QUASI_STATIC:
                 agent.waypoints = self._short_move(agent)
             return
@@ -234,9 +240,9 @@ class Crowd:
             graph = self._road if agent.kind is AgentKind.VEHICLE else self._walk
             agent.waypoints = self._route(graph, agent.node)
             if not agent.waypoints:
-                agent.vx = agent.vy = 0.0
+                agent.vx = agent.vy = agent.pace = 0.0
                 return
-        budget = agent.speed * dt
+        budget = (self._vehicle_pace(agent, dt) if agent.kind is AgentKind.VEHICLE else agent.speed) * dt
         x, y = agent.x, agent.y
         while budget > 0.0 and agent.waypoints:
             node, point = agent.waypoints[0]
@@ -259,6 +265,26 @@ class Crowd:
         agent.x, agent.y = x, y
         if agent.kind is AgentKind.QUASI_STATIC and not agent.waypoints:
             agent.wait_s = float(self.rng.uniform(*c.quasi_static_dwell_s))  # parked again
+
+    def _vehicle_pace(self, agent: Agent, dt: float, crawl_mps: float = 0.5) -> float:
+        """The vehicle's speed this tick: up from the last at `vehicle_accel_mps2`, down to
+        what lets it stop at `vehicle_brake_mps2` at the next junction on its way (it stops at
+        every one, `_arrived`; the last metres at `crawl_mps`, so that it gets there), never
+        over its own."""
+        c = self.config
+        to_stop, x, y = math.inf, agent.x, agent.y
+        run = 0.0
+        for node, point in agent.waypoints:
+            run += math.hypot(point[0] - x, point[1] - y)
+            x, y = point[0], point[1]
+            if self._road is not None and self._road.degree(node) >= 3:
+                to_stop = run
+                break
+            if run * c.vehicle_brake_mps2 > agent.speed ** 2:  # farther than it needs to brake from full speed
+                break
+        cap = math.sqrt(2.0 * c.vehicle_brake_mps2 * to_stop) if math.isfinite(to_stop) else math.inf
+        agent.pace = min(agent.speed, agent.pace + c.vehicle_accel_mps2 * dt, max(cap, crawl_mps))
+        return agent.pace
 
     def _arrived(self, agent: Agent, node: Hashable) -> bool:
         """At a waypoint: pedestrians sometimes pause, vehicles stop at intersections."""

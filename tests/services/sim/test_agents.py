@@ -66,6 +66,29 @@ def test_vehicles_stop_at_intersections_and_drive_between_them():
     assert driving > 0 and stopped_at_junction > 0
 
 
+def test_vehicles_pull_away_and_brake_for_the_junctions_they_stop_at():
+    c = crowd(2, pedestrians=0, quasi_static=0, vehicles=6, vehicle_speed=(8.0, 0.5))
+    accel, brake, dt = c.config.vehicle_accel_mps2, c.config.vehicle_brake_mps2, 0.1
+    last = {a.id: 0.0 for a in c.agents}
+    pulled_away = braked = 0
+    for _ in range(1500):
+        c.step(dt)
+        for a in c.agents:
+            speed = math.hypot(a.vx, a.vy)
+            # never faster than its own speed, never more than the acceleration's gain a tick
+            assert speed <= a.speed + 1e-6 and speed <= last[a.id] + accel * dt + 1e-6
+            if a.wait_s > 0 and speed > 0:  # it has just stopped at a junction: it came in slowly
+                assert speed <= max(2 * brake * dt, 0.5) + 1e-6
+                braked += 1
+            if last[a.id] == 0 and speed > 0:
+                assert speed <= accel * dt + 1e-6  # from standing: one tick's gain
+                pulled_away += 1
+            last[a.id] = speed
+    assert pulled_away > 5 and braked > 5
+    # at full speed between junctions 80 m apart (8 m/s needs 26 s to reach across 10 m blocks: never)
+    assert max(math.hypot(a.vx, a.vy) for a in c.agents) < 8.0
+
+
 def test_quasi_static_objects_stay_then_move_then_settle():
     c = crowd(5, pedestrians=0, vehicles=0, quasi_static=6, quasi_static_dwell_s=(5.0, 10.0))
     start = {a.id: (a.x, a.y) for a in c.agents}
