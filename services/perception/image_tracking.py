@@ -16,8 +16,11 @@ would cut that object into several tracks. But class-agnostic IoU matching lets 
 onto a neighbour when its own object vanishes: on simulator frames a person's track went on
 with the car the person walked past. So labels check the result instead: a detection whose
 label the track has never been given *and* whose box has another shape than the track's last
-box (width or height off by more than `relabel_size_ratio`) is another object, and the track
-goes on under a new id (`splits` counts them). A paraphrase alone never splits: it keeps the
+box (width, height or width-to-height ratio off by more than `relabel_size_ratio`) is another
+object, and the track goes on under a new id (`splits` counts them). The ratio of the sides is
+there because width and height alone miss a car cut short by the image edge or by the person in
+front of it: its box can be within 2× of a pedestrian's both ways and still twice as wide for
+its height (26 × 34 px against 14 × 38 on simulator frames). A paraphrase alone never splits: it keeps the
 box's shape; and a label the track already has never splits either. (Box overlap is no test
 here: a far pedestrian's box is a few pixels wide and its IoU with itself a frame later is
 often below 0.3, as low as a person's box against a car's.)
@@ -56,8 +59,9 @@ class ImageTrackerConfig:
     high_conf_det_threshold: float = 0.5  # first association stage at or above; second below
     minimum_iou_threshold: float = 0.1  # a match needs at least this overlap with the prediction
     minimum_consecutive_frames: int = 2  # frames in a row before a track gets an id
-    # a label new to a track, on a box whose width or height is off from the track's last box by
-    # more than this factor: another object the track jumped onto, given a new id
+    # a label new to a track, on a box whose width, height or width-to-height ratio is off from
+    # the track's last box by more than this factor: another object the track jumped onto, given
+    # a new id
     relabel_size_ratio: float = 2.0
     label_memory: int = 16  # distinct labels remembered per track
 
@@ -73,11 +77,13 @@ class ImageTrackerConfig:
 
 
 def _size_ratio(a: np.ndarray, b: np.ndarray) -> float:
-    """How much two boxes differ in shape: the larger of the width and height ratios (>= 1)."""
+    """How much two boxes differ in shape: the largest of their width, height and
+    width-to-height ratios (>= 1)."""
     wa, ha, wb, hb = a[2] - a[0], a[3] - a[1], b[2] - b[0], b[3] - b[1]
     if min(wa, ha, wb, hb) <= 0.0:
         return math.inf
-    return float(max(wa / wb, wb / wa, ha / hb, hb / ha))
+    aspect = (wa * hb) / (ha * wb)
+    return float(max(wa / wb, wb / wa, ha / hb, hb / ha, aspect, 1.0 / aspect))
 
 
 class ImageTracker:

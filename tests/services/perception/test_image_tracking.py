@@ -131,6 +131,26 @@ def test_a_track_does_not_carry_its_id_onto_another_object():
     assert out.detections[0].track_id == car_id and tracker.labels(car_id) == ["car", "vehicle"]
 
 
+def test_a_car_cut_short_is_not_taken_for_the_person_by_it():
+    # the case from simulator frames: a car half hidden behind the pedestrian who stood in front
+    # of it; its box (26 × 34 px) is within 2× of the person's (14 × 38) in width and in height,
+    # but twice as wide for its height
+    tracker = ImageTracker()
+    for k in range(10):
+        out = tracker.update(message(k, [box_at(300, 120, 14, 38)], labels=["pedestrian" if k % 3 else "person"]))
+    (person_id,) = {x.track_id for x in out.detections}
+    out = tracker.update(message(10, [box_at(296, 122, 26, 34)], labels=["car"]))
+    car_id = out.detections[0].track_id
+    assert car_id is not None and car_id != person_id and tracker.splits == 1
+    # the same person, turned so that the box is a little wider, is no other object
+    tracker = ImageTracker()
+    for k in range(10):
+        out = tracker.update(message(k, [box_at(300, 120, 14, 38)], labels=["person"]))
+    (person_id,) = {x.track_id for x in out.detections}
+    out = tracker.update(message(10, [box_at(300, 120, 20, 37)], labels=["pedestrian"]))
+    assert out.detections[0].track_id == person_id and tracker.splits == 0
+
+
 def test_a_dropped_frame_is_a_longer_step_not_a_lost_track():
     # 12 px per frame, 20 px wide: after a 0.4 s gap the object is 48 px on, where only a
     # motion model stepped by the stamps still overlaps it
