@@ -12,15 +12,16 @@ there until the mover has passed, and the next cycle's trajectory goes on. A rob
 a strip is not stopped there: getting out of the lane is the way out, the barriers' business.
 
 **A car standing in the road** after it has moved (quasi-static: stopped at a junction, in a
-queue) has no strip, and drives off at its full speed the moment it goes, into any of the
-junction's roads: a robot crossing the side road right beside it is hit before the tracker
-has seen it move (a car stopped at the junction node with the robot's crossing 1.5 m off,
-twice in one task). So, where the planner knows the roads (`in_road`), the road within
-`stopped_reach_m` of such a vehicle (a mover at least `vehicle_length_m` long; the half-plane
-ahead of it when its recent boxes show which way it came, else all round) counts as its way
-until it has gone: the robot waits at the kerb, and walks on along the kerb, which is not in
-the road. A car **creeping** (moving, but slower than `fast_mps`: braking to its stop at a
-junction, or pulling off from it) counts the same, its way ahead the way it moves: too slow
+queue) has no strip, and drives off the moment it goes, into any of the junction's roads (the
+simulator's cars pull away at 2.5 m/s², 8 m in 2.5 s): a robot crossing the side road right
+beside it is hit before the tracker has seen it move (a car stopped at the junction node with
+the robot's crossing 1.5 m off, twice in one task, when the cars drove off at full speed).
+So, where the planner knows the roads (`in_road`), the road within `stopped_reach_m` of such a
+vehicle (a mover at least `vehicle_length_m` long; the half-plane ahead of it when its recent
+boxes show which way it came, else all round) counts as its way until it has gone:
+the robot waits at the kerb, and walks on along the kerb, which is not in the road.
+A car **creeping** (moving, but slower than `fast_mps`: braking to its stop at a junction, or
+pulling off from it) counts the same, its way ahead the way it moves: too slow
 for a strip, it is the same car a second before it stands or after it goes, and a robot that
 crossed in front of it then would be in its way when it stops there or drives on.
 
@@ -64,7 +65,7 @@ class TrafficConfig:
     extend_m: float = 8.0  # the trajectory is checked this far on past its end, straight on
     # a vehicle standing in the road after it has moved: the road this far round it is its way
     stopped_vehicles: bool = True
-    stopped_reach_m: float = 8.0  # about 1.3 s at the simulator's 6 m/s, from a standing start
+    stopped_reach_m: float = 8.0  # 2.5 s for a car pulling away at 2.5 m/s² (the simulator's)
     vehicle_length_m: float = 2.5  # a mover's box this long (its larger side) is a vehicle's
     # a creeping vehicle's way is the way its velocity points from this speed on (slower, a
     # tracked velocity's direction is mostly noise: the way its recent boxes came)
