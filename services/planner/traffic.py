@@ -21,9 +21,19 @@ vehicle (a mover at least `vehicle_length_m` long; the half-plane ahead of it wh
 boxes show which way it came, else all round) counts as its way until it has gone:
 the robot waits at the kerb, and walks on along the kerb, which is not in the road.
 A car **creeping** (moving, but slower than `fast_mps`: braking to its stop at a junction, or
-pulling off from it) counts the same, its way ahead the way it moves: too slow
-for a strip, it is the same car a second before it stands or after it goes, and a robot that
-crossed in front of it then would be in its way when it stops there or drives on.
+pulling off from it) counts the same, its way ahead the way it moves: it is the same car a
+second before it stands or after it goes, and a robot that crossed in front of it then would
+be in its way when it stops there or drives on.
+
+**A car pulling away** is tracked slower than it goes (a velocity is a few boxes old) and
+goes faster every second: timed at its tracked speed, a car 9 m from the robot's crossing at
+1.4 m/s is 6 s off, and is there in 2. So a vehicle moving at `creep_heading_mps` or more has
+a strip too, and while it is slower than `pull_away_top_mps` its strip is timed as a car's
+speeding up at `pull_away_mps2` to that speed (`Strip.time_to`); faster vehicles, and movers
+smaller than a vehicle (a cyclist), at their speed. A car braking to its stop is timed the same:
+the track's velocity does not tell the two apart, and waiting for a car that stops is the
+cheaper mistake (two contacts in 65 episodes at 80b475b, cars pulling away from a junction
+with the robot crossing 9 and 14 m ahead of them, once the simulator's cars sped up as cars do).
 
 **A robot in the lane already** (walking down a street with no room at its side, a long
 diagonal across a square the cars drive through, a crossing it is halfway over) with a fast
@@ -70,6 +80,10 @@ class TrafficConfig:
     # a creeping vehicle's way is the way its velocity points from this speed on (slower, a
     # tracked velocity's direction is mostly noise: the way its recent boxes came)
     creep_heading_mps: float = 0.5
+    # a vehicle slower than this may be pulling away (from a stop, a queue, a turn): its strip's
+    # times are those of a car speeding up at `pull_away_mps2` to this speed (the module's doc)
+    pull_away_top_mps: float = 6.0  # the simulator's cars' mean speed; faster ones keep theirs
+    pull_away_mps2: float = 2.5  # a car pulling away briskly (the simulator's do so)
     # a point this near a road's centreline is in the road; the kerbside route keeps 2.5 m off
     in_road_m: float = 1.75
     # a robot in a strip whose mover gets to it this soon steps out of it: turning and 2 m
@@ -102,6 +116,21 @@ class Strip:
     speed: float
     half_length: float
     half_width: float
+    accel: float = 0.0  # speeding up at this rate (0: at its speed)...
+    top_speed: float = 0.0  # ...up to this speed
+
+    def time_to(self, d: np.ndarray) -> np.ndarray:
+        """When the mover will have gone `d` metres on (negative: how long ago it was `-d`
+        metres back, at its speed now)."""
+        d = np.asarray(d, dtype=float)
+        v, a, top = self.speed, self.accel, self.top_speed
+        if a <= 0.0 or top <= v:
+            return d / v
+        t_top = (top - v) / a  # at its top speed from then on, `d_top` metres on
+        d_top = v * t_top + 0.5 * a * t_top * t_top
+        on = np.clip(d, 0.0, None)
+        speeding_up = (np.sqrt(v * v + 2.0 * a * np.minimum(on, d_top)) - v) / a
+        return np.where(d < 0.0, d / v, np.where(on <= d_top, speeding_up, t_top + (on - d_top) / top))
 
     def across(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
         return np.abs((px - self.x) * self.uy - (py - self.y) * self.ux)
@@ -117,7 +146,7 @@ class Strip:
         """Which points it covers, its front there within `seconds` (or alongside them now)."""
         s = self.along(px, py)
         return ((self.across(px, py) <= self.half_width) & (s >= -self.half_length)
-                & ((s - self.half_length) / self.speed <= seconds))
+                & (self.time_to(s - self.half_length) <= seconds))
 
 
 @dataclass
@@ -181,13 +210,16 @@ def along_the_road(x: float, y: float, ux: float, uy: float, config: TrafficConf
 
 def strips(tracks: Sequence[MoverTrack], config: TrafficConfig, robot_radius_m: float,
            road_directions: RoadDirections | None = None) -> list[Strip]:
-    """The strips of the tracks moving at `fast_mps` or more, grown by the robot and the margin,
-    each along its road where `road_directions` knows one (`along_the_road`)."""
+    """The strips of the tracks moving at `fast_mps` or more, and of the vehicles moving at
+    `creep_heading_mps` or more, grown by the robot and the margin, each along its road where
+    `road_directions` knows one (`along_the_road`); a vehicle's slower than `pull_away_top_mps`
+    timed as one pulling away."""
     out = []
     grow = robot_radius_m + config.margin_m
     for t in tracks:
         speed = math.hypot(t.velocity.x, t.velocity.y)
-        if t.motion_state != MotionState.DYNAMIC or speed < config.fast_mps:
+        vehicle = max(t.box.size.x, t.box.size.y) >= config.vehicle_length_m
+        if t.motion_state != MotionState.DYNAMIC or speed < (config.creep_heading_mps if vehicle else config.fast_mps):
             continue
         ux, uy = along_the_road(t.box.center.x, t.box.center.y, t.velocity.x / speed, t.velocity.y / speed,
                                 config, road_directions)
@@ -197,7 +229,9 @@ def strips(tracks: Sequence[MoverTrack], config: TrafficConfig, robot_radius_m: 
         # the tracker need not be its heading)
         along = abs(hx * (c * ux + s * uy)) + abs(hy * (-s * ux + c * uy))
         across = abs(hx * (c * uy - s * ux)) + abs(hy * (s * uy + c * ux))
-        out.append(Strip(t.track_id, t.box.center.x, t.box.center.y, ux, uy, speed, along + grow, across + grow))
+        pull_away = config.pull_away_mps2 if vehicle else 0.0
+        out.append(Strip(t.track_id, t.box.center.x, t.box.center.y, ux, uy, speed, along + grow, across + grow,
+                         pull_away, config.pull_away_top_mps))
     return out
 
 
@@ -251,8 +285,8 @@ def wait_before(states: np.ndarray, times: np.ndarray, tracks: Sequence[MoverTra
         across = way.across(xy[:, 0], xy[:, 1]) <= way.half_width
         s = way.along(xy[:, 0], xy[:, 1])
         ahead = s >= -way.half_length  # behind the mover's tail (and the margins) it has passed
-        arrives = (s - way.half_length) / way.speed  # when the mover's front gets to each point
-        leaves = (s + way.half_length) / way.speed  # and its tail has gone by
+        arrives = way.time_to(s - way.half_length)  # when the mover's front gets to each point
+        leaves = way.time_to(s + way.half_length)  # and its tail has gone by
         in_way = across & ahead
         if not in_way.any() or arrives[in_way].min() > config.horizon_s:
             continue
@@ -283,8 +317,8 @@ def ways_out(xy: tuple[float, float], tracks: Sequence[MoverTrack], config: Traf
     coming = [w for w in ways if w.comes_within(x, y, config.clear_within_s)[0]]
     if not coming:
         return [], None
-    soonest = min(coming, key=lambda w: float(w.along(x, y)[0]) / w.speed)
-    if (float(soonest.along(x, y)[0]) - soonest.half_length) / soonest.speed < config.clear_min_s:
+    soonest = min(coming, key=lambda w: float(w.time_to(w.along(x, y))[0]))
+    if float(soonest.time_to(soonest.along(x, y) - soonest.half_length)[0]) < config.clear_min_s:
         return [], None  # too late to walk out: the barriers hold the robot
     right = float(soonest.right_of(x, y)[0])
     first = 1.0 if right >= 0.0 else -1.0

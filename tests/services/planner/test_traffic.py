@@ -212,12 +212,33 @@ def test_a_car_creeping_toward_the_crossing_is_waited_for_as_one_standing_there_
     assert waited.heading == pytest.approx((0.0, 1.0))
     assert 1.5 < states[stop, 0] < 4.0 - 1.75  # at the kerb
     assert wait(states, times, car(-3.0, -1.5), in_road=lane_along_x4) == (None, None)  # creeping away, south
-    assert wait(states, times, car(-3.0, 1.5), in_road=None) == (None, None)  # without the roads: the barriers'
+    # without the roads, its strip: pulling away, it is at the crossing in about a second
+    stop, waited = wait(states, times, car(-3.0, 1.5), in_road=None)
+    assert not isinstance(waited, Standing) and waited.accel > 0.0 and states[stop, 0] < 4.0 - waited.half_width
     walker = car(-3.0, 1.5, label="person", size=Vec3(x=0.6, y=0.6, z=1.7))
     assert wait(states, times, walker, in_road=lane_along_x4) == (None, None)
     # from fast_mps on it is a strip's business: a car at 3 m/s 3 m off is past before the robot is there
     _, fast = wait(states, times, car(-3.0, 3.0), in_road=lane_along_x4)
     assert not isinstance(fast, Standing)
+
+
+def test_a_vehicle_slower_than_its_top_speed_is_timed_as_one_pulling_away():
+    """A car pulling away from a junction at 2.5 m/s² is tracked slower than it goes (its
+    velocity is a few boxes old): timed at its tracked speed, a car 20 m off at 2.6 m/s is 6.5
+    s from the crossing, and the robot walked in front of it (two contacts so in 65 episodes)."""
+    (way,) = strips([car(-20.0, 1.0)], TrafficConfig(), ROBOT_RADIUS)
+    assert way.accel == 2.5 and way.top_speed == 6.0
+    # 7 m to reach 6 m/s in 2 s, then 6 m/s: 9 m in 2 + 2 / 6 s; 4 m on the way up
+    assert way.time_to(np.array([9.0, 4.0, -2.0])) == pytest.approx([2.0 + 2.0 / 6.0, (np.sqrt(1.0 + 20.0) - 1.0) / 2.5, -2.0])
+    states, times = trajectory(0.0, 6.0)  # in the lane from 1.8 s to 4.8 s
+    pulling_away = car(-20.0, 2.6)  # at the crossing in 3.2 s pulling away, 6.5 s at 2.6 m/s
+    stop, waited = wait(states, times, pulling_away)
+    assert waited is not None and states[stop, 0] < 4.0 - waited.half_width
+    assert wait(states, times, pulling_away, pull_away_mps2=0.0) == (None, None)  # at its speed: crossed in front of
+    cyclist = car(-20.0, 2.6, label="bicycle", size=Vec3(x=1.8, y=0.6, z=1.7))
+    assert wait(states, times, cyclist) == (None, None)  # no vehicle: at its speed
+    (fast,) = strips([car(-30.0, 10.0)], TrafficConfig(), ROBOT_RADIUS)
+    assert fast.time_to(np.array([20.0])) == pytest.approx([2.0])  # past its top already: at its speed
 
 
 def test_a_standing_car_is_not_waited_for_behind_it_far_off_or_when_it_is_no_vehicle():
