@@ -169,14 +169,19 @@ class Standing:
         return near & (dx * self.heading[0] + dy * self.heading[1] >= 0.0)
 
 
+def is_vehicle(track: MoverTrack, config: TrafficConfig) -> bool:
+    """Whether a mover's box is a vehicle's: its larger side `vehicle_length_m` or more."""
+    return max(track.box.size.x, track.box.size.y) >= config.vehicle_length_m
+
+
 def standing_vehicles(tracks: Sequence[MoverTrack], config: TrafficConfig, robot_radius_m: float) -> list[Standing]:
     """The vehicles that stand now after they have moved, or creep (moving slower than
-    `fast_mps`: no strip of theirs says where they go)."""
+    `fast_mps`: a creeping one has a strip too, but may stop in the way before it goes)."""
     out = []
     for t in tracks:
         side = max(t.box.size.x, t.box.size.y)
         speed = math.hypot(t.velocity.x, t.velocity.y)
-        if (t.motion_state not in (MotionState.QUASI_STATIC, MotionState.DYNAMIC) or side < config.vehicle_length_m
+        if (t.motion_state not in (MotionState.QUASI_STATIC, MotionState.DYNAMIC) or not is_vehicle(t, config)
                 or speed >= config.fast_mps):
             continue
         heading = None
@@ -218,7 +223,7 @@ def strips(tracks: Sequence[MoverTrack], config: TrafficConfig, robot_radius_m: 
     grow = robot_radius_m + config.margin_m
     for t in tracks:
         speed = math.hypot(t.velocity.x, t.velocity.y)
-        vehicle = max(t.box.size.x, t.box.size.y) >= config.vehicle_length_m
+        vehicle = is_vehicle(t, config)
         if t.motion_state != MotionState.DYNAMIC or speed < (config.creep_heading_mps if vehicle else config.fast_mps):
             continue
         ux, uy = along_the_road(t.box.center.x, t.box.center.y, t.velocity.x / speed, t.velocity.y / speed,
