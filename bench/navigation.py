@@ -13,8 +13,14 @@ simulator in lockstep, goals in words over HTTP.
    graph's settings, and reused by later runs.
 3. **Episodes**: per variant and trial a fresh stack on a copy of that graph, the simulator in
    lockstep (each tick waits for control's command and perception's tracks) running the
-   tasks; at the start of each the harness POSTs its instruction to the retrieval API and the
-   simulator scores it when the robot has stopped at the target or its time is up.
+   tasks; at the start of each the harness POSTs its instruction to the retrieval API, and
+   only once the API has answered (a goal, or a refusal with its reason) does the episode's
+   clock start (`sim.episode_start=goal`); the simulator scores it when the robot has stopped
+   at the target or its time is up. The harness checks itself: a goal the API does not answer
+   within a minute, a service that cannot run as configured (a map that is not the robot's)
+   or an episode scored before its goal was posted stops the run with the reason
+   (`HarnessError`), never a miss in a table; a route over 20x the straight line to its goal
+   is logged as suspect with both numbers.
 4. **The α / β / γ ablation** (`bench.goal_ablation`, seconds, no episodes): over the explored
    graph, the goal each setting would send the robot to for each task, its accuracy and the
    walking distance to it (planned TL).
@@ -52,23 +58,27 @@ import numpy as np
 
 from bench import goal_ablation
 from bench.progress import PhaseBars
+from services.planner.global_route import suspect_route
 from services.sim.scoring import RANGES
 from services.sim.tasks import Task, dump_tasks, load_tasks
 from shared.bus import Bus
 from shared.config import ZenohSettings
 from shared.geodesy import haversine_m
-from shared.http_client import post_goal
+from shared.http_client import get_text, post_goal
 from shared.keys import SERVICES, KeySpace
 from shared.launcher import Supervisor, service_specs
 from shared.messages import (
     ControlStatus,
     EgoState,
+    EpisodeGoal,
     EpisodeResult,
+    GlobalPlan,
     Health,
     NavStatus,
     Phase,
     SimPhase,
 )
+from shared.world.identity import file_sha256
 
 CACHE = Path("var/bench/cache")  # explored graphs, reused across runs (--cache)
 # part of the cache key: raised when the exploration itself changes (its route, its driving, the
@@ -113,6 +123,16 @@ def log(line: str) -> None:
     print(line, flush=True)
 
 
+class HarnessError(RuntimeError):
+    """The benchmark's own machinery failed, not the system it measures: a goal the API did not
+    answer, a service that cannot run as configured, an episode scored before its goal was
+    posted. The run stops with the reason; nothing of it is scored as a miss."""
+
+
+GOAL_POST_S = 60.0  # how long a goal may take to be posted and answered (a first goal embeds the graph's names)
+API_READY_S = 120.0  # how long the API may take to hold the graph before the first goal
+
+
 # --- one stack -------------------------------------------------------------------------------
 
 def free_port() -> int:
@@ -140,8 +160,9 @@ class Session:
 async def run_stack(env: dict[str, str], log_file: Path, wall_limit_s: float, mode: str = "hierarchical",
                     progress: Any = None, on_phase: Callable[[SimPhase], None] | None = None) -> Session:
     """Start the hub and the six services with `env`; follow the simulator's phases, POSTing each
-    episode's instruction; stop when it says done (or at `wall_limit_s`). The services' output
-    goes to `log_file`."""
+    episode's instruction and telling the simulator when it was answered (its clock starts then);
+    stop when it says done (or at `wall_limit_s`). The services' output goes to `log_file`.
+    `HarnessError` when the harness cannot do its part (see the module's docstring)."""
     hub = f"tcp/127.0.0.1:{free_port()}"
     http_port = free_port()
     env = {**env, "CAUSALNAV_RETRIEVAL__HTTP_PORT": str(http_port)}
@@ -161,6 +182,10 @@ async def run_stack(env: dict[str, str], log_file: Path, wall_limit_s: float, mo
             health = bus.subscribe(keys.all_health, Health, queue_size=1024)
             statuses = bus.subscribe(keys.nav_status, NavStatus, queue_size=1024)
             egos = bus.subscribe(keys.ego_state, EgoState, queue_size=64)
+            plans = bus.subscribe(keys.global_plan, GlobalPlan, queue_size=64)
+            announcer = bus.publisher(keys.sim_episode_goal, EpisodeGoal)
+            announced: EpisodeGoal | None = None  # the newest episode's goal, said until the simulator took it
+            api_ready = False
             last_status: dict[str, NavStatus] = {}
             cpu_marks: dict[tuple[str, int], tuple[float, float]] = {}  # (service, pid) → its first and latest cpu_s
             posted: set[int] = set()
@@ -168,6 +193,8 @@ async def run_stack(env: dict[str, str], log_file: Path, wall_limit_s: float, mo
             first: SimPhase | None = None
             wall_first = started
             while True:
+                if supervisor.fatal is not None:
+                    raise HarnessError(supervisor.fatal)
                 if time.monotonic() - started > wall_limit_s:
                     session.why = f"stopped after {wall_limit_s:.0f} s of wall time"
                     break
@@ -185,10 +212,15 @@ async def run_stack(env: dict[str, str], log_file: Path, wall_limit_s: float, mo
                         count_cpu(cpu_marks, h.message, session.cpu_s)
                 for st in statuses.take_all():
                     last_status[st.message.goal_id] = st.message
+                for p in plans.take_all():
+                    note_route(session.goals, p.message)
                 for e in episodes.take_all():
-                    session.results.append(e.message)
                     goal = next((g for g in session.goals if g["index"] == e.message.index), None)
-                    if goal is not None and (st := last_status.get(goal.get("goal_id") or "")) is not None:
+                    if goal is None:
+                        raise HarnessError(f"episode {e.message.task_id} was scored before its goal was posted "
+                                           "(is the simulator's episode_start 'goal'?)")
+                    session.results.append(e.message)
+                    if (st := last_status.get(goal.get("goal_id") or "")) is not None:
                         goal["planner"] = {"state": st.state.value, "reason": st.reason,
                                            "remaining_m": st.distance_remaining_m}
                     if progress is not None:
@@ -204,16 +236,32 @@ async def run_stack(env: dict[str, str], log_file: Path, wall_limit_s: float, mo
                 session.wall_s = time.monotonic() - wall_first
                 if phase.phase == Phase.EPISODE and phase.index not in posted:
                     posted.add(phase.index)
+                    if not api_ready:
+                        await api_holds_the_graph(http_port, API_READY_S)
+                        api_ready = True
                     # the robot was just placed: the goal is resolved from where it now is (a
                     # nearness prior), so wait until perception's estimate is of the new place
-                    await _ego_since(egos, phase.started, 30.0)
-                    goal, why = await post_goal(http_port, {"instruction": phase.instruction, "mode": mode}, wait_s=60.0)
+                    if not await _ego_since(egos, phase.started, 30.0):
+                        log(f"   {phase.task_id}: no ego estimate of the new start within 30 s; the goal goes out all the same")
+                    reply = await post_goal(http_port, {"instruction": phase.instruction, "mode": mode},
+                                            wait_s=GOAL_POST_S, retry=(503,))
+                    if not reply.answered:  # the API's silence or its server error: the harness's problem, not a miss
+                        raise HarnessError(f"the goal of episode {phase.task_id} ({phase.instruction!r}) was not answered "
+                                           f"within {GOAL_POST_S:.0f} s: {reply.why}")
+                    goal = reply.goal
                     target = goal["target"] if goal else None
                     session.goals.append({"index": phase.index, "task_id": phase.task_id, "instruction": phase.instruction,
                                           "goal_id": goal["goal_id"] if goal else None,
                                           "resolved": target["label"] if target else None,
                                           "target": [target["lat"], target["lon"]] if target else None,
-                                          "refused": why or None})
+                                          "target_xy": [target["x"], target["y"]] if target else None,
+                                          "refused": reply.why or None})
+                    announced = EpisodeGoal(stamp=phase.stamp, index=phase.index, task_id=phase.task_id,
+                                            goal_id=goal["goal_id"] if goal else "", refused=reply.why[:2000])
+                    announcer.put(announced)
+                elif (phase.phase == Phase.EPISODE and phase.waiting_for_goal and announced is not None
+                      and announced.index == phase.index):
+                    announcer.put(announced)  # said again until the simulator has taken it
                 if phase.phase == Phase.DONE:
                     # the last scores and the graph's last commit (it commits every cycle)
                     await asyncio.sleep(3.0)
@@ -225,6 +273,38 @@ async def run_stack(env: dict[str, str], log_file: Path, wall_limit_s: float, mo
         sink.write(f"exit statuses: {codes}\n")
         sink.close()
     return session
+
+
+async def api_holds_the_graph(http_port: int, timeout: float) -> None:
+    """Until the retrieval API says it is ready (`/readyz`: its replica holds the graph), so that
+    the first goal is answered by the graph and not refused for want of one; `HarnessError`
+    after `timeout` wall seconds."""
+    deadline = time.monotonic() + timeout
+    why = "no answer"
+    while time.monotonic() < deadline:
+        try:
+            await asyncio.to_thread(get_text, f"http://127.0.0.1:{http_port}/readyz", 5.0)
+            return
+        except Exception as exc:  # 503 while it syncs, or not listening yet
+            why = str(exc)
+        await asyncio.sleep(1.0)
+    raise HarnessError(f"the retrieval API did not hold the graph within {timeout:.0f} s ({why})")
+
+
+def note_route(goals: list[dict[str, Any]], plan: GlobalPlan) -> None:
+    """The first route the planner made for a goal, on its record: its length and the straight
+    line from where it starts to the goal's target; a route over 20x that is logged as suspect
+    (a planner on another map routes kilometres for a goal metres away)."""
+    goal = next((g for g in reversed(goals) if g.get("goal_id") == plan.goal_id), None)
+    if goal is None or "route_m" in goal or goal.get("target_xy") is None or not len(plan.waypoints):
+        return
+    start, (tx, ty) = plan.waypoints[0], goal["target_xy"]
+    straight = math.hypot(tx - start[0], ty - start[1])
+    goal.update(route_m=round(plan.length_m, 1), straight_m=round(straight, 1))
+    if suspect_route(plan.length_m, straight):
+        goal["suspect_route"] = True
+        log(f"   {goal['task_id']}: suspect route: {plan.length_m:.0f} m over the {plan.source} for a goal "
+            f"{straight:.0f} m away in a straight line")
 
 
 def count_cpu(marks: dict[tuple[str, int], tuple[float, float]], health: Health, totals: dict[str, float]) -> None:
@@ -270,9 +350,8 @@ def make_tasks(map_file: Path | None, per_range: int, seed: int, out: Path, area
 
 def cache_key(map_file: Path | None, tasks_file: Path, seed: int, graph_env: dict[str, str]) -> str:
     h = hashlib.sha256()
-    if map_file is not None:
-        stat = map_file.stat()
-        h.update(f"{map_file.resolve()}:{stat.st_size}:{int(stat.st_mtime)}".encode())
+    if map_file is not None:  # the map by its bytes: the same file anywhere is the same map
+        h.update(file_sha256(map_file).encode())
     h.update(tasks_file.read_bytes())
     h.update(json.dumps([EXPLORATION_VERSION, seed, sorted(graph_env.items())]).encode())
     return h.hexdigest()[:16]
@@ -290,11 +369,11 @@ def copy_store(source: Path, target: Path) -> None:
 
 def base_env(map_file: Path | None, seed: int, trial: int = 0) -> dict[str, str]:
     # a trial is another crowd and other sensor noise in the same world
+    # an episode's clock starts once its goal is posted and answered (`run_stack` says when)
     env = {"CAUSALNAV_SIM__SEED": str(seed + trial), "CAUSALNAV_SIM__WORLD_SEED": str(seed),
-           "CAUSALNAV_SIM__LOCKSTEP": "true"}
+           "CAUSALNAV_SIM__LOCKSTEP": "true", "CAUSALNAV_SIM__EPISODE_START": "goal"}
     if map_file is not None:
-        env["CAUSALNAV_SIM__MAP"] = str(map_file)
-        env["CAUSALNAV_GRAPH__MAP"] = str(map_file)
+        env["CAUSALNAV_MAP"] = str(map_file.resolve())  # one setting: every service loads this map
     return env
 
 
@@ -368,12 +447,15 @@ async def episodes(variant: Variant, trial: int, graph: Path, map_file: Path | N
         done[0] += 1
         verdict = "reached" if result.success else ("timed out" if result.timed_out else "missed")
         task = by_id.get(result.task_id)
-        if goal is None or goal["target"] is None:
-            resolved = f"no goal ({goal['refused'] if goal else 'never posted'})"
+        if goal["target"] is None:
+            resolved = f"no goal (refused: {goal['refused']})"
         else:
             off = haversine_m(goal["target"][0], goal["target"][1], task.target.lat, task.target.lon) if task else math.nan
             goal["resolved_off_m"] = round(float(off), 1)
             resolved = f"goal {goal['resolved']!r} {off:.0f} m from the target"
+            if "route_m" in goal:
+                resolved += (f"; route {goal['route_m']:.0f} m for {goal['straight_m']:.0f} m straight"
+                             + (" (suspect)" if goal.get("suspect_route") else ""))
             if "planner" in goal:
                 p = goal["planner"]
                 resolved += f"; planner {p['state']}" + (f" ({p['reason']})" if p["reason"] else "")
@@ -837,6 +919,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--pace must be above 0, not {args.pace}")
     try:
         summary = asyncio.run(bench(args))
+    except HarnessError as exc:
+        log(f"== harness error, the run stops (nothing of it is scored as a miss): {exc}")
+        print(json.dumps({"error": str(exc), "harness_error": True}))
+        return 1
     except RuntimeError as exc:
         log(f"== failed: {exc}")
         print(json.dumps({"error": str(exc)}))

@@ -30,6 +30,9 @@ x-causalnav-service: &causalnav-service
     # The wall clock on a robot; with the simulator, its clock: CAUSALNAV_CLOCK__SOURCE=sim
     # docker compose --profile sim up (stamps and timeouts are then in simulated seconds).
     CAUSALNAV_CLOCK__SOURCE: ${CAUSALNAV_CLOCK__SOURCE:-wall}
+    # The one offline map every service loads, as a path inside the containers (mount the file,
+    # e.g. a `volumes:` entry in an override file); empty: central Helsinki, inside the image.
+    CAUSALNAV_MAP: ${CAUSALNAV_MAP:-}
 
 services:
   router:

@@ -19,6 +19,18 @@ app = typer.Typer(help="CausalNav: language-goal navigation over Eclipse Zenoh."
 
 HubOption = Annotated[str | None, typer.Option("--hub", help=f"hub endpoint (default from config, else {DEFAULT_HUB})")]
 ConfigOption = Annotated[Path | None, typer.Option("--config", help="YAML config file (also CAUSALNAV_CONFIG)")]
+MapOption = Annotated[Path | None, typer.Option(
+    "--map", help="the offline map every service loads, OSM PBF or GeoJSON (also `map:` in the config, "
+                  "CAUSALNAV_MAP); default: central Helsinki")]
+
+
+def map_env(map_file: Path | None) -> dict[str, str]:
+    """The environment that puts every service on `map_file` (nothing for the default)."""
+    if map_file is None:
+        return {}
+    if not map_file.is_file():
+        raise typer.BadParameter(f"no map file {map_file}", param_hint="--map")
+    return {"CAUSALNAV_MAP": str(map_file.resolve())}
 
 
 def tool_settings(hub: str | None, config: Path | None) -> ServiceSettings:
@@ -52,16 +64,19 @@ def up(
     hub: Annotated[str, typer.Option("--hub", help="hub endpoint")] = DEFAULT_HUB,
     no_router: Annotated[bool, typer.Option("--no-router", help="use a hub that is already running")] = False,
     config: ConfigOption = None,
+    map_file: MapOption = None,
     grace: Annotated[float, typer.Option(help="seconds a service gets to stop before SIGKILL")] = 8.0,
 ) -> None:
-    """Start the hub and every service as its own process; restart crashed ones; Ctrl-C stops all."""
+    """Start the hub and every service as its own process; restart crashed ones; Ctrl-C stops all.
+    A service that cannot run as configured (exit status 2) stops the stack with its reason."""
     from shared.launcher import DEFAULT_SERVICES, Supervisor, service_specs
 
     names = [s.strip() for s in only.split(",") if s.strip()] if only else list(DEFAULT_SERVICES)
     if sim and "sim" not in names:
         names.insert(0, "sim")
     try:
-        specs = service_specs(names, hub=hub, config_file=str(config) if config else None, with_router=not no_router)
+        specs = service_specs(names, hub=hub, config_file=str(config) if config else None, with_router=not no_router,
+                              extra_env=map_env(map_file))
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     raise typer.Exit(asyncio.run(Supervisor(specs, grace_s=grace).run_until_signalled()))
@@ -100,6 +115,7 @@ async def _status(settings: ServiceSettings, robot: str | None, wait: float) -> 
                 malformed=sum(h.malformed.values()),
                 in_hz=round(sum(v for k, v in h.rates_hz.items() if k.startswith("sub:")), 1),
                 out_hz=round(sum(v for k, v in h.rates_hz.items() if k.startswith("pub:")), 1),
+                map_sha256=str(h.extra.get("map_sha256", "")),
                 rates_hz=h.rates_hz,
             )
         rows.append(row)
@@ -127,10 +143,11 @@ def status(
     from rich.table import Table
 
     table = Table("robot", "service", "state", "pid", "uptime s", "CPU %", "in Hz", "out Hz", "loop lag ms", "dropped",
-                  "malformed")
+                  "malformed", "map")
     for r in rows:
         table.add_row(r["robot"], r["service"], *(str(r.get(k, "?")) for k in (
-            "state", "pid", "uptime_s", "cpu_pct", "in_hz", "out_hz", "loop_lag_ms", "dropped", "malformed")))
+            "state", "pid", "uptime_s", "cpu_pct", "in_hz", "out_hz", "loop_lag_ms", "dropped", "malformed")),
+            r.get("map_sha256", "")[:12] or "—")
     Console().print(table)
 
 
@@ -231,12 +248,15 @@ def demo(
     goal: Annotated[str | None, typer.Option(help="the goal, in words (default: the Ateneum art museum)")] = None,
     drive_s: Annotated[float, typer.Option("--drive-s", help="simulated seconds the robot has to get there")] = 480.0,
     picture: Annotated[str, typer.Option(help="where to write the PNG of the run ('' for none)")] = "var/demo/run.png",
+    map_file: MapOption = None,
 ) -> None:
-    """Start the whole stack with the simulator, send a goal in words, drive there, show the outcome."""
-    from shared.demo import DEMO_GOAL, run_demo
+    """Start the whole stack with the simulator, send a goal in words, drive there, show the outcome.
+    With --map and no --goal the goal is a named building of that map a few hundred metres away."""
+    from shared.demo import run_demo
 
-    raise typer.Exit(asyncio.run(run_demo(hub, seconds, goal_text=goal or DEMO_GOAL, drive_s=drive_s,
-                                          picture=picture or None)))
+    env = map_env(map_file)
+    raise typer.Exit(asyncio.run(run_demo(hub, seconds, goal_text=goal, drive_s=drive_s, picture=picture or None,
+                                          map_file=map_file.resolve() if map_file else None, extra_env=env)))
 
 
 @app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True}, add_help_option=False)

@@ -1,7 +1,7 @@
 """`make demo`: the whole stack with the simulator, a language goal over HTTP, the drive to it.
 
-The hub and the six services start (the simulator on central Helsinki, every service on its
-clock); once perception publishes its ego state the bus is shown for a few seconds and the
+The hub and the six services start (the simulator on central Helsinki, or on the map given,
+every service on that map and on the simulator's clock); once perception publishes its ego state the bus is shown for a few seconds and the
 graph's snapshot summarised; the goal is POSTed to the retrieval API, and its progress
 (state, distance left, speed, what the controller is doing) printed every few seconds until
 the planner reports it reached or failed, or the time runs out. The outcome (reached or not,
@@ -15,6 +15,7 @@ import asyncio
 import json
 import time
 from collections import Counter
+from pathlib import Path
 
 from shared.bus import Bus
 from shared.config import ZenohSettings
@@ -28,9 +29,38 @@ from shared.monitor import RateMeter, describe
 DEMO_GOAL = "take me to the Ateneum art museum"  # about 300 m along the footpaths from the start
 
 
-async def run_demo(hub: str, seconds: float, http_port: int = 8088, goal_text: str = DEMO_GOAL,
-                   drive_s: float = 480.0, picture: str | None = "var/demo/run.png") -> int:
-    env = {"CAUSALNAV_RETRIEVAL__HTTP_PORT": str(http_port)}
+def goal_on(map_file: Path, walk_m: float = 300.0) -> str:
+    """A goal for the demo on another map: the named building whose nearest side is closest to
+    `walk_m` along the footpaths from where the simulator starts the robot (the footpath node
+    nearest the map's centre)."""
+    import networkx as nx
+
+    from shared.world import load_world
+
+    world = load_world(map_file, synthetic_density=0)
+    walk = world.walk_network.largest_component()
+    start = walk.node_xy(walk.nearest_node(0.0, 0.0))
+    best: tuple[float, str] | None = None
+    for building in world.buildings:
+        if not building.name:
+            continue
+        try:
+            metres = walk.path_length_to_area(start, building.footprint)
+        except nx.NetworkXNoPath:
+            continue
+        if best is None or abs(metres - walk_m) < abs(best[0] - walk_m):
+            best = (metres, building.name)
+    if best is None:
+        raise ValueError(f"{map_file} has no named building the footpaths reach: give the demo a --goal")
+    return f"take me to {best[1]}"
+
+
+async def run_demo(hub: str, seconds: float, http_port: int = 8088, goal_text: str | None = None,
+                   drive_s: float = 480.0, picture: str | None = "var/demo/run.png", map_file: Path | None = None,
+                   extra_env: dict[str, str] | None = None) -> int:
+    if goal_text is None:
+        goal_text = DEMO_GOAL if map_file is None else await asyncio.to_thread(goal_on, map_file)
+    env = {"CAUSALNAV_RETRIEVAL__HTTP_PORT": str(http_port), **(extra_env or {})}
     supervisor = Supervisor(service_specs(list(SERVICES), hub=hub, extra_env=env), grace_s=8.0)
     print(f"== starting the hub on {hub} and {len(SERVICES)} services", flush=True)
     await supervisor.start()
@@ -108,7 +138,7 @@ async def run_demo(hub: str, seconds: float, http_port: int = 8088, goal_text: s
             _print_outcome(outcome)
             if picture:
                 snapshot = await fetch_snapshot(bus, keys.graph_snapshot, timeout=5.0)
-                path = await asyncio.to_thread(_draw, picture, outcome, target, snapshot)
+                path = await asyncio.to_thread(_draw, picture, outcome, target, snapshot, map_file)
                 print(f"== the picture of the run: {path}", flush=True)
             reply = await asyncio.to_thread(get_text, f"http://127.0.0.1:{http_port}/v1/services")
             print(f"== GET /v1/services on the retrieval API: {len(json.loads(reply))} services listed", flush=True)
@@ -122,10 +152,10 @@ async def run_demo(hub: str, seconds: float, http_port: int = 8088, goal_text: s
 
 async def _post_goal(http_port: int, instruction: str) -> dict | None:
     """POST the goal; the graph may still be filling the retrieval service's replica (409)."""
-    goal, why = await post_goal(http_port, {"instruction": instruction}, wait_s=30.0)
-    if goal is None:
-        print(f"== POST /v1/goals failed: {why}", flush=True)
-    return goal
+    reply = await post_goal(http_port, {"instruction": instruction}, wait_s=30.0)
+    if reply.goal is None:
+        print(f"== POST /v1/goals failed: {reply.why}", flush=True)
+    return reply.goal
 
 
 async def _drive(goal_id: str, truth, statuses, commands, sim_health, drive_s: float) -> dict:
@@ -183,12 +213,12 @@ def _print_outcome(outcome: dict) -> None:
           f"collisions {collisions}", flush=True)
 
 
-def _draw(path: str, outcome: dict, target: dict, snapshot) -> str:
+def _draw(path: str, outcome: dict, target: dict, snapshot, map_file: Path | None = None) -> str:
     """The map's buildings around the run, the graph's objects, the trajectory and the target."""
     from shared.run_picture import RunPicture, draw_run
     from shared.world import load_world
 
-    world = load_world(None, synthetic_density=0)
+    world = load_world(map_file, synthetic_density=0)
     goal_xy = world.frame.xy_from_lonlat([target["lon"], target["lat"]])[0]
     objects = [(n.position.x, n.position.y) for n in snapshot.nodes if n.kind.value == "object"] if snapshot is not None else []
     verdict = "reached" if outcome["state"] == NavState.REACHED.value else outcome["state"]

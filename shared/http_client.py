@@ -7,6 +7,7 @@ import asyncio
 import json
 import urllib.error
 import urllib.request
+from dataclasses import dataclass
 from typing import Any
 
 
@@ -21,24 +22,41 @@ def post_json(url: str, body: dict, timeout: float = 10.0) -> dict:
         return json.loads(reply.read().decode())
 
 
-async def post_goal(http_port: int, body: dict[str, Any], wait_s: float = 30.0) -> tuple[dict | None, str]:
-    """POST /v1/goals: (the goal, "") or (None, why not). A 409 (the replica has no graph yet,
-    or nothing answers) and a 503 (the graph service is down) are retried once a second for
+@dataclass
+class GoalReply:
+    """What POST /v1/goals came to: the goal, or why not and the HTTP status of the last answer
+    (None: no answer came at all, the API not listening or too slow)."""
+
+    goal: dict | None
+    why: str = ""
+    status: int | None = None
+
+    @property
+    def answered(self) -> bool:
+        """The API answered the goal (made it, or refused it with a reason): not a server
+        error, not silence."""
+        return self.status is not None and self.status < 500
+
+
+async def post_goal(http_port: int, body: dict[str, Any], wait_s: float = 30.0,
+                    retry: tuple[int, ...] = (409, 503)) -> GoalReply:
+    """POST /v1/goals. The statuses in `retry` (409: the replica has no graph yet, or nothing
+    answers; 503: the graph service is down) and no answer at all are retried once a second for
     `wait_s`; any other refusal is final."""
     url = f"http://127.0.0.1:{http_port}/v1/goals"
-    why = "no answer"
+    reply = GoalReply(None, "no answer")
     loop = asyncio.get_running_loop()
     deadline = loop.time() + wait_s
     while True:
         try:
             # a first goal on a fresh graph of a big map may take a few seconds to resolve
-            return await asyncio.to_thread(post_json, url, body, 30.0), ""
+            return GoalReply(await asyncio.to_thread(post_json, url, body, 30.0), "", 201)
         except urllib.error.HTTPError as exc:
-            why = f"{exc.code} {exc.read().decode(errors='replace')[:200]}"
-            if exc.code not in (409, 503):
-                return None, why
-        except (urllib.error.URLError, OSError) as exc:  # not listening yet
-            why = str(exc)
+            reply = GoalReply(None, f"{exc.code} {exc.read().decode(errors='replace')[:200]}", exc.code)
+            if exc.code not in retry:
+                return reply
+        except (urllib.error.URLError, OSError) as exc:  # not listening yet, or no answer in time
+            reply = GoalReply(None, str(exc))
         if loop.time() >= deadline:
-            return None, why
+            return reply
         await asyncio.sleep(1.0)

@@ -202,3 +202,8 @@ class KeySpace:
 
     def sim_truth(self, topic: str) -> str:
         return sim_key(f"truth/{topic}")
+
+    @property
+    def sim_episode_goal(self) -> str:
+        """In (a benchmark harness): an episode's goal was posted; its clock starts (`EpisodeGoal`)."""
+        return sim_key("episode/goal")

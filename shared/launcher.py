@@ -3,6 +3,9 @@
 * Logs: each child's stdout and stderr, line by line, prefixed with its name.
 * Crashes: a child that exits while the stack is up is restarted after a back-off that doubles
   from `initial_s` to `max_s`, and resets once the child has stayed up for `reset_after_s`.
+* Configuration errors: a child that exits with status 2 cannot run as configured (a map that
+  is not the robot's, a bad file); restarting it would only repeat that, so the whole stack is
+  stopped and the child's last line, its reason, is printed (`causalnav up` then exits 2).
 * Stop: on SIGINT/SIGTERM the services get SIGTERM first (they close their Zenoh sessions),
   then the hub; whoever is still there after the grace period gets SIGKILL.
 * Children run in their own session so a terminal's Ctrl-C reaches only the supervisor (which
@@ -20,10 +23,11 @@ import os
 import signal
 import sys
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from shared.config import CONFIG_ENV, DEFAULT_HUB
+from shared.config import CONFIG_ENV, DEFAULT_HUB, EXIT_CONFIG
 from shared.keys import SERVICES
 
 # A service ended by SIGTERM/SIGINT (or uvicorn re-raising it: 143) stopped cleanly.
@@ -59,6 +63,7 @@ class ChildState:
     failures_in_a_row: int = 0
     started_at: float = 0.0
     exit_codes: list[int] = field(default_factory=list)
+    last_lines: deque[str] = field(default_factory=lambda: deque(maxlen=20))  # its output's tail
 
 
 def _die_with_parent() -> None:
@@ -128,6 +133,9 @@ class Supervisor:
         self._width = max((len(s.name) for s in specs), default=6)
         self._stopping = asyncio.Event()
         self._tasks: list[asyncio.Task[None]] = []
+        # set when a child exits with status 2: why the stack cannot run, in one line
+        self.fatal: str | None = None
+        self._fatal = asyncio.Event()
 
     def say(self, name: str, line: str) -> None:
         label = f"{name:<{self._width}} |"
@@ -138,7 +146,24 @@ class Supervisor:
 
     async def _pump(self, name: str, stream: asyncio.StreamReader) -> None:
         while line := await stream.readline():
-            self.say(name, line.decode("utf-8", "replace").rstrip())
+            text = line.decode("utf-8", "replace").rstrip()
+            if text.strip():
+                self.children[name].last_lines.append(text)
+            self.say(name, text)
+
+    def _config_error(self, child: ChildState) -> str:
+        """The reason a child gave for exiting with status 2: its line that says "bad
+        configuration" (the service shell's), else its last line."""
+        lines = list(child.last_lines)
+        said = next((line for line in reversed(lines) if "bad configuration" in line), lines[-1] if lines else "")
+        reason = said.split("bad configuration:", 1)[1].strip() if "bad configuration:" in said else said.strip()
+        return f"{child.spec.name} cannot run as configured: {reason or 'no reason given'}"
+
+    async def wait_fatal(self) -> str:
+        """Until a child has exited with status 2; its reason."""
+        await self._fatal.wait()
+        assert self.fatal is not None
+        return self.fatal
 
     async def _start(self, child: ChildState) -> None:
         spec = child.spec
@@ -169,6 +194,11 @@ class Supervisor:
                 await asyncio.wait_for(pump, 2.0)
             child.exit_codes.append(code)
             if self._stopping.is_set():
+                return
+            if code == EXIT_CONFIG:
+                self.fatal = self.fatal or self._config_error(child)
+                self.say("up", self.fatal)
+                self._fatal.set()
                 return
             ran_for = time.monotonic() - child.started_at
             child.failures_in_a_row = 1 if ran_for >= self.backoff.reset_after_s else child.failures_in_a_row + 1
@@ -228,10 +258,17 @@ class Supervisor:
         try:
             await self.start()
             self.say("up", f"running {', '.join(self.children)}; Ctrl-C to stop")
-            await stop.wait()
+            fatal = asyncio.ensure_future(self.wait_fatal())
+            stopped = asyncio.ensure_future(stop.wait())
+            await asyncio.wait({fatal, stopped}, return_when=asyncio.FIRST_COMPLETED)
+            fatal.cancel()
+            stopped.cancel()
         finally:
             self.say("up", "stopping")
             codes = await self.stop()
+        if self.fatal is not None:
+            self.say("up", f"stopped: {self.fatal}")
+            return EXIT_CONFIG
         unclean = {n: c for n, c in codes.items() if c is not None and c not in CLEAN_EXIT}
         if unclean:
             self.say("up", f"stopped; unclean exits: {unclean}")

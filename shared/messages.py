@@ -328,12 +328,19 @@ class MoverTracks(Message):
 
 class MapInfo(Message):
     """The origin of the map frame (WGS84 degrees, metres) every `frame="map"` position is in,
-    and the map it came from; published now and then by whoever loaded the offline map."""
+    and the identity of the offline map it came from; published now and then by whoever drives
+    the robot on that map (the simulator, a robot driver). Every service that loads a map
+    compares its file's sha256 with `sha256` and refuses to run on another one."""
+
+    SCHEMA_VERSION: ClassVar[int] = 2  # 2: the map's sha256 and bounds
 
     lat0: float
     lon0: float
     h0: float = 0.0
-    source: str = ""
+    source: str = ""  # the map file's path where its publisher loaded it
+    sha256: str = Field("", max_length=64, description="SHA-256 of the map file's bytes (hex); '' if not known")
+    # (south, west, north, east) WGS84 degrees of everything the map holds
+    bounds: tuple[float, float, float, float] | None = None
 
 
 # --------------------------------------------------------------------------------------------
@@ -583,7 +590,11 @@ class SimPhase(Message):
     """What the simulator is doing (`causalnav/sim/truth/phase`, on every change and again
     each `info_period_s` for late joiners): "exploring" (its autopilot drives the task area
     for perception and the graph), "episode" (task `index` of `count` has begun: a harness
-    sends `instruction` as the goal), "done" (every task has run) or "driving" (no tasks)."""
+    sends `instruction` as the goal), "done" (every task has run) or "driving" (no tasks).
+    With `sim.episode_start=goal` an episode's clock starts only once the harness says its goal
+    was posted (`EpisodeGoal`); until then `waiting_for_goal` and the robot is held where placed."""
+
+    SCHEMA_VERSION: ClassVar[int] = 2  # 2: waiting_for_goal
 
     phase: Phase
     index: int = -1
@@ -593,7 +604,20 @@ class SimPhase(Message):
     instruction: str = ""
     explored_m: float = 0.0  # how far the exploration has driven
     route_m: float = 0.0  # how far it will drive in all (0: not exploring)
-    started: float = 0.0  # sim time the phase began
+    started: float = 0.0  # sim time the phase began (an episode: the robot placed)
+    waiting_for_goal: bool = False
+
+
+class EpisodeGoal(Message):
+    """A benchmark harness to the simulator (`causalnav/sim/episode/goal`): episode `index`'s
+    instruction was posted and answered, with goal `goal_id`, or refused (`refused`, the API's
+    reason); the episode's clock starts now. Sent again until the simulator's phase says the
+    episode began (it takes the first and ignores the rest)."""
+
+    index: int
+    task_id: str = ""
+    goal_id: str = ""
+    refused: str = Field("", max_length=2000)
 
 
 class Text(Message):

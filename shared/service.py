@@ -8,7 +8,9 @@
 `run` does the rest: loads settings (defaults < YAML < environment), opens the bus, declares
 the liveliness token `causalnav/<robot>/alive/<service>`, feeds the simulator clock when the
 clock source is `sim`, publishes a health message every `health_period_s` (message rates,
-queue depths, dropped and malformed counts, event-loop lag), and on SIGTERM/SIGINT cancels the
+queue depths, dropped and malformed counts, event-loop lag, the map's sha256), follows
+`map/info` (a service that loads a map and finds the robot on another one stops with status 2,
+see `ServiceContext.expect_map`), and on SIGTERM/SIGINT cancels the
 service's tasks and closes the Zenoh session before exiting 0. A task that dies with an
 exception ends the process with status 1, so the launcher restarts it: a service that lost
 its footing is better restarted than limping; one that raises `shared.config.ConfigError`
@@ -34,13 +36,13 @@ from pydantic import ValidationError
 from shared import aio
 from shared.bus import Bus
 from shared.clock import Clock, SimClock, WallClock
-from shared.config import ConfigError, ServiceSettings, load_settings
+from shared.config import EXIT_CONFIG, ConfigError, ServiceSettings, describe_error, load_settings
 from shared.keys import KeySpace
-from shared.messages import ClockTick, Health, Scalar
+from shared.messages import ClockTick, Health, MapInfo, Scalar
+from shared.world.identity import MapIdentity, identify, mismatch
 
 EXIT_OK = 0
 EXIT_CRASH = 1
-EXIT_CONFIG = 2  # the launcher restarts it too, in case the file is being fixed
 
 
 @dataclass
@@ -61,6 +63,9 @@ class ServiceContext:
     # "starting" in its health until the service says it is ready (its inputs subscribed, its
     # state loaded): a lockstep simulator waits for that before its first tick
     ready: bool = False
+    # the map this service loads (`expect_map`), and the robot's as `map/info` last said
+    map: MapIdentity | None = None
+    map_info: MapInfo | None = None
     _ready_event: asyncio.Event = field(default_factory=asyncio.Event)
     _tasks: set[asyncio.Task[Any]] = field(default_factory=set)
     _failure: asyncio.Future[BaseException] | None = None
@@ -70,6 +75,27 @@ class ServiceContext:
         once, not at the next period)."""
         self.ready = True
         self._ready_event.set()
+
+    def expect_map(self, path: Any) -> MapIdentity:
+        """This service loads the map file `path` (None: the bundled Helsinki): its sha256 goes
+        into health, and from now on a `map/info` naming another map stops the service with
+        status 2 and one line naming both (`ConfigError`)."""
+        self.map = identify(path)
+        self.health_extra["map_sha256"] = self.map.sha256
+        if self.map_info is not None:
+            self.check_map(self.map_info)
+        return self.map
+
+    def check_map(self, info: MapInfo) -> None:
+        """The robot's map as `map/info` publishes it: against this service's own, if it loads
+        one (`ConfigError` if they differ); else its sha256 is the one health reports."""
+        self.map_info = info
+        if self.map is None:
+            if info.sha256:
+                self.health_extra["map_sha256"] = info.sha256
+            return
+        if (why := mismatch(self.name, self.map, info.source, info.sha256)) is not None:
+            raise ConfigError(why)
 
     def spawn(self, coro: Coroutine[Any, Any, Any], name: str | None = None) -> asyncio.Task[Any]:
         """Run a background task; if it raises, the whole service stops with status 1."""
@@ -101,13 +127,16 @@ def build_health(ctx: ServiceContext, previous: dict[str, int], dt: float) -> He
     depths: dict[str, int] = {}
     dropped: dict[str, int] = {}
     malformed: dict[str, int] = {}
-    for sub in ctx.bus.subscriptions:
-        name = f"sub:{sub.key}"
-        rates[name] = round((sub.stats.received - previous.get(name, 0)) / dt, 3) if dt > 0 else 0.0
-        previous[name] = sub.stats.received
-        depths[sub.key] = sub.depth
-        dropped[sub.key] = sub.stats.dropped
-        malformed[sub.key] = sub.stats.malformed
+    received: dict[str, int] = {}
+    for sub in ctx.bus.subscriptions:  # a key two subscriptions follow is one key: their sums
+        received[sub.key] = received.get(sub.key, 0) + sub.stats.received
+        depths[sub.key] = depths.get(sub.key, 0) + sub.depth
+        dropped[sub.key] = dropped.get(sub.key, 0) + sub.stats.dropped
+        malformed[sub.key] = malformed.get(sub.key, 0) + sub.stats.malformed
+    for key, count in received.items():
+        name = f"sub:{key}"
+        rates[name] = round((count - previous.get(name, 0)) / dt, 3) if dt > 0 else 0.0
+        previous[name] = count
     for pub in ctx.bus.publishers:
         if pub.key == ctx.keys.health(ctx.name):
             continue
@@ -166,6 +195,11 @@ async def _feed_sim_clock(ctx: ServiceContext, clock: SimClock) -> None:
         clock.advance(received.message.stamp, received.message.tick)
 
 
+async def _follow_map_info(ctx: ServiceContext) -> None:
+    async for received in ctx.bus.subscribe(ctx.keys.map_info, MapInfo, queue_size=1):
+        ctx.check_map(received.message)
+
+
 async def serve(name: str, main: Callable[[ServiceContext], Awaitable[Any]], settings: ServiceSettings) -> int:
     """Run one service until it is signalled or fails; returns the exit status."""
     log = logging.getLogger(f"causalnav.{name}")
@@ -189,6 +223,7 @@ async def serve(name: str, main: Callable[[ServiceContext], Awaitable[Any]], set
             ctx.spawn(_feed_sim_clock(ctx, clock), "sim-clock")
         ctx.spawn(_health_loop(ctx, settings.health_period_s), "health")
         ctx.spawn(_lag_loop(ctx, settings.health_period_s), "loop-lag")
+        ctx.spawn(_follow_map_info(ctx), "map info")
         main_task = ctx.spawn(main(ctx), "main")
         log.info("%s up (robot %s, zenoh %s%s)", name, settings.robot, bus.zid,
                  f", niceness +{settings.niceness}" if settings.niceness else "")
@@ -233,7 +268,7 @@ def run(
     try:
         settings = load_settings(settings_cls, args.config, **(overrides(args) if overrides else {}))
     except (ConfigError, ValidationError) as exc:
-        print(f"{name}: bad configuration: {exc}", file=sys.stderr)
+        print(f"{name}: bad configuration: {describe_error(exc)}", file=sys.stderr)
         sys.exit(EXIT_CONFIG)
     configure_logging(settings.log_level, name)
     sys.exit(aio.run(serve(name, main, settings)))
@@ -321,7 +356,7 @@ async def frame_and_mount(ctx: ServiceContext, map_origin: tuple[float, float] |
 
     from shared.geodesy import EnuFrame
     from shared.geometry import planar_transform
-    from shared.messages import LidarInfo, MapInfo
+    from shared.messages import LidarInfo
 
     keys, bus = ctx.keys, ctx.bus
     # both subscribed at once: the driver publishes them together
@@ -331,6 +366,7 @@ async def frame_and_mount(ctx: ServiceContext, map_origin: tuple[float, float] |
         frame = EnuFrame(*map_origin)
     else:
         info = await first_message(ctx, map_info, "the map frame")
+        ctx.check_map(info)  # before the service spends seconds loading a map that is not the robot's
         frame = EnuFrame(info.lat0, info.lon0, info.h0)
     if lidar_info is None:
         x, y, z, yaw = lidar_mount

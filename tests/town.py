@@ -24,14 +24,9 @@ from shared.geodesy import EnuFrame
 from shared.messages import GraphNode, NodeKind, Vec3
 
 TOWN = EnuFrame(60.1700, 24.9400)
-
-
-def lonlat(*xy):
-    return [[float(v) for v in row] for row in TOWN.lonlat_from_xy(np.array(xy, float))]
-
-
-def _rect(x0, y0, x1, y1):
-    return [lonlat((x0, y0), (x1, y0), (x1, y1), (x0, y1), (x0, y0))]
+# the same town on another continent, south of the equator and west of Greenwich: a map that
+# is not Helsinki for the tests that run the stack on a second map
+FAR_TOWN = EnuFrame(-34.9050, -56.1900)
 
 
 def _feature(geometry_type, coordinates, fid=None, **props):
@@ -39,10 +34,6 @@ def _feature(geometry_type, coordinates, fid=None, **props):
     if fid is not None:
         f["id"] = fid
     return f
-
-
-def _point(x, y, fid=None, **props):
-    return _feature("Point", lonlat((x, y))[0], fid, **props)
 
 
 BUILDINGS = {
@@ -68,7 +59,17 @@ OBJECTS = [
 ]
 
 
-def write_town(directory) -> Path:
+def write_town(directory, frame: EnuFrame = TOWN, name: str = "town.geojson") -> Path:
+    """The town as a GeoJSON file in `directory`, its ENU origin at `frame`'s."""
+    def lonlat(*xy):
+        return [[float(v) for v in row] for row in frame.lonlat_from_xy(np.array(xy, float))]
+
+    def _rect(x0, y0, x1, y1):
+        return [lonlat((x0, y0), (x1, y0), (x1, y1), (x0, y1), (x0, y0))]
+
+    def _point(x, y, fid=None, **props):
+        return _feature("Point", lonlat((x, y))[0], fid, **props)
+
     features = [
         _feature("LineString", lonlat((-200, 0), (0, 0), (150, 0), (250, 0)), highway="residential",
                  name="Main Street", **{"name:fi": "Pääkatu"}),
@@ -94,7 +95,7 @@ def write_town(directory) -> Path:
          "properties": {"type": "route", "route": "bus", "ref": "4", "name": "4 Harbour–Airport", "from": "Harbour",
                         "to": "Airport", "stops": ["node/201"]}},
     ]
-    path = Path(directory) / "town.geojson"
+    path = Path(directory) / name
     path.write_text(json.dumps({"type": "FeatureCollection", "features": features}))
     return path
 

@@ -52,6 +52,7 @@ async def main(ctx: ServiceContext) -> None:
     keys, bus = ctx.keys, ctx.bus
     store = GraphStore(store_path(ctx.settings), keep_deltas=options.keep_deltas) if options.persist else None
 
+    identity = await asyncio.to_thread(ctx.expect_map, options.map)  # checked against map/info from now on
     frame, T_base_lidar = await frame_and_mount(ctx, options.map_origin, options.lidar_mount)
     t = time.perf_counter()
     world = await asyncio.to_thread(load_world, options.map, origin=frame, synthetic_density=0)
@@ -69,7 +70,7 @@ async def main(ctx: ServiceContext) -> None:
                      snapshot.seq, store.path)
     else:
         core = await asyncio.to_thread(EmbodiedGraph, options.core, embedder, frame, buildings, knowledge, priors)
-    ctx.log.info("map %s: %d buildings, %s (ready in %.1f s)", world.source or "default", len(buildings),
+    ctx.log.info("map %s: %d buildings, %s (ready in %.1f s)", identity.describe(), len(buildings),
                  {**(knowledge.counts() if knowledge is not None else {}), "object_priors": len(priors)},
                  time.perf_counter() - t)
 

@@ -49,8 +49,8 @@ class GraphCoreConfig(BaseModel):
 class GraphOptions(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    map: Path | None = Field(None, description="the offline map (OSM PBF or GeoJSON) the buildings come from; "
-                                               "default: central Helsinki, as the simulator")
+    map: Path | None = Field(None, description="the map the buildings, streets and places come from: only an override of the "
+                                               "top-level `map` (the one setting every service reads), which must name the same file")
     map_origin: tuple[float, float] | None = Field(
         None, description="lat, lon of the map frame's origin; default: from the map/info key")
     lidar_mount: tuple[float, float, float, float] | None = Field(

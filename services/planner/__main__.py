@@ -14,11 +14,18 @@ under it.
 from __future__ import annotations
 
 import asyncio
+import math
 import time
 
 from services.planner.config import PlannerSettings
 from services.planner.core import Navigator
-from services.planner.global_route import Approach, GlobalPlanner, MapRouter, TrajectoryRouter
+from services.planner.global_route import (
+    Approach,
+    GlobalPlanner,
+    MapRouter,
+    TrajectoryRouter,
+    suspect_route,
+)
 from services.planner.kerbside import Kerbside, centrelines
 from services.planner.voxel_map import warm_up
 from shared.graph_replica import GraphReplica, follow_graph
@@ -42,6 +49,7 @@ NAME = "planner"
 async def main(ctx: ServiceContext) -> None:
     options = ctx.settings.planner
     keys, bus = ctx.keys, ctx.bus
+    identity = await asyncio.to_thread(ctx.expect_map, options.map)  # checked against map/info from now on
     frame, T_base_lidar = await frame_and_mount(ctx, options.map_origin, options.lidar_mount)
     world = await asyncio.to_thread(load_world, options.map, origin=frame, synthetic_density=0)
     network = world.walk_network
@@ -56,7 +64,7 @@ async def main(ctx: ServiceContext) -> None:
     kerbside = Kerbside(centrelines(world.road_network), [b.footprint for b in world.buildings],
                         options.navigator.kerbside)
     nav = Navigator(options.navigator, make_planner, T_base_lidar, approach, kerbside)
-    ctx.log.info("map %s: %.0f km of footpaths", world.source or "default",
+    ctx.log.info("map %s: %.0f km of footpaths", identity.describe(),
                  sum(d["length_m"] for _, _, d in network.graph.edges(data=True)) / 1000)
     inbox = Inbox(ctx)
     inbox.follow(keys.nav_goal, NavGoal, "goal", queued=True)  # every goal, in order
@@ -91,6 +99,13 @@ async def main(ctx: ServiceContext) -> None:
         if out.plan is not None:
             plans.put(out.plan)
             ctx.log.info("goal %s: route of %.0f m over the %s", out.plan.goal_id, out.plan.length_m, out.plan.source)
+            if nav.goal is not None and len(out.plan.waypoints):
+                start, target = out.plan.waypoints[0], nav.goal.target
+                straight = math.hypot(target.x - start[0], target.y - start[1])
+                if suspect_route(out.plan.length_m, straight, options.navigator.suspect_route_ratio):
+                    ctx.log.warning("goal %s: suspect route: %.0f m for a goal %.0f m away in a straight line (over %.0fx): "
+                                    "is every service on the robot's map?", out.plan.goal_id, out.plan.length_m,
+                                    straight, options.navigator.suspect_route_ratio)
         # a wait at the kerb, or a step out of a lane, begins
         if nav.counts["traffic_waits"] + nav.counts["lane_exits"] != waits and not waiting:
             ctx.log.info("goal %s: %s", out.status.goal_id, out.status.reason)

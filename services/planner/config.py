@@ -14,8 +14,8 @@ from shared.config import ServiceSettings
 class PlannerOptions(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    map: Path | None = Field(None, description="the offline map whose footpaths the routes follow; default: central "
-                                               "Helsinki, as the simulator")
+    map: Path | None = Field(None, description="the map whose footpaths the routes follow: only an override of the "
+                                               "top-level `map` (the one setting every service reads), which must name the same file")
     map_origin: tuple[float, float] | None = Field(None, description="lat, lon of the map frame; default: map/info")
     lidar_mount: tuple[float, float, float, float] | None = Field(
         None, description="x, y, z, yaw of the LiDAR on the base; default: sensors/lidar/info")

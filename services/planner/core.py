@@ -92,6 +92,9 @@ class NavigatorConfig:
     # shortest route (plus `detour_slack_m`; `GlobalPlanner`)
     max_detour: float = 1.25
     detour_slack_m: float = 10.0
+    # a route longer than this many times the straight line to its goal is logged as suspect
+    # (`global_route.suspect_route`)
+    suspect_route_ratio: float = 20.0
     # a place to look (`NavGoal.search`) whose route is longer than this many times the way
     # there as the crow flies (plus the slack) lies across something, a block or a fenced
     # yard, and is passed over: the place 12 m on round a mall was 146 m away by its streets

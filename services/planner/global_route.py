@@ -173,6 +173,14 @@ class ExternalRouter(Router):
         return Route(points, polyline_length(points), self.name)
 
 
+def suspect_route(length_m: float, straight_m: float, ratio: float = 20.0, floor_m: float = 10.0) -> bool:
+    """Whether a route is so much longer than the straight line to its goal (`ratio` times it,
+    the line taken as at least `floor_m`) that something is more likely wrong than the streets
+    winding: a planner on another map than the robot's (234 km for a goal 91 m away), a goal
+    across water. Worth a warning with both numbers, not a refusal: the route may be right."""
+    return length_m > ratio * max(straight_m, floor_m)
+
+
 class GlobalPlanner:
     def __init__(self, routers: Sequence[Router], max_detour: float = 1.25, detour_slack_m: float = 10.0) -> None:
         self.routers = list(routers)

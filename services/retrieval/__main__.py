@@ -180,6 +180,7 @@ class Backend:
         else:
             info = await first_message(self.ctx, self.ctx.bus.subscribe(self.ctx.keys.map_info, MapInfo, queue_size=1),
                                        "the map frame")
+            self.ctx.check_map(info)
             frame = EnuFrame(info.lat0, info.lon0, info.h0)
         self._map_why = "loading the map"
         try:
@@ -287,6 +288,7 @@ async def main(ctx: ServiceContext) -> None:
                           "retrieval.api_token is set: set one (CAUSALNAV_RETRIEVAL__API_TOKEN) so goals need it")
     if options.api_token is None:
         ctx.log.warning("no retrieval.api_token: anyone on this machine can send goals")
+    await asyncio.to_thread(ctx.expect_map, options.map)  # the web map's: checked against map/info from now on
     backend = Backend(ctx)
     keys = ctx.keys
 

@@ -15,12 +15,12 @@ from shared.llm_chat import LLMSettings
 class RetrievalOptions(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    # Loopback by default; a container, or a robot that serves other machines, listens on all
-    # interfaces (compose sets that for its container).
-    map: Path | None = Field(None, description="the offline map the web map draws (OSM PBF or GeoJSON); default: "
-                                               "central Helsinki, as the simulator")
+    map: Path | None = Field(None, description="the map the web map draws: only an override of the top-level "
+                                               "`map` (the one setting every service reads), which must name the same file")
     map_origin: tuple[float, float] | None = Field(
         None, description="lat, lon of the map frame's origin; default: from the map/info key")
+    # Loopback by default; a container, or a robot that serves other machines, listens on all
+    # interfaces (compose sets that for its container).
     http_host: str = "127.0.0.1"
     http_port: int = Field(8080, ge=0, le=65535)
     api_token: SecretStr | None = Field(

@@ -36,6 +36,7 @@ from shared.messages import (
     ControlCommand,
     Detections2D,
     EgoState,
+    EpisodeGoal,
     EpisodeResult,
     GnssFix,
     Health,
@@ -83,7 +84,7 @@ def build(options: Any) -> tuple[Any, Any, Any]:
         crowd=CrowdConfig(pedestrians=options.pedestrians, vehicles=options.vehicles, quasi_static=options.quasi_static),
     )
     sim = Simulation(world, config, seed=options.seed)
-    policy = EpisodePolicy(give_up_s=options.give_up_s)
+    policy = EpisodePolicy(give_up_s=options.give_up_s, start_on_goal=options.episode_start == "goal")
     runner = (EpisodeRunner(sim, place_tasks(load_tasks(options.tasks), sim), policy, first=options.first_task)
               if options.tasks else None)
     return world, sim, runner
@@ -93,10 +94,12 @@ async def main(ctx: ServiceContext) -> None:
     options = ctx.settings.sim
     keys = ctx.keys
     started = time.monotonic()
+    # the map's identity goes out on map/info: every service that loads a map checks its own by it
+    identity = await asyncio.to_thread(ctx.expect_map, options.map)
     world, sim, runner = await asyncio.to_thread(build, options)
     ctx.log.info(
         "world %s: %d buildings, %d objects, %.1f km of paths; %d agents; built in %.1f s",
-        world.source or "default", len(world.buildings), len(world.objects),
+        identity.describe(), len(world.buildings), len(world.objects),
         world.walk_network.total_length_m / 1000, len(sim.crowd.agents), time.monotonic() - started,
     )
     bus = ctx.bus
@@ -111,12 +114,13 @@ async def main(ctx: ServiceContext) -> None:
     info_pubs = [
         (bus.publisher(keys.camera_info, CameraInfo), sim.camera.info),
         (bus.publisher(keys.lidar_info, LidarInfo), sim.lidar_info),
-        (bus.publisher(keys.map_info, MapInfo), sim.map_info),
+        (bus.publisher(keys.map_info, MapInfo), lambda stamp: sim.map_info(stamp, identity.sha256)),
     ]
     truth_robot_pub = bus.publisher(keys.sim_truth("robot"), EgoState, block_when_congested=True)
     truth_agents_pub = bus.publisher(keys.sim_truth("agents"), MoverTracks, block_when_congested=True)
     episode_pub = bus.publisher(keys.sim_truth("episode"), EpisodeResult, block_when_congested=True)
     commands = bus.subscribe(keys.control_cmd, ControlCommand, queue_size=16)
+    episode_goals = bus.subscribe(keys.sim_episode_goal, EpisodeGoal, queue_size=64)
 
     phase_pub = bus.publisher(keys.sim_truth("phase"), SimPhase, block_when_congested=True)
     initial_pose_pub = bus.publisher(keys.initial_pose, InitialPose, block_when_congested=True)
@@ -138,7 +142,20 @@ async def main(ctx: ServiceContext) -> None:
         placed()
         ctx.log.info("episode %d/%d: %s (%s)", runner.index + 1, len(runner.tasks), task.task.id, task.task.instruction)
         return SimPhase(stamp=sim.stamp, phase=Phase.EPISODE, index=runner.index, count=len(runner.tasks),
-                        task_id=task.task.id, range=task.task.range, instruction=task.task.instruction, started=sim.stamp)
+                        task_id=task.task.id, range=task.task.range, instruction=task.task.instruction, started=sim.stamp,
+                        waiting_for_goal=not runner.begun)
+
+    def goal_posted() -> SimPhase | None:
+        """The harness's word that the current episode's goal is out: its clock starts."""
+        for got in episode_goals.take_all():
+            said = got.message
+            if runner.begun or said.index != runner.index:
+                continue  # said again, or of an episode before
+            runner.begin()
+            ctx.log.info("episode %s: goal %s; its clock starts", runner.current.task.id,
+                         said.goal_id or f"refused ({said.refused})")
+            return phase.model_copy(update={"stamp": sim.stamp, "waiting_for_goal": False})
+        return None
 
     if options.lockstep and options.lockstep_wait_for:
         # what is seen before a service is up is lost to it (the graph would miss the first
@@ -232,10 +249,16 @@ async def main(ctx: ServiceContext) -> None:
                     phase = next_episode()
                 phase = phase.model_copy(update={"explored_m": round(explored.length_m, 1)})
                 phase_pub.put(phase)
+        if runner is not None and explorer is None and not runner.begun and (begun := goal_posted()) is not None:
+            phase = begun
+            phase_pub.put(phase)
         if output is None:
             fresh = stamp - command.stamp <= options.cmd_stale_s
-            output = await asyncio.to_thread(sim.step, command.linear if fresh else 0.0, command.angular if fresh else 0.0)
-            driven = (command.linear, command.angular, command.reason) if fresh else (0.0, 0.0, "no fresh command")
+            held = runner is not None and explorer is None and not runner.begun  # no goal given yet
+            go = fresh and not held
+            output = await asyncio.to_thread(sim.step, command.linear if go else 0.0, command.angular if go else 0.0)
+            driven = ((command.linear, command.angular, command.reason) if go else
+                      (0.0, 0.0, "held: the episode's goal is not posted yet" if held else "no fresh command"))
         else:
             driven = (sim.state.v, sim.state.omega, "the exploration's autopilot")
         recorder.record(sim.stamp, sim.state, driven, sim.crowd.agents, seen_tracks[0],
@@ -375,8 +398,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def overrides(args: argparse.Namespace) -> dict[str, Any]:
-    given = {k: v for k, v in (("map", args.map), ("tasks", args.tasks), ("seed", args.seed), ("day", args.day), ("lockstep", args.lockstep)) if v is not None}
-    return {"sim": given} if given else {}
+    given = {k: v for k, v in (("tasks", args.tasks), ("seed", args.seed), ("day", args.day), ("lockstep", args.lockstep)) if v is not None}
+    # the map is the one every service reads, not the simulator's own
+    return {**({"sim": given} if given else {}), **({"map": args.map} if args.map is not None else {})}
 
 
 if __name__ == "__main__":

@@ -198,9 +198,13 @@ class Simulation:
     def reset_robot(self, state: RobotState) -> None:
         """Put the robot somewhere (a new episode); the world keeps going."""
         self.state = state
+        self.restart_meters()
+
+    def restart_meters(self) -> None:
+        """The robot's path and contacts count from where it is now (an episode begins)."""
         self.contacts = ContactCounter(self.config.contact_separation_ticks)
         self.path = PathMeter()
-        self.path.add(state.x, state.y)
+        self.path.add(self.state.x, self.state.y)
 
     def _update_movers(self) -> None:
         self.scene.set_mover_poses({self._mover_ids[a.id]: (a.x, a.y, a.yaw) for a in self.crowd.agents})
@@ -247,9 +251,15 @@ class Simulation:
         timings["tick_ms"] = (time.perf_counter() - started) * 1e3
         return StepOutput(self.tick, stamp, messages, self.truth_robot(stamp), agent_rows(self.crowd.agents), new_contacts, timings, detection_truth)
 
-    def map_info(self, stamp: float) -> MapInfo:
+    def map_info(self, stamp: float, sha256: str = "") -> MapInfo:
+        """The map frame's origin and the map's identity (`sha256` of its file, as the shell
+        hashed it) and WGS84 bounds, for every service that loads the map to check its own by."""
         f = self.world.frame
-        return MapInfo(stamp=stamp, lat0=f.lat0, lon0=f.lon0, h0=f.h0, source=self.world.source or "")
+        xmin, ymin, xmax, ymax = self.world.bounds
+        lonlat = f.lonlat_from_xy(np.array([[xmin, ymin], [xmax, ymax]], dtype=float))
+        bounds = (float(lonlat[0, 1]), float(lonlat[0, 0]), float(lonlat[1, 1]), float(lonlat[1, 0]))
+        return MapInfo(stamp=stamp, lat0=f.lat0, lon0=f.lon0, h0=f.h0, source=self.world.source or "", sha256=sha256,
+                       bounds=bounds)
 
     def lidar_info(self, stamp: float) -> LidarInfo:
         return LidarInfo(stamp=stamp, T_base_lidar=self.config.lidar.T_base_lidar.copy())

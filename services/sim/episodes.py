@@ -7,6 +7,11 @@ stopped short, or never set off: the navigator has given up, and waiting out the
 would only cost wall time), or at its time limit. The limit grows with the task's
 shortest walking path, so long tasks get the time they need at a walking pace. Pure: the
 shell calls `after_step` with each step's output and publishes what it returns.
+
+With `EpisodePolicy.start_on_goal` (a benchmark) an episode's clock starts only at `begin`,
+when the harness has posted its goal and had an answer: until then the robot waits where it
+was placed, and however long the goal takes to be posted, no episode can run out of time, or
+give up, before it had one.
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ class EpisodePolicy:
     base_time_s: float = 30.0
     seconds_per_metre: float = 3.0  # a 140 m task gets 30 + 420 s
     success_radius_m: float = SUCCESS_RADIUS_M
+    start_on_goal: bool = False  # the clock starts at `begin` (the goal posted), not when placed
 
 
 def place_tasks(tasks: list[Task], sim: Simulation) -> list[PlacedTask]:
@@ -92,6 +98,7 @@ class EpisodeRunner:
         self._free: float | None = None
         self._limit = 0.0
         self._outline = None  # a building target's footprint: reaching the building is reaching it
+        self.begun = False  # the current episode's clock runs
 
     @property
     def walk(self) -> WalkNetwork:
@@ -127,13 +134,24 @@ class EpisodeRunner:
         self.sim.reset_robot(RobotState(sx, sy, task.start_yaw, 0.0, 0.0))
         declared = task.task.shortest_path_m or self.walk.shortest_path(task.start_xy, task.target_xy)[1]
         self._limit = self.policy.base_time_s + self.policy.seconds_per_metre * declared
-        self._started_at = self.sim.stamp
-        self._still_since = None
-        self._idle_since = None
         self._outline = self.outline_of(task)
         self._shortest = self.walking_path_m(task, self._outline)
         self._free = self.free_path_m(task, (sx, sy), self._outline)
+        self.begun = False
+        if not self.policy.start_on_goal:
+            self.begin()
         return task
+
+    def begin(self) -> None:
+        """The current episode's clock starts now (its goal was given). The robot's path and
+        contacts count from here: whatever brushed it while it waited to be told was not its doing."""
+        if self.current is None or self.begun:
+            return
+        self.sim.restart_meters()
+        self._started_at = self.sim.stamp
+        self._still_since = None
+        self._idle_since = None
+        self.begun = True
 
     def walking_path_m(self, task: PlacedTask, outline=None) -> float:
         """SPL's l*: the task's walking path (as its file has it, else measured), or for a
@@ -184,7 +202,7 @@ class EpisodeRunner:
     def after_step(self) -> EpisodeScore | None:
         """Call after each simulation step; returns the score when the episode ends."""
         task = self.current
-        if task is None:
+        if task is None or not self.begun:
             return None
         s = self.sim.state
         now = self.sim.stamp

@@ -263,3 +263,65 @@ def test_the_simulator_is_told_the_first_task_through_its_environment(monkeypatc
 
     monkeypatch.setenv("CAUSALNAV_SIM__FIRST_TASK", "12")
     assert SimSettings().sim.first_task == 12
+
+
+def test_every_service_of_a_run_is_put_on_the_one_map_and_episodes_start_on_their_goal(tmp_path, monkeypatch):
+    """The harness sets the one `map` (not the simulator's and the graph's alone: the planner
+    and retrieval loaded Helsinki while the simulator drove elsewhere), and episodes whose
+    clock starts once their goal is posted."""
+    from bench.navigation import base_env
+    from services.graph.config import GraphSettings
+    from services.planner.config import PlannerSettings
+    from services.retrieval.config import RetrievalSettings
+    from services.sim.config import SimSettings
+
+    town = tmp_path / "town.geojson"
+    town.write_text('{"type": "FeatureCollection", "features": []}')
+    env = base_env(town, seed=3, trial=1)
+    assert env["CAUSALNAV_MAP"] == str(town.resolve()) and env["CAUSALNAV_SIM__EPISODE_START"] == "goal"
+    assert not any(k.endswith("__MAP") for k in env)
+    monkeypatch.delenv("CAUSALNAV_CONFIG", raising=False)
+    for key, value in env.items():
+        monkeypatch.setenv(key, value)
+    assert SimSettings().sim.map == GraphSettings().graph.map == PlannerSettings().planner.map == \
+        RetrievalSettings().retrieval.map == town.resolve()
+    assert SimSettings().sim.episode_start == "goal"
+
+
+def test_the_cache_key_knows_a_map_by_its_bytes(tmp_path):
+    tasks = tmp_path / "tasks.json"
+    tasks.write_text("[]")
+    a, b = tmp_path / "a.geojson", tmp_path / "moved" / "a.geojson"
+    b.parent.mkdir()
+    a.write_text('{"type": "FeatureCollection", "features": []}')
+    b.write_bytes(a.read_bytes())
+    assert cache_key(a, tasks, 0, {}) == cache_key(b, tasks, 0, {}) != cache_key(None, tasks, 0, {})
+    b.write_text('{"type": "FeatureCollection", "features": [], "name": "changed"}')
+    assert cache_key(a, tasks, 0, {}) != cache_key(b, tasks, 0, {})
+
+
+def test_a_route_far_longer_than_the_straight_line_to_its_goal_is_noted_as_suspect(capsys):
+    import numpy as np
+
+    from bench.navigation import note_route
+    from shared.messages import GlobalPlan
+
+    goals = [{"index": 0, "task_id": "small-001", "goal_id": "g1", "target_xy": [91.0, 0.0]},
+             {"index": 1, "task_id": "small-002", "goal_id": "g2", "target_xy": [30.0, 40.0]}]
+    note_route(goals, GlobalPlan(goal_id="g1", waypoints=np.array([[0.0, 0.0, 0.0], [91.0, 0.0, 0.0]]),
+                                 length_m=234_750.0))
+    note_route(goals, GlobalPlan(goal_id="g2", waypoints=np.array([[0.0, 0.0, 0.0], [30.0, 40.0, 0.0]]),
+                                 length_m=70.0))
+    note_route(goals, GlobalPlan(goal_id="g2", waypoints=np.zeros((2, 3)), length_m=9e9))  # a replan: the first counts
+    assert goals[0]["route_m"] == 234750.0 and goals[0]["straight_m"] == 91.0 and goals[0]["suspect_route"]
+    assert goals[1]["route_m"] == 70.0 and goals[1]["straight_m"] == 50.0 and "suspect_route" not in goals[1]
+    printed = capsys.readouterr().out
+    assert "small-001: suspect route: 234750 m" in printed and "91 m away" in printed and "small-002" not in printed
+
+
+async def test_an_api_that_never_holds_the_graph_is_a_harness_error():
+    from bench.navigation import HarnessError, api_holds_the_graph
+    from tests.conftest import free_port
+
+    with pytest.raises(HarnessError, match="did not hold the graph within 1 s"):
+        await api_holds_the_graph(free_port(), 1.0)  # nothing listens there

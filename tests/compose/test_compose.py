@@ -277,6 +277,8 @@ def test_every_causalnav_variable_is_a_settings_field(
         actual = resolve(settings, path)
         actual = str(actual) if isinstance(actual, Path) else actual  # a path setting reads back as a Path
         actual = actual.get_secret_value() if isinstance(actual, SecretStr) else actual
+        if value == "" and actual is None:
+            continue  # a variable compose passes through unset: the setting keeps its default
         assert actual == expected_value(value), (
             f"{name}: {key}={value!r} did not take effect"
         )

@@ -40,8 +40,9 @@ async def test_every_service_killed_mid_mission_and_the_mission_still_completes(
             sim_health = bus.subscribe(keys.health("sim"), Health, queue_size=64)
             # retried while the graph still fills retrieval's replica; the first goal embeds the
             # graph's names, which on a loaded machine takes longer than a plain POST waits
-            goal, why = await post_goal(port, {"instruction": GOAL}, wait_s=60.0)
-            assert goal is not None and goal["target"]["label"] == "Ateneum", why
+            reply = await post_goal(port, {"instruction": GOAL}, wait_s=60.0)
+            goal = reply.goal
+            assert goal is not None and goal["target"]["label"] == "Ateneum", reply.why
 
             started = None
             kills = list(KILLS)

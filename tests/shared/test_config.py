@@ -60,3 +60,41 @@ def test_bad_config_is_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.setenv("CAUSALNAV_RETRIEVAL__HTTP_PORT", "not a port")
     with pytest.raises(ValueError, match="http_port"):
         load_settings(RetrievalSettings)
+
+
+def test_one_map_setting_reaches_every_section_and_a_section_may_only_name_the_same_file(tmp_path, monkeypatch):
+    from services.graph.config import GraphSettings
+    from services.planner.config import PlannerSettings
+    from services.sim.config import SimSettings
+    from shared.config import describe_error
+
+    monkeypatch.delenv("CAUSALNAV_CONFIG", raising=False)
+    town = tmp_path / "town.geojson"
+    town.write_text('{"type": "FeatureCollection", "features": []}')
+    copy = tmp_path / "elsewhere" / "same.geojson"  # the same bytes at another path: the same map
+    copy.parent.mkdir()
+    copy.write_bytes(town.read_bytes())
+    other = tmp_path / "other.geojson"
+    other.write_text('{"type": "FeatureCollection", "features": [], "name": "another town"}')
+
+    monkeypatch.setenv("CAUSALNAV_MAP", str(town))
+    for cls, section in ((SimSettings, "sim"), (GraphSettings, "graph"), (PlannerSettings, "planner"),
+                         (RetrievalSettings, "retrieval")):
+        settings = load_settings(cls)
+        assert settings.map == town and getattr(settings, section).map == town
+    monkeypatch.setenv("CAUSALNAV_PLANNER__MAP", str(copy))
+    assert load_settings(PlannerSettings).planner.map == copy
+
+    monkeypatch.setenv("CAUSALNAV_PLANNER__MAP", str(other))
+    with pytest.raises(ValueError) as refused:
+        load_settings(PlannerSettings)
+    line = describe_error(refused.value)
+    assert "\n" not in line and str(other) in line and str(town) in line and "same map" in line
+
+    monkeypatch.delenv("CAUSALNAV_PLANNER__MAP")
+    monkeypatch.setenv("CAUSALNAV_MAP", str(tmp_path / "missing.pbf"))
+    with pytest.raises(ValueError, match="does not exist"):
+        load_settings(PlannerSettings)
+    monkeypatch.setenv("CAUSALNAV_MAP", "")  # compose passes an unset variable through as ''
+    settings = load_settings(GraphSettings)
+    assert settings.map is None and settings.graph.map is None  # the bundled Helsinki

@@ -105,3 +105,20 @@ async def test_a_killed_child_is_restarted_and_what_it_started_goes_with_it(tmp_
         assert not running(first)  # the first worker is gone
     finally:
         await sup.stop()
+
+
+async def test_a_child_that_cannot_run_as_configured_stops_the_stack_with_its_reason():
+    """Status 2 is a configuration error: restarting would only repeat it, so the supervisor
+    stops every child and says why, in the child's own words, and `up` exits 2."""
+    lines: list[str] = []
+    bad = ProcessSpec("planner", [sys.executable, "-c",
+                                  "import sys, time; time.sleep(0.3); "
+                                  "print('12:00:00 ERROR planner causalnav.planner: planner: bad configuration: "
+                                  "planner loaded the map a.pbf, the robot is on b.pbf', flush=True); sys.exit(2)"])
+    steady = ProcessSpec("steady", [sys.executable, "-c", "import time; print('up', flush=True); time.sleep(60)"])
+    sup = Supervisor([steady, bad], backoff=Backoff(initial_s=0.05, max_s=0.2), grace_s=2, out=lines.append, colour=False)
+    code = await asyncio.wait_for(sup.run_until_signalled(), 30)
+    assert code == 2
+    assert sup.children["planner"].restarts == 0 and sup.children["steady"].exit_codes == [-15]
+    assert sup.fatal == "planner cannot run as configured: planner loaded the map a.pbf, the robot is on b.pbf"
+    assert any(line.endswith(f"stopped: {sup.fatal}") for line in lines)

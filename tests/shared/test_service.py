@@ -51,7 +51,8 @@ async def test_service_reports_health_holds_a_token_and_stops_cleanly(hub, make_
     assert report.extra == {"answer": 42}
     # its CPU time: this process's (the service runs in it) and its worker's
     assert 1000.0 < report.cpu_s <= 1000.0 + time.process_time()
-    assert report.dropped == {f"causalnav/{robot}/test/in": 0}
+    # its own input, and the map's identity every service follows
+    assert report.dropped == {f"causalnav/{robot}/test/in": 0, f"causalnav/{robot}/map/info": 0}
     assert report.rates_hz[f"sub:causalnav/{robot}/test/in"] > 0
     # a liveliness query answers within its timeout, and on a loaded machine the token's
     # declaration may not have reached the router yet: ask until it has (or 10 s)
@@ -114,3 +115,51 @@ async def test_health_says_starting_until_the_service_is_ready(hub, make_bus):
 async def test_a_service_that_gets_ready_says_so_at_once_not_at_its_next_period(hub, make_bus):
     before, after = await _readiness(hub, make_bus, period_s=60.0)
     assert before == [] and after == "ok"
+
+
+async def test_a_service_on_another_map_than_the_robots_stops_with_status_2_naming_both(hub, make_bus, tmp_path):
+    """The robot's map (on map/info, from the simulator or a robot driver) against the one a
+    service loads: the same file is fine and its sha256 is in health; another one stops the
+    service with a configuration error (status 2) whose one line names both."""
+    from shared.config import EXIT_CONFIG
+    from shared.messages import MapInfo
+    from shared.world.identity import identify
+
+    ours, theirs = tmp_path / "ours.geojson", tmp_path / "theirs.geojson"
+    ours.write_text('{"type": "FeatureCollection", "features": []}')
+    theirs.write_text('{"type": "FeatureCollection", "features": [], "name": "elsewhere"}')
+    robot = f"map{free_port()}"
+    observer = await make_bus()
+    health = observer.subscribe(f"causalnav/{robot}/loader/health", Health, queue_size=64)
+    info = observer.publisher(f"causalnav/{robot}/map/info", MapInfo)
+
+    async def main(ctx):
+        ctx.expect_map(ours)
+        await asyncio.Event().wait()
+
+    service = asyncio.create_task(serve("loader", main, settings_for(hub, robot)))
+    assert await info.wait_for_subscribers(10)
+    info.put(MapInfo(lat0=-34.9, lon0=-56.2, source=str(ours), sha256=identify(ours).sha256))
+    for _ in range(20):
+        report = (await health.recv(timeout=5)).message
+        if report.extra.get("map_sha256"):
+            break
+    assert report.extra["map_sha256"] == identify(ours).sha256
+    await asyncio.sleep(0.3)
+    assert not service.done()  # the same map: it runs on
+    info.put(MapInfo(lat0=-34.9, lon0=-56.2, source=str(theirs), sha256=identify(theirs).sha256))
+    assert await asyncio.wait_for(service, 10) == EXIT_CONFIG
+
+
+def test_a_map_mismatch_is_one_line_naming_both_maps(tmp_path):
+    from shared.world.identity import identify, mismatch
+
+    a, b = tmp_path / "a.geojson", tmp_path / "b.geojson"
+    a.write_text("{}")
+    b.write_text("[]")
+    ours, theirs = identify(a), identify(b)
+    assert mismatch("planner", ours, str(a), ours.sha256) is None
+    assert mismatch("planner", ours, str(b), "") is None  # a driver that names no sha256: nothing to compare
+    line = mismatch("planner", ours, str(b), theirs.sha256)
+    assert "\n" not in line and str(a) in line and str(b) in line
+    assert ours.sha256[:12] in line and theirs.sha256[:12] in line

@@ -142,3 +142,12 @@ def test_the_trail_is_taken_within_a_quarter_more_than_the_walk_and_ten_metres(n
     # half again as long: the map's walk (a medium task's 147 m trail for a 91 m walk, SPL 0.64)
     far = detour(3.0)
     assert far.source == "road_network" and far.length_m < 90.0
+
+
+def test_a_route_twenty_times_the_straight_line_is_suspect():
+    from services.planner.global_route import suspect_route
+
+    assert suspect_route(234_750.0, 91.0)  # the planner on Helsinki, the goal in another town
+    assert not suspect_route(300.0, 91.0)  # round a block or two
+    assert not suspect_route(150.0, 1.0)  # a goal next to the robot across a wall: the line counts as 10 m
+    assert suspect_route(201.0, 1.0) and suspect_route(61.0, 2.0, ratio=3.0, floor_m=20.0)

@@ -67,6 +67,30 @@ def test_standing_still_far_away_times_out_and_fails(sim):
     assert score.time_s == pytest.approx(2.0, abs=0.11)
 
 
+def test_with_start_on_goal_the_clock_waits_for_the_goal(sim):
+    """A benchmark's episode starts when its goal was posted: however long that takes, the
+    episode cannot time out or give up before, and its time and path count from then."""
+    placed = place_tasks(parse_tasks([task(sim, (-60.0, -20.0), (40.0, 30.0))]), sim)
+    runner = EpisodeRunner(sim, placed, EpisodePolicy(base_time_s=2.0, seconds_per_metre=0.0, give_up_s=1.0,
+                                                      start_on_goal=True))
+    runner.start_next()
+    assert not runner.begun
+    for _ in range(100):  # 10 s waiting for the goal: five times the episode's limit
+        sim.step(0.0, 0.0)
+        assert runner.after_step() is None
+    runner.begin()
+    assert runner.begun
+    score = None
+    for _ in range(100):
+        sim.step(0.0, 0.0)
+        if (score := runner.after_step()) is not None:
+            break
+    assert score is not None and not score.success
+    assert score.time_s == pytest.approx(1.0, abs=0.11)  # gave up 1 s after the goal, not at once
+    runner.begin()  # said again: nothing changes
+    assert runner.start_next() is None
+
+
 def test_spl_on_the_free_way_is_scored_beside_spl_on_the_walking_path(sim):
     # from the campus walk south of the Library to the lawn east of it: the walk goes on to B
     # and up to the target's side (40 + 45 = 85 m); a robot drives round the Library's
