@@ -48,8 +48,8 @@ def goal_on(map_file: Path, walk_m: float = 300.0) -> str:
             metres = walk.path_length_to_area(start, building.footprint)
         except nx.NetworkXNoPath:
             continue
-        if best is None or abs(metres - walk_m) < abs(best[0] - walk_m):
-            best = (metres, building.name)
+        if best is None or abs(metres - walk_m) < abs(best[0] - walk_m) - 0.5:  # the first of a tie
+            best = (metres, building.names.get("name:en", building.name))
     if best is None:
         raise ValueError(f"{map_file} has no named building the footpaths reach: give the demo a --goal")
     return f"take me to {best[1]}"
