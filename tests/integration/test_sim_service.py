@@ -330,3 +330,58 @@ async def test_a_contact_is_logged_with_the_seconds_before_it(campus_file, tmp_p
     story = report.split("how it came, the last 3 s:\n")[1].split("\n")[:7]
     assert [line.strip().split(" s:")[0] for line in story] == ["-3.0", "-2.5", "-2.0", "-1.5", "-1.0", "-0.5", "+0.0"]
     assert all("v 1.00 heading 90 deg, command v 1.00 w 0.00 (the test drives north)" in line for line in story[1:])
+
+
+async def test_with_episode_start_goal_the_robot_waits_for_the_harness_and_the_clock_starts_then(campus_file, tmp_path, hub_env, make_bus):  # noqa: F811
+    """A benchmark's episode: the robot is placed and held there (commands or not), the
+    episode cannot end while its goal is not posted, however long that takes; once the harness
+    says so on sim/episode/goal, the clock starts and the episode is scored from then."""
+    from shared.messages import EpisodeGoal
+
+    task_file = east_task(tmp_path, "walk east", -45.0)
+    robot = f"sim{free_port()}"
+    bus = await make_bus()
+    clock = bus.subscribe("causalnav/sim/clock", ClockTick, queue_size=1024)
+    truth = bus.subscribe("causalnav/sim/truth/robot", EgoState, queue_size=1024)
+    phases = bus.subscribe("causalnav/sim/truth/phase", SimPhase, queue_size=1024)
+    episodes = bus.subscribe("causalnav/sim/truth/episode", EpisodeResult)
+    cmd = bus.publisher(f"causalnav/{robot}/control/cmd", ControlCommand)
+    said = bus.publisher("causalnav/sim/episode/goal", EpisodeGoal)
+    process = spawn(
+        [sys.executable, "-m", "services.sim", "--map", str(campus_file), "--tasks", str(task_file), "--lockstep"],
+        env=sim_env(hub_env, robot, CAUSALNAV_SIM__EPISODE_START="goal", CAUSALNAV_SIM__GIVE_UP_S="2"),
+    )
+    try:
+        await clock.recv(timeout=60)
+        assert await cmd.wait_for_subscribers(10) and await said.wait_for_subscribers(10)
+        # 60 s of simulated time told to drive east at full speed, with no goal posted: the
+        # robot stays where it was placed, and the episode (2 s to give up) does not end
+        begun_at = None
+        for _ in range(600):
+            tick = (await clock.recv(timeout=10)).message
+            cmd.put(ControlCommand(stamp=tick.stamp, linear=1.0, angular=0.0))
+        assert episodes.latest() is None
+        placed = truth.latest().message
+        assert abs(float(CAMPUS.to_enu(placed.lat, placed.lon, 0.0)[0]) + 60.0) < 0.2
+        waiting = [p.message for p in phases.take_all() if p.message.phase == Phase.EPISODE]
+        assert waiting and all(p.waiting_for_goal for p in waiting)
+        said.put(EpisodeGoal(stamp=tick.stamp, index=0, task_id="east", goal_id="g1"))
+        result, x = None, -60.0
+        for _ in range(400):
+            tick = (await clock.recv(timeout=10)).message
+            if (seen := truth.latest()) is not None:
+                x = float(CAMPUS.to_enu(seen.message.lat, seen.message.lon, 0.0)[0])
+            cmd.put(ControlCommand(stamp=tick.stamp, linear=1.0 if x < -47.0 else 0.0, angular=0.0))
+            for p in phases.take_all():
+                if p.message.phase == Phase.EPISODE and not p.message.waiting_for_goal and begun_at is None:
+                    begun_at = p.message.stamp
+            if (result := episodes.latest()) is not None:
+                break
+        assert result is not None and result.message.success, x
+        assert begun_at is not None and begun_at >= 60.0
+        assert result.message.time_s < 30.0  # from the goal, not from the placing 60 s before
+    finally:
+        code = stop(process)
+    output = process.stdout.read()
+    assert code == 0, output
+    assert "episode east: goal g1; its clock starts" in output
