@@ -247,6 +247,8 @@ class SpatialResolver:
         ids = self._candidates(view, reach, {a.node_id for a in anchors})
         if not ids:
             answer.reasons.append(f"nothing mapped {relation.kind.replace('_', ' ')} {', '.join(a.label for a in anchors)}")
+            if query.target:  # nothing at all there yet (a sparse or new map): the anchor is where to look
+                self._look_by_the_anchor(view, query, relation, region, anchors, location, answer, k)
             return
         scores = await self.retriever._score(view, query.target or query.text, ids, model)
         self.retriever._account(answer, scores)

@@ -317,3 +317,23 @@ async def test_the_kind_asked_for_is_looked_for_by_the_anchor_when_the_best_rank
     assert answer.hits[0].node_id == "building/mall" and answer.hits[0].relevance == 0.0, ranked
     assert [h.node_id for h in answer.hits[1:]] == ["place/metro", "place/cafe"], ranked
     assert answer.hits[2].relevance >= 0.78 and "no cafe table mapped" in answer.summary
+
+
+async def test_nothing_mapped_at_all_by_the_anchor_sends_the_robot_there_to_look(tmp_path, embedded):
+    """"The bicycle rack next to the Harbour Office" on a map where the robot has mapped
+    nothing by it yet (a town it has barely driven): no candidate at all in reach. The goal is
+    the anchor, to look for one there, not a 409 "nothing answers" (as with something of
+    another kind in reach)."""
+    nodes, edges = town_graph(tmp_path)
+    # the bench and the stop by the Harbour Office (160..190, 60..90) gone: nothing stands by it
+    for node_id in [n for n, node in nodes.items() if node.kind.value in ("object", "place") and node.position
+                    and math.dist((node.position.x, node.position.y), (175.0, 75.0)) < 60.0]:
+        del nodes[node_id]
+    edges = [e for e in edges if e.source in nodes and e.target in nodes]
+    view = GraphView(nodes, edges)
+    answer = await Retriever().query(view, "take me to the bicycle rack next to the Harbour Office", embedded, k=3,
+                                     location=ROBOT)
+    assert "nothing mapped next to Harbour Office" in answer.reasons
+    hit = answer.hits[0]
+    assert view.nodes[hit.node_id].label == "Harbour Office" and hit.relevance == 0.0
+    assert "no bicycle rack mapped" in answer.summary and len(hit.search) >= 2
