@@ -170,6 +170,51 @@ class LLMSettings(BaseModel):
         return (os.environ.get(self.api_key_env) or None) if self.api_key_env else None
 
 
+PROFILE_NAME = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,39}$"
+EMBEDDED_PROFILE = "embedded"
+
+
+class LLMProfiles(BaseModel):
+    """The language models the operator configured, by name, and the one in use: the `llm:`
+    section of the configuration, which the retrieval and graph services both read.
+
+        llm:
+          active: local
+          profiles:
+            local: {backend: ollama, model: llama3.1}          # base_url: Ollama's on 127.0.0.1
+            gpt4o: {backend: openai, api_key_env: OPENAI_API_KEY}
+
+    A request or a bus message names a profile, never a URL or a variable: whoever can reach
+    the API or the bus chooses only among the servers the operator chose, and a key goes only
+    to its own profile's `base_url`. `embedded` (the model shipped with the package, no server)
+    is always a profile."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    active: str = Field(EMBEDDED_PROFILE, pattern=PROFILE_NAME, description="the profile that answers by default")
+    profiles: dict[str, LLMSettings] = Field(default_factory=dict, description="name → backend, model, base_url, "
+                                                                                 "api_key_env, timeout_s, ...")
+
+    @model_validator(mode="after")
+    def _known_names(self) -> LLMProfiles:
+        for name, settings in self.profiles.items():
+            if not re.match(PROFILE_NAME, name):
+                raise ValueError(f"LLM profile name {name!r}: letters, digits, '_', '-', '.', at most 40")
+            if name == EMBEDDED_PROFILE and settings.backend != "embedded":
+                raise ValueError(f"the profile {EMBEDDED_PROFILE!r} is the embedded model; name yours otherwise")
+        self.profiles.setdefault(EMBEDDED_PROFILE, LLMSettings())
+        if self.active not in self.profiles:
+            raise ValueError(f"llm.active is {self.active!r}, which is no profile ({', '.join(sorted(self.profiles))})")
+        return self
+
+    def get(self, name: str | None = None) -> LLMSettings:
+        """The settings of profile `name` (None: the active one); KeyError names the profiles."""
+        name = self.active if name is None else name
+        if name not in self.profiles:
+            raise KeyError(f"no LLM profile {name!r}; the configured ones are {', '.join(sorted(self.profiles))}")
+        return self.profiles[name]
+
+
 def describe(settings: LLMSettings) -> dict[str, Any]:
     """What GET /v1/llm shows: the settings and whether a key is set — never the key."""
     return {
@@ -545,6 +590,30 @@ def _clean_summary(content: str) -> str:
         space = cut.rfind(" ")
         text = (cut[:space] if space > SUMMARY_MAX_CHARS * 2 // 3 else cut).rstrip(" ,;:")
     return text
+
+
+class LLMClients:
+    """One model, and so one HTTP client, per configured profile, made when first asked for and
+    kept (a request that names a profile reuses its connection pool), all closed at shutdown."""
+
+    def __init__(self, profiles: LLMProfiles, embedded: EmbeddedModel) -> None:
+        self.profiles = profiles
+        self.embedded = embedded
+        self._models: dict[str, LanguageModel] = {}
+
+    def get(self, name: str | None = None) -> LanguageModel:
+        """The model of profile `name` (None: the active one); KeyError if there is no such profile."""
+        name = self.profiles.active if name is None else name
+        settings = self.profiles.get(name)
+        if name not in self._models:
+            self._models[name] = make_model(settings, self.embedded)
+        return self._models[name]
+
+    async def aclose(self) -> None:
+        for model in self._models.values():
+            if model is not self.embedded and hasattr(model, "aclose"):
+                await model.aclose()
+        self._models.clear()
 
 
 def make_model(settings: LLMSettings, embedded: EmbeddedModel | None = None) -> LanguageModel:

@@ -438,14 +438,13 @@ class NavGoal(Message):
 
 class LLMSetting(Message):
     """Which language model the system uses now (set over HTTP on the retrieval service; the
-    graph service follows it for its cluster summaries). Names the key's environment
-    variable, never the key."""
+    graph service follows it for its cluster summaries): the name of one of the profiles the
+    operator configured (`llm.profiles`), never a URL, a variable or a key. A name the
+    receiver does not know is refused and counted."""
 
-    backend: str = "embedded"
-    model: str | None = None
-    base_url: str | None = None
-    api_key_env: str | None = None
-    timeout_s: float = 20.0
+    SCHEMA_VERSION: ClassVar[int] = 2  # 2: a profile's name instead of backend, URL and key variable
+
+    profile: str = Field("embedded", max_length=40)
 
 
 class NavState(StrEnum):

@@ -25,7 +25,7 @@ from services.graph.store import GraphStore
 from shared.embedding import default_embedder
 from shared.graph_replica import snapshot_pages
 from shared.llm import EmbeddedModel, LanguageModel
-from shared.llm_chat import LLMSettings, make_model
+from shared.llm_chat import LLMClients
 from shared.messages import (
     CameraInfo,
     EgoState,
@@ -125,24 +125,24 @@ async def main(ctx: ServiceContext) -> None:
         ctx.spawn(pump(key, kind, handler), f"pump {key}")
 
     embedded = EmbeddedModel(embedder)
-    current: dict[str, LanguageModel] = {"model": embedded}
+    profiles = ctx.settings.llm
+    models = LLMClients(profiles, embedded)
+    current: dict[str, LanguageModel] = {"model": models.get()}
+    ctx.health_extra["llm"] = profiles.get().name
 
     async def follow_llm_setting() -> None:
-        """The language model retrieval was told to use (PUT /v1/llm) writes the summaries too."""
+        """The language model retrieval was told to use (PUT /v1/llm) writes the summaries too:
+        by the name of one of the profiles configured here (the same `llm:` section)."""
         async for received in bus.subscribe(keys.llm_setting, LLMSetting, queue_size=4):
-            m = received.message
+            name = received.message.profile
             try:
-                settings = LLMSettings(backend=m.backend, model=m.model, base_url=m.base_url,
-                                       api_key_env=m.api_key_env, timeout_s=m.timeout_s)
-            except ValueError as exc:
-                ctx.log.warning("ignoring an unusable LLM setting: %s", exc)
+                current["model"] = models.get(name)
+            except KeyError as exc:
+                ctx.log.warning("ignoring an LLM setting: %s", exc.args[0])
                 core.counts["llm_settings_refused"] += 1
                 continue
-            old, current["model"] = current["model"], make_model(settings, embedded)
-            if old is not embedded and hasattr(old, "aclose"):
-                await old.aclose()
-            ctx.health_extra["llm"] = settings.name
-            ctx.log.info("cluster summaries now by %s", settings.name)
+            ctx.health_extra["llm"] = profiles.get(name).name
+            ctx.log.info("cluster summaries now by profile %s (%s)", name, profiles.get(name).name)
 
     ctx.spawn(follow_llm_setting(), "llm setting")
 
@@ -188,6 +188,7 @@ async def main(ctx: ServiceContext) -> None:
             ctx.health_extra.update(health(core, cycle_ms))
             await ctx.clock.sleep(options.cycle_s)
     finally:
+        await models.aclose()
         if store is not None:
             store.close()
 

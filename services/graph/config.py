@@ -15,6 +15,7 @@ from services.graph.hierarchy import HierarchyConfig
 from services.graph.map_layer import MapLayerConfig
 from services.graph.temporal_window import TemporalWindowConfig
 from shared.config import ServiceSettings
+from shared.llm_chat import LLMProfiles
 
 
 class GraphCoreConfig(BaseModel):
@@ -66,3 +67,5 @@ class GraphOptions(BaseModel):
 
 class GraphSettings(ServiceSettings):
     graph: GraphOptions = Field(default_factory=GraphOptions)
+    # the operator's language models, by name (the cluster summaries): retrieval reads the same section
+    llm: LLMProfiles = Field(default_factory=LLMProfiles)

@@ -17,7 +17,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from services.retrieval.api import create_app
+from services.retrieval.api import ApiLimits, create_app
 from services.retrieval.config import RetrievalSettings
 from services.retrieval.core import GraphView, Retriever
 from services.retrieval.goals import GoalBook, better_target
@@ -27,7 +27,7 @@ from shared.config import ConfigError
 from shared.graph_replica import GraphReplica, follow_graph
 from shared.keys import alive_key, alive_pattern
 from shared.llm import EmbeddedModel, LanguageModel
-from shared.llm_chat import LLMSettings, make_model
+from shared.llm_chat import LLMClients, LLMSettings
 from shared.messages import (
     EgoState,
     GlobalPlan,
@@ -62,7 +62,7 @@ class Backend:
         self.ctx = ctx
         self.goals = GoalBook()
         self.retriever = Retriever(options.search)
-        self.llm_settings = options.llm
+        self.llm = ctx.settings.llm  # the operator's profiles; requests choose among them by name
         self.token = options.api_token.get_secret_value() if options.api_token else None
         self.default_k = options.default_k
         self.tolerance_m = options.goal_tolerance_m
@@ -70,7 +70,7 @@ class Backend:
         self.max_text_chars = options.max_text_chars
         self.replica = GraphReplica()
         self.embedded = EmbeddedModel()
-        self._model: LanguageModel = make_model(self.llm_settings, self.embedded)
+        self.models = LLMClients(self.llm, self.embedded)
         self._view: tuple[int | None, GraphView] = (None, GraphView({}, []))
         self._ego: EgoState | None = None
         # the robot's position, read when a goal or the map needs it (the newest estimate,
@@ -111,18 +111,21 @@ class Backend:
     def snapshot(self) -> GraphSnapshot:
         return self.replica.snapshot()
 
-    def model(self, override: LLMSettings | None = None) -> LanguageModel:
-        return self._model if override is None else make_model(override, self.embedded)
+    @property
+    def llm_settings(self) -> LLMSettings:
+        """The active profile's settings."""
+        return self.llm.get()
 
-    async def set_llm(self, settings: LLMSettings) -> None:
-        old = self._model
-        self._model, self.llm_settings = make_model(settings, self.embedded), settings
-        if old is not self.embedded and hasattr(old, "aclose"):
-            await old.aclose()
-        self._llm_pub.put(LLMSetting(stamp=self.now(), backend=settings.backend, model=settings.model,
-                                     base_url=settings.base_url, api_key_env=settings.api_key_env,
-                                     timeout_s=settings.timeout_s))
-        self.ctx.log.info("language model now %s", settings.name)
+    def model(self, profile: str | None = None) -> LanguageModel:
+        """The model of a configured profile (None: the active one); KeyError for another name."""
+        return self.models.get(profile)
+
+    async def set_llm(self, profile: str) -> None:
+        self.models.get(profile)  # KeyError for a profile the operator did not configure
+        self.llm.active = profile
+        self._llm_pub.put(LLMSetting(stamp=self.now(), profile=profile))
+        self.ctx.health_extra["llm"] = self.llm_settings.name
+        self.ctx.log.info("language model now profile %s (%s)", profile, self.llm_settings.name)
 
     def location(self) -> tuple[float, float] | None:
         ego = self._newest_ego()
@@ -255,7 +258,7 @@ class Backend:
                 mode = record.answer.get("mode", "hierarchical")
                 run = self.retriever.flat if mode == "flat" else self.retriever.query
                 try:
-                    answer = await run(view, record.instruction, self._model, k=3, location=record.origin)
+                    answer = await run(view, record.instruction, self.models.get(), k=3, location=record.origin)
                 except Exception as exc:  # a chat model that fails keeps the goal as it is
                     self.ctx.log.warning("asking %s again failed: %s", record.goal_id, exc)
                     continue
@@ -305,7 +308,13 @@ async def main(ctx: ServiceContext) -> None:
     if options.reground_s > 0:
         ctx.spawn(backend.reground(options.reground_s, options.reground_margin), "goals asked again")
     ctx.health_extra["llm"] = backend.llm_settings.name
-    await serve_http(ctx, create_app(backend), options.http_host, options.http_port)
+    try:
+        limits = ApiLimits(max_body_bytes=options.max_body_bytes, allowed_hosts=tuple(options.allowed_hosts),
+                           cors_origins=tuple(options.cors_origins), live_max_clients=options.live_max_clients,
+                           live_queue=options.live_queue, live_idle_s=options.live_idle_s, live_max_s=options.live_max_s)
+        await serve_http(ctx, create_app(backend, limits), options.http_host, options.http_port)
+    finally:
+        await backend.models.aclose()  # one HTTP client per profile used, closed with the service
 
 
 if __name__ == "__main__":

@@ -7,25 +7,35 @@ setting.
     POST   /v1/query {text, k}               retrieval only
     GET    /v1/graph?format=json|geojson     the Embodied Graph as this service holds it
     GET    /v1/graph/nodes/{id}              one node and its edges
-    GET    /v1/llm, PUT /v1/llm {backend, model, base_url}   which language model answers (PUT: token)
+    GET    /v1/llm, PUT /v1/llm {profile}    which of the operator's language models answers (PUT: token)
     GET    /healthz, /readyz, /v1/services
     GET    /, /v1/map, /v1/live...          the live web map (services/retrieval/web.py)
 
-Every request is validated by its model: a bad one is answered 422 with what is wrong; a
-missing or wrong token 401; an unknown goal or node 404; a goal while the graph is still
-empty 409. The app holds no state of its own: `RetrievalBackend` (the service shell, or a test)
-provides the graph, the model, the robot's position and the bus.
+Trust: a request chooses a language model only by the name of a profile the operator
+configured (`llm.profiles`), never by URL or by the name of a variable, and naming one needs
+the token, as every write does (where a token is configured: the service refuses to listen
+beyond loopback without one). Before any route: a Host header other than the loopback names
+and `allowed_hosts` is a 400 (DNS rebinding), a body over `max_body_bytes` a 413; CORS only
+for the origins configured. Every request is validated by its model, numbers finite: a bad
+one is answered 422 with what is wrong; a missing or wrong token 401; an unknown goal or node
+404; a goal while the graph is still empty 409. Every operation documents what it returns
+(`response_model`, and each error status with its body). The app holds no state of its own:
+`RetrievalBackend` (the service shell, or a test) provides the graph, the model, the robot's
+position and the bus.
 """
 
 from __future__ import annotations
 
+import json
 import secrets
 import time
 from collections.abc import Awaitable, Callable
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from typing import Any, Literal, Protocol
 
-from fastapi import Depends, FastAPI, HTTPException, Query, Request
+from fastapi import Depends, FastAPI, HTTPException, Path, Query, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -36,7 +46,7 @@ from services.retrieval.web import add_web_routes
 from shared.graph_export import to_geojson, to_json
 from shared.keys import parse_alive
 from shared.llm import LanguageModel
-from shared.llm_chat import LLMSettings, describe
+from shared.llm_chat import PROFILE_NAME, LLMProfiles, LLMSettings, describe
 from shared.messages import GraphSnapshot, NavGoal, Vec3
 
 
@@ -45,6 +55,7 @@ class RetrievalBackend(Protocol):
 
     goals: GoalBook
     retriever: Retriever
+    llm: LLMProfiles  # the operator's language models; `llm_settings` is the active one's
     llm_settings: LLMSettings
     token: str | None
     default_k: int
@@ -55,8 +66,8 @@ class RetrievalBackend(Protocol):
     def graph(self) -> tuple[GraphView, int, bool]: ...  # the view, its seq, whether in sync
     def graph_down(self) -> str | None: ...  # why the graph service is not there, or None
     def snapshot(self) -> GraphSnapshot: ...
-    def model(self, override: LLMSettings | None = None) -> LanguageModel: ...
-    async def set_llm(self, settings: LLMSettings) -> None: ...
+    def model(self, profile: str | None = None) -> LanguageModel: ...  # None: the active profile's
+    async def set_llm(self, profile: str) -> None: ...
     def location(self) -> tuple[float, float] | None: ...
     def send_goal(self, goal: NavGoal) -> None: ...
     def now(self) -> float: ...
@@ -78,25 +89,171 @@ class HealthReply(BaseModel):
     uptime_s: float
 
 
+class ReadyReply(BaseModel):
+    ready: bool
+    graph_seq: int
+    nodes: int
+    llm: str = Field(description="the active language model")
+    reason: str | None = Field(None, description="why not ready")
+
+
+class ErrorReply(BaseModel):
+    detail: Any = Field(description="what was wrong: a sentence, or (422) the fields that failed and why")
+
+
+PROFILE = Field(None, pattern=PROFILE_NAME, description="one of the language-model profiles the operator configured "
+                                                        "(GET /v1/llm lists them), for this request only; needs the "
+                                                        "token where one is configured")
+
+
 class QueryRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    text: str = Field(..., min_length=1, description="what to look for, in words")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    text: str = Field(..., min_length=1, max_length=10_000, description="what to look for, in words")
     k: int | None = Field(None, ge=1, le=50)
     mode: Literal["hierarchical", "flat"] = "hierarchical"
     use_robot_location: bool = Field(True, description="rank nearer candidates higher when the robot's position is known")
-    llm: LLMSettings | None = Field(None, description="this query only: another language model")
+    llm: str | None = PROFILE
 
 
 class GoalRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    instruction: str = Field(..., min_length=1, description='the goal in words, e.g. "the mailbox by the library"')
-    tolerance_m: float | None = Field(None, gt=0)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    instruction: str = Field(..., min_length=1, max_length=10_000,
+                             description='the goal in words, e.g. "the mailbox by the library"')
+    tolerance_m: float | None = Field(None, gt=0, le=1000.0)
     look_around: bool | None = Field(None, description="turn once on the spot on arrival before it counts as "
                                                          "reached (default: the service's setting, for things)")
-    llm: LLMSettings | None = None
+    llm: str | None = PROFILE
     mode: Literal["hierarchical", "flat"] = Field(
         "hierarchical", description="how the target is found: down the hierarchy, or every node scored at once "
                                     "(the baseline the benchmark compares)")
+
+
+class LLMChoice(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    profile: str = Field(..., pattern=PROFILE_NAME, description="the configured profile that answers from now on")
+
+
+class HitReply(BaseModel):
+    node_id: str
+    kind: str
+    label: str
+    x: float
+    y: float
+    z: float
+    lat: float | None
+    lon: float | None
+    score: float = Field(description="the ranking value (relevance weighed with nearness where the robot is known)")
+    relevance: float
+    path: list[str] = Field(description="the hierarchy from its root down to the node")
+    path_score: float
+    search: list[tuple[float, float]] = Field(description="where to look next if it is not found there")
+
+
+class LevelReply(BaseModel):
+    depth: int
+    candidates: int
+    top: list[dict[str, Any]]
+    opened: list[str]
+    backend: str
+    degraded: bool
+    reason: str
+
+
+class AnswerReply(BaseModel):
+    query: str
+    mode: str
+    backend: str
+    degraded: bool = Field(description="a chat model failed and the embedded scorer answered instead")
+    reasons: list[str]
+    calls: int
+    prompt_tokens: int
+    latency_ms: float
+    hits: list[HitReply]
+    explanation: list[LevelReply]
+    summary: str
+    spatial: dict[str, Any] | None
+
+
+class TargetReply(BaseModel):
+    node_id: str
+    kind: str
+    label: str
+    x: float
+    y: float
+    z: float
+    lat: float | None
+    lon: float | None
+    score: float
+    relevance: float
+
+
+class GoalReply(BaseModel):
+    goal_id: str
+    instruction: str
+    state: str
+    reason: str
+    distance_remaining_m: float | None
+    created: float
+    updated: float
+    target: TargetReply
+
+
+class GoalCreated(GoalReply):
+    alternatives: list[HitReply]
+    explanation: list[LevelReply]
+    summary: str
+    spatial: dict[str, Any] | None
+    backend: str
+    degraded: bool
+    reasons: list[str]
+
+
+class NodeReply(BaseModel):
+    node: dict[str, Any]
+    edges: list[dict[str, Any]]
+    parent: str | None
+    children: list[str]
+
+
+class LLMProfileReply(BaseModel):
+    profile: str
+    backend: str
+    name: str
+    model: str | None
+    base_url: str | None
+    api_key_env: str | None
+    api_key_set: bool
+    api_key_required: bool
+    timeout_s: float
+    max_candidates: int
+    temperature: float
+
+
+class LLMReply(BaseModel):
+    active: str
+    profile: LLMProfileReply = Field(description="the active one")
+    profiles: list[LLMProfileReply]
+
+
+@dataclass(frozen=True)
+class ApiLimits:
+    """What the API lets a caller do (`RetrievalOptions` fills it in the service)."""
+
+    max_body_bytes: int = 64 * 1024
+    allowed_hosts: tuple[str, ...] = ()  # besides the loopback names
+    cors_origins: tuple[str, ...] = ()
+    live_max_clients: int = 8
+    live_queue: int = 8
+    live_idle_s: float = 30.0
+    live_max_s: float = 3600.0
+
+
+# what every operation may answer besides its success (documented, so that a client, and the
+# fuzzer, can hold the API to it)
+COMMON = {400: {"model": ErrorReply, "description": "a Host header this API does not answer to"},
+          413: {"model": ErrorReply, "description": "the body is over the size limit"},
+          422: {"model": ErrorReply, "description": "the request does not fit its schema"}}
+WRITE = {401: {"model": ErrorReply, "description": "no token, or the wrong one"}}
 
 
 def asks_for_a_thing(answer: Answer) -> bool:
@@ -122,15 +279,26 @@ def goal_json(record: GoalRecord) -> dict[str, Any]:
             "updated": record.updated, "target": record.target}
 
 
-def create_app(backend: RetrievalBackend) -> FastAPI:
-    app = FastAPI(title="CausalNav", version="0.2.0", description="Language goals for a mobile robot.")
+def create_app(backend: RetrievalBackend, limits: ApiLimits | None = None) -> FastAPI:
+    limits = limits or ApiLimits()
+    app = FastAPI(title="CausalNav", version="0.3.0", description="Language goals for a mobile robot.",
+                  responses=COMMON)
+    # outermost first: the Host is checked before anything reads the body
+    add_guards(app, limits)
+
+    @app.exception_handler(RequestValidationError)
+    async def invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
+        # where and what, not the value sent: it may be anything (Infinity, megabytes of text)
+        # and FastAPI's default echo of it fails on a number JSON cannot write
+        return JSONResponse({"detail": [{"loc": list(e.get("loc", ())), "msg": str(e.get("msg", "")), "type": str(e.get("type", ""))}
+                                        for e in exc.errors()]}, status_code=422)
 
     def require_token(request: Request) -> None:
         if backend.token is None:
             return  # no token configured: the service only listens on loopback (checked at start)
         header = request.headers.get("authorization", "")
         scheme, _, given = header.partition(" ")
-        if scheme.lower() != "bearer" or not secrets.compare_digest(given.strip(), backend.token):
+        if scheme.lower() != "bearer" or not secrets.compare_digest(given.strip().encode(), backend.token.encode()):
             raise HTTPException(401, "this endpoint needs 'Authorization: Bearer <token>' with the configured "
                                      "retrieval.api_token", headers={"WWW-Authenticate": "Bearer"})
 
@@ -142,16 +310,28 @@ def create_app(backend: RetrievalBackend) -> FastAPI:
             raise HTTPException(422, f"the text has {len(text)} characters; at most {backend.max_text_chars}")
         return text
 
+    def checked_profile(request: Request, name: str | None) -> str | None:
+        """A profile a request names: one the operator configured, and the token with it (the
+        choice of a model, and of who pays for it, is the operator's)."""
+        if name is None:
+            return None
+        require_token(request)
+        try:
+            backend.llm.get(name)
+        except KeyError as exc:
+            raise HTTPException(422, exc.args[0]) from None
+        return name
+
     def graph_up() -> None:
         """A 503 with the reason while the graph service is down: its last graph may be stale
         and nothing sent now would be remembered."""
         if (why := backend.graph_down()) is not None:
             raise HTTPException(503, why)
 
-    async def search(text: str, k: int, mode: str, use_location: bool, llm: LLMSettings | None) -> Answer:
+    async def search(text: str, k: int, mode: str, use_location: bool, profile: str | None) -> Answer:
         graph_up()
         view, _, _ = backend.graph()
-        model = backend.model(llm)
+        model = backend.model(profile)
         location = backend.location() if use_location else None
         run: Callable[..., Awaitable[Answer]] = backend.retriever.flat if mode == "flat" else backend.retriever.query
         return await run(view, text, model, k=k, location=location)
@@ -160,15 +340,14 @@ def create_app(backend: RetrievalBackend) -> FastAPI:
     async def healthz() -> HealthReply:
         return HealthReply(service="retrieval", status="ok", uptime_s=round(backend.uptime(), 3))
 
-    @app.get("/readyz")
+    @app.get("/readyz", response_model=ReadyReply, responses={503: {"model": ReadyReply, "description": "not ready"}})
     async def readyz() -> JSONResponse:
         view, seq, in_sync = backend.graph()
         down = backend.graph_down()
         ready = in_sync and down is None
-        body = {"ready": ready, "graph_seq": seq, "nodes": len(view.nodes), "llm": backend.llm_settings.name}
-        if not ready:
-            body["reason"] = down or "waiting for the graph service's snapshot"
-        return JSONResponse(body, status_code=200 if ready else 503)
+        body = ReadyReply(ready=ready, graph_seq=seq, nodes=len(view.nodes), llm=backend.llm_settings.name,
+                          reason=None if ready else (down or "waiting for the graph service's snapshot"))
+        return JSONResponse(body.model_dump(), status_code=200 if ready else 503)
 
     @app.get("/v1/services", response_model=list[ServiceEntry])
     async def services() -> list[ServiceEntry]:
@@ -178,20 +357,25 @@ def create_app(backend: RetrievalBackend) -> FastAPI:
             entries.append(ServiceEntry(robot=robot, service=service))
         return entries
 
-    @app.post("/v1/query")
-    async def query(request: QueryRequest) -> dict[str, Any]:
+    @app.post("/v1/query", response_model=AnswerReply,
+              responses={**WRITE, 503: {"model": ErrorReply, "description": "the graph service is down"}})
+    async def query(request: QueryRequest, http: Request) -> dict[str, Any]:
+        profile = checked_profile(http, request.llm)
         answer = await search(checked_text(request.text), request.k or backend.default_k, request.mode,
-                              request.use_robot_location, request.llm)
+                              request.use_robot_location, profile)
         return answer_json(answer)
 
-    @app.post("/v1/goals", status_code=201, dependencies=[Depends(require_token)])
-    async def create_goal(request: GoalRequest) -> dict[str, Any]:
+    @app.post("/v1/goals", status_code=201, response_model=GoalCreated, dependencies=[Depends(require_token)],
+              responses={**WRITE, 409: {"model": ErrorReply, "description": "nothing in the graph answers the goal"},
+                         503: {"model": ErrorReply, "description": "the graph service is down"}})
+    async def create_goal(request: GoalRequest, http: Request) -> dict[str, Any]:
         text = checked_text(request.instruction)
+        profile = checked_profile(http, request.llm)
         graph_up()
         view, _, _ = backend.graph()
         if not view.roots:
             raise HTTPException(409, "the graph is empty: nothing to go to yet (is the graph service running?)")
-        answer = await search(text, max(backend.default_k, 3), request.mode, True, request.llm)
+        answer = await search(text, max(backend.default_k, 3), request.mode, True, profile)
         if not answer.hits:
             raise HTTPException(409, f"nothing in the graph answers {text!r}")
         best = answer.hits[0]
@@ -212,15 +396,17 @@ def create_app(backend: RetrievalBackend) -> FastAPI:
                 "summary": answer.summary, "spatial": answer.spatial,
                 "backend": answer.backend, "degraded": answer.degraded, "reasons": answer.reasons}
 
-    @app.get("/v1/goals/{goal_id}")
-    async def get_goal(goal_id: str) -> dict[str, Any]:
+    @app.get("/v1/goals/{goal_id}", response_model=GoalReply,
+             responses={404: {"model": ErrorReply, "description": "no such goal"}})
+    async def get_goal(goal_id: str = Path(..., max_length=100)) -> dict[str, Any]:
         record = backend.goals.get(goal_id)
         if record is None:
             raise HTTPException(404, f"no goal {goal_id!r}")
         return goal_json(record)
 
-    @app.delete("/v1/goals/{goal_id}", dependencies=[Depends(require_token)])
-    async def cancel_goal(goal_id: str) -> dict[str, Any]:
+    @app.delete("/v1/goals/{goal_id}", response_model=GoalReply, dependencies=[Depends(require_token)],
+                responses={**WRITE, 404: {"model": ErrorReply, "description": "no such goal"}})
+    async def cancel_goal(goal_id: str = Path(..., max_length=100)) -> dict[str, Any]:
         record = backend.goals.cancel(goal_id, backend.now())
         if record is None:
             raise HTTPException(404, f"no goal {goal_id!r}")
@@ -229,13 +415,14 @@ def create_app(backend: RetrievalBackend) -> FastAPI:
                                   target_node=t["node_id"], target=Vec3(x=t["x"], y=t["y"], z=t["z"]), cancel=True))
         return goal_json(record)
 
-    @app.get("/v1/graph")
+    @app.get("/v1/graph", response_model=dict[str, Any])
     async def graph(fmt: Literal["json", "geojson"] = Query("json", alias="format")) -> dict[str, Any]:
         snapshot = backend.snapshot()
         return to_json(snapshot) if fmt == "json" else to_geojson(snapshot)
 
-    @app.get("/v1/graph/nodes/{node_id:path}")
-    async def graph_node(node_id: str) -> dict[str, Any]:
+    @app.get("/v1/graph/nodes/{node_id:path}", response_model=NodeReply,
+             responses={404: {"model": ErrorReply, "description": "no such node"}})
+    async def graph_node(node_id: str = Path(..., max_length=500)) -> dict[str, Any]:
         view, _, _ = backend.graph()
         node = view.nodes.get(node_id)
         if node is None:
@@ -245,17 +432,114 @@ def create_app(backend: RetrievalBackend) -> FastAPI:
         return {"node": node.model_dump(mode="json", exclude={"embedding"}), "edges": edges,
                 "parent": view.parent.get(node_id), "children": view.children.get(node_id, [])}
 
-    @app.get("/v1/llm")
-    async def get_llm() -> dict[str, Any]:
-        return describe(backend.llm_settings)
+    def llm_reply() -> LLMReply:
+        described = [LLMProfileReply(profile=name, **describe(settings))
+                     for name, settings in sorted(backend.llm.profiles.items())]
+        active = next(d for d in described if d.profile == backend.llm.active)
+        return LLMReply(active=backend.llm.active, profile=active, profiles=described)
 
-    @app.put("/v1/llm", dependencies=[Depends(require_token)])
-    async def put_llm(settings: LLMSettings) -> dict[str, Any]:
-        await backend.set_llm(settings)
-        return describe(backend.llm_settings)
+    @app.get("/v1/llm", response_model=LLMReply)
+    async def get_llm() -> LLMReply:
+        return llm_reply()
 
-    add_web_routes(app, backend)
+    @app.put("/v1/llm", response_model=LLMReply, dependencies=[Depends(require_token)], responses=WRITE)
+    async def put_llm(choice: LLMChoice) -> LLMReply:
+        try:
+            await backend.set_llm(choice.profile)
+        except KeyError as exc:
+            raise HTTPException(422, exc.args[0]) from None
+        return llm_reply()
+
+    add_web_routes(app, backend, limits)
     return app
+
+
+def add_guards(app: FastAPI, limits: ApiLimits) -> None:
+    """The checks every request passes before a route sees it: the Host header (DNS
+    rebinding), the body's size; CORS only for the origins the operator named."""
+    if limits.cors_origins:
+        app.add_middleware(CORSMiddleware, allow_origins=list(limits.cors_origins),
+                           allow_methods=["GET", "POST", "PUT", "DELETE"], allow_headers=["Authorization", "Content-Type"])
+    app.add_middleware(BodyLimit, max_bytes=limits.max_body_bytes)
+    app.add_middleware(HostAllowList, hosts=(*LOOPBACK_NAMES, *limits.allowed_hosts))
+
+
+LOOPBACK_NAMES = ("127.0.0.1", "localhost", "[::1]")
+
+
+def host_name(header: str) -> str:
+    """The host of a Host header, lower case, without its port ("[::1]:8080" → "[::1]")."""
+    header = header.strip().lower()
+    if header.startswith("["):
+        return header[: header.find("]") + 1] if "]" in header else header
+    return header.rsplit(":", 1)[0] if header.count(":") == 1 else header
+
+
+async def _refuse(send: Callable[..., Awaitable[None]], status: int, detail: str) -> None:
+    body = json.dumps({"detail": detail}).encode()
+    await send({"type": "http.response.start", "status": status,
+                "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
+    await send({"type": "http.response.body", "body": body})
+
+
+class HostAllowList:
+    """An ASGI guard: a request whose Host header names another host gets a 400 with the reason.
+    A page on another origin can make a browser on this machine call a loopback API through a
+    name it controls (DNS rebinding); its Host header still names that name."""
+
+    def __init__(self, app: Any, hosts: tuple[str, ...]) -> None:
+        self.app = app
+        self.hosts = frozenset(h.lower() for h in hosts)
+
+    async def __call__(self, scope: dict, receive: Any, send: Any) -> None:
+        if scope["type"] == "http":
+            header = next((v.decode("latin-1") for k, v in scope.get("headers", []) if k == b"host"), "")
+            if host_name(header) not in self.hosts:
+                await _refuse(send, 400, f"this API does not answer to the host {header[:100]!r} (retrieval.allowed_hosts)")
+                return
+        await self.app(scope, receive, send)
+
+
+class BodyLimit:
+    """An ASGI guard: a body over `max_bytes` gets a 413 before any route reads it (by its
+    Content-Length, or counted as it arrives when there is none)."""
+
+    def __init__(self, app: Any, max_bytes: int) -> None:
+        self.app = app
+        self.max_bytes = max_bytes
+
+    async def __call__(self, scope: dict, receive: Any, send: Any) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        length = next((v for k, v in scope.get("headers", []) if k == b"content-length"), None)
+        too_big = f"the body is over {self.max_bytes} bytes (retrieval.max_body_bytes)"
+        if length is not None and (not length.isdigit() or int(length) > self.max_bytes):
+            await _refuse(send, 413 if length.isdigit() else 400, too_big if length.isdigit() else "a bad Content-Length")
+            return
+        # read the body now, bounded, then hand it to the app as if it came in one piece
+        chunks, size = [], 0
+        while True:
+            message = await receive()
+            if message["type"] != "http.request":
+                break
+            size += len(message.get("body", b""))
+            if size > self.max_bytes:
+                await _refuse(send, 413, too_big)
+                return
+            chunks.append(message.get("body", b""))
+            if not message.get("more_body", False):
+                break
+        replayed = False
+
+        async def replay() -> dict:
+            nonlocal replayed
+            if not replayed:
+                replayed = True
+                return {"type": "http.request", "body": b"".join(chunks), "more_body": False}
+            return await receive()
+
+        await self.app(scope, replay, send)
 
 
 def wall_now() -> float:

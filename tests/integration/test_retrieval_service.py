@@ -34,7 +34,10 @@ from shared.messages import (
 from tests.campus import CAMPUS
 from tests.conftest import free_port, spawn, stop
 
-TOKEN = "integration-token"
+TOKEN = "integration-token-of-32-characters"
+# the operator's language models: the embedded one and a local server (not running: a query by
+# it would fall back to the embedded scorer); the graph and retrieval read the same section
+PROFILES = json.dumps({"local": {"backend": "ollama", "model": "llama3.1"}})
 
 
 async def poll(url: str, ok, timeout: float = 90.0, headers=None):
@@ -52,7 +55,7 @@ async def poll(url: str, ok, timeout: float = 90.0, headers=None):
 
 async def test_a_goal_in_words_goes_from_http_to_the_planner_key(campus_file, tmp_path, hub_env, make_bus):
     robot, port = f"retr{free_port()}", free_port()
-    common = {**hub_env, "CAUSALNAV_ROBOT": robot}
+    common = {**hub_env, "CAUSALNAV_ROBOT": robot, "CAUSALNAV_LLM__PROFILES": PROFILES}
     graph_env = {**common, "CAUSALNAV_HEALTH_PERIOD_S": "0.3", "CAUSALNAV_GRAPH__MAP": str(campus_file),
                  "CAUSALNAV_GRAPH__MAP_ORIGIN": json.dumps([CAMPUS.lat0, CAMPUS.lon0]),
                  "CAUSALNAV_GRAPH__LIDAR_MOUNT": "[0, 0, 0.8, 0]", "CAUSALNAV_GRAPH__STORE": str(tmp_path / "g.sqlite"),
@@ -121,10 +124,10 @@ async def test_a_goal_in_words_goes_from_http_to_the_planner_key(campus_file, tm
             assert frame["robot"]["x"] == 10.0 and frame["goal"]["goal_id"] == goal["goal_id"]
             # kept, not taken away, once read: the next frame still shows them
             assert (await client.get("/v1/live/state")).json()["movers"] == frame["movers"]
-            put = await client.put("/v1/llm", json={"backend": "ollama", "model": "llama3.1"}, headers=auth)
-            assert put.status_code == 200
+            put = await client.put("/v1/llm", json={"profile": "local"}, headers=auth)
+            assert put.status_code == 200, put.text
             setting = (await llm.recv(timeout=10)).message
-            assert setting.backend == "ollama" and setting.model == "llama3.1"
+            assert setting.profile == "local"
             for _ in range(30):  # the graph service follows: its summaries now come from that model
                 report = (await graph_health.recv(timeout=5)).message
                 if report.extra.get("llm") == "ollama:llama3.1":

@@ -12,10 +12,10 @@ from services.retrieval.core import GraphView, Retriever
 from services.retrieval.goals import GoalBook
 from services.retrieval.live import LiveState
 from shared.llm import EmbeddedModel
-from shared.llm_chat import LLMSettings, make_model
+from shared.llm_chat import LLMClients, LLMProfiles, LLMSettings
 from shared.messages import GraphSnapshot, NavState, NavStatus
 
-TOKEN = "s3cret-token"
+TOKEN = "s3cret-token-of-24-chars"
 
 
 class FakeBackend:
@@ -25,13 +25,15 @@ class FakeBackend:
         self.view = graph_view
         self.goals = GoalBook()
         self.retriever = Retriever()
-        self.llm_settings = LLMSettings()
+        # the operator's profiles: the embedded model, and a local server nobody runs here
+        self.llm = LLMProfiles(profiles={"local": LLMSettings(backend="ollama", model="llama3.1")})
         self.token = token
         self.default_k = 3
         self.tolerance_m = 2.0
         self.look_around = True
         self.max_text_chars = 200
         self.embedded = EmbeddedModel()
+        self.models = LLMClients(self.llm, self.embedded)
         self.sent: list = []
         self.in_sync = True
         self.robot: tuple[float, float] | None = None
@@ -52,11 +54,16 @@ class FakeBackend:
     def snapshot(self) -> GraphSnapshot:
         return GraphSnapshot(seq=7, nodes=list(self.view.nodes.values()), edges=[])
 
-    def model(self, override=None):
-        return self.embedded if override is None else make_model(override, self.embedded)
+    @property
+    def llm_settings(self) -> LLMSettings:
+        return self.llm.get()
 
-    async def set_llm(self, settings: LLMSettings) -> None:
-        self.llm_settings = settings
+    def model(self, profile=None):
+        return self.models.get(profile)
+
+    async def set_llm(self, profile: str) -> None:
+        self.models.get(profile)
+        self.llm.active = profile
 
     def location(self):
         return self.robot
@@ -82,7 +89,7 @@ def backend(view):
 @pytest.fixture
 async def client(backend):
     transport = httpx.ASGITransport(app=create_app(backend))
-    async with httpx.AsyncClient(transport=transport, base_url="http://api") as c:
+    async with httpx.AsyncClient(transport=transport, base_url="http://localhost") as c:
         yield c
 
 
@@ -121,7 +128,7 @@ async def test_a_goal_can_be_found_by_the_flat_baseline(client, backend):
 
 async def test_mutating_endpoints_need_the_token(client, backend):
     for method, path, body in (("post", "/v1/goals", {"instruction": "the library"}),
-                               ("put", "/v1/llm", {"backend": "embedded"}),
+                               ("put", "/v1/llm", {"profile": "embedded"}),
                                ("delete", "/v1/goals/abc", None)):
         for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": f"Basic {TOKEN}"}):
             reply = await client.request(method, path, json=body, headers=headers)
@@ -139,15 +146,23 @@ async def test_bad_requests_get_a_reason(client, backend):
         ("post", "/v1/goals", {"goal": "the library"}, 422),
         ("post", "/v1/query", {"text": "bench", "k": 0}, 422),
         ("post", "/v1/query", {"text": "bench", "mode": "psychic"}, 422),
-        ("put", "/v1/llm", {"backend": "ollama"}, 422),  # a model is needed
-        ("put", "/v1/llm", {"backend": "openai", "base_url": "ftp://x"}, 422),
+        ("put", "/v1/llm", {"backend": "ollama", "model": "x"}, 422),  # a profile's name, not settings
+        ("put", "/v1/llm", {"profile": "gpt4o"}, 422),  # not one the operator configured
+        ("put", "/v1/llm", {"profile": "../etc"}, 422),
+        ("post", "/v1/query", {"text": "bench", "llm": {"backend": "openai", "base_url": "http://evil"}}, 422),
+        ("post", "/v1/query", {"text": "bench", "llm": "nope"}, 422),
+        ("post", "/v1/goals", '{"instruction": "bench", "tolerance_m": Infinity}', 422),  # every number finite
+        ("post", "/v1/query", '{"text": "bench", "k": NaN}', 422),
         ("get", "/v1/goals/nope", None, 404),
         ("delete", "/v1/goals/nope", None, 404),
         ("get", "/v1/graph/nodes/object/999", None, 404),
         ("get", "/v1/graph?format=svg", None, 422),
     ]
     for method, path, body, status in cases:
-        reply = await client.request(method, path, json=body, headers=AUTH)
+        if isinstance(body, str):  # JSON as a client may send it (Python's encoder would not write Infinity)
+            reply = await client.request(method, path, content=body, headers={**AUTH, "Content-Type": "application/json"})
+        else:
+            reply = await client.request(method, path, json=body, headers=AUTH)
         assert reply.status_code == status, (path, body, reply.text)
         assert reply.json()["detail"], (path, body)
     assert not backend.sent
@@ -156,7 +171,7 @@ async def test_bad_requests_get_a_reason(client, backend):
 async def test_an_empty_graph_refuses_goals(view):
     empty = FakeBackend(GraphView({}, []))
     empty.in_sync = False
-    async with httpx.AsyncClient(transport=httpx.ASGITransport(app=create_app(empty)), base_url="http://api") as c:
+    async with httpx.AsyncClient(transport=httpx.ASGITransport(app=create_app(empty)), base_url="http://localhost") as c:
         reply = await c.post("/v1/goals", json={"instruction": "the library"}, headers=AUTH)
         assert reply.status_code == 409 and "empty" in reply.json()["detail"]
         ready = await c.get("/readyz")
@@ -177,17 +192,19 @@ async def test_queries_the_graph_and_the_llm_setting(client, backend):
     post_box = answer_id = flat["hits"][0]["node_id"]
     node = (await client.get(f"/v1/graph/nodes/{answer_id}")).json()
     assert node["node"]["id"] == post_box and node["parent"]
-    assert (await client.get("/v1/llm")).json()["backend"] == "embedded"
-    changed = await client.put("/v1/llm", json={"backend": "ollama", "model": "llama3.1"}, headers=AUTH)
-    assert changed.status_code == 200 and changed.json()["name"] == "ollama:llama3.1"
-    assert changed.json()["base_url"].startswith("http://127.0.0.1:11434")
+    llm = (await client.get("/v1/llm")).json()
+    assert llm["active"] == "embedded" and llm["profile"]["backend"] == "embedded"
+    assert [p["profile"] for p in llm["profiles"]] == ["embedded", "local"]
+    changed = await client.put("/v1/llm", json={"profile": "local"}, headers=AUTH)
+    assert changed.status_code == 200 and changed.json()["profile"]["name"] == "ollama:llama3.1"
+    assert changed.json()["active"] == "local" and changed.json()["profile"]["base_url"].startswith("http://127.0.0.1:11434")
     services = (await client.get("/v1/services")).json()
     assert {"robot": "r1", "service": "graph"} in services
 
 
 async def test_without_a_token_configured_goals_are_open(view):
     open_backend = FakeBackend(view, token=None)
-    async with httpx.AsyncClient(transport=httpx.ASGITransport(app=create_app(open_backend)), base_url="http://api") as c:
+    async with httpx.AsyncClient(transport=httpx.ASGITransport(app=create_app(open_backend)), base_url="http://localhost") as c:
         assert (await c.post("/v1/goals", json={"instruction": "the library"})).status_code == 201
     assert open_backend.sent[0].instruction == "the library"
 

@@ -32,7 +32,7 @@ from tests.services.retrieval.test_api import AUTH, FakeBackend
 @pytest.fixture
 async def web(view):
     backend = FakeBackend(view)
-    async with httpx.AsyncClient(transport=httpx.ASGITransport(app=create_app(backend)), base_url="http://api") as c:
+    async with httpx.AsyncClient(transport=httpx.ASGITransport(app=create_app(backend)), base_url="http://localhost") as c:
         yield c, backend
 
 
