@@ -64,7 +64,7 @@ from services.sim.tasks import Task, dump_tasks, load_tasks
 from shared.bus import Bus
 from shared.config import ZenohSettings
 from shared.geodesy import haversine_m
-from shared.http_client import get_text, post_goal
+from shared.http_client import delete, get_text, post_goal
 from shared.keys import SERVICES, KeySpace
 from shared.launcher import Supervisor, service_specs
 from shared.messages import (
@@ -223,6 +223,11 @@ async def run_stack(env: dict[str, str], log_file: Path, wall_limit_s: float, mo
                     if (st := last_status.get(goal.get("goal_id") or "")) is not None:
                         goal["planner"] = {"state": st.state.value, "reason": st.reason,
                                            "remaining_m": st.distance_remaining_m}
+                    if goal.get("goal_id"):
+                        # the episode is over: its goal too (a goal still looking round, or driving
+                        # when the time ran out, would move the robot in the next episode, the more
+                        # so if that one's goal is refused and nothing replaces it)
+                        await asyncio.to_thread(delete, f"http://127.0.0.1:{http_port}/v1/goals/{goal['goal_id']}")
                     if progress is not None:
                         progress(e.message, goal, session)
                 if phase is None:

@@ -22,6 +22,16 @@ def post_json(url: str, body: dict, timeout: float = 10.0) -> dict:
         return json.loads(reply.read().decode())
 
 
+def delete(url: str, timeout: float = 10.0) -> int:
+    """DELETE `url`: the HTTP status of the answer (an error status too, not raised)."""
+    request = urllib.request.Request(url, method="DELETE")
+    try:
+        with urllib.request.urlopen(request, timeout=timeout) as reply:  # loopback only
+            return reply.status
+    except urllib.error.HTTPError as exc:
+        return exc.code
+
+
 @dataclass
 class GoalReply:
     """What POST /v1/goals came to: the goal, or why not and the HTTP status of the last answer
