@@ -30,17 +30,18 @@ import json
 import secrets
 import time
 from collections.abc import Awaitable, Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from typing import Any, Literal, Protocol
 
 from fastapi import Depends, FastAPI, HTTPException, Path, Query, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from services.retrieval.core import Answer, GraphView, Retriever
 from services.retrieval.goals import GoalBook, GoalRecord
+from services.retrieval.http_common import ApiLimits, ErrorReply
 from services.retrieval.live import LiveState
 from services.retrieval.web import add_web_routes
 from shared.graph_export import to_geojson, to_json
@@ -97,9 +98,13 @@ class ReadyReply(BaseModel):
     reason: str | None = Field(None, description="why not ready")
 
 
-class ErrorReply(BaseModel):
-    detail: Any = Field(description="what was wrong: a sentence, or (422) the fields that failed and why")
+SOME_TEXT = r"\S"  # not only spaces
 
+
+def _integral(cls: Any, value: Any) -> Any:
+    """The request bodies are validated strictly (no "3" for 3, no 1 for true), as their schema
+    reads; but JSON has one kind of number, and 22.0 is the integer 22 (as JSON Schema has it)."""
+    return int(value) if isinstance(value, float) and value.is_integer() and abs(value) < 2**53 else value
 
 PROFILE = Field(None, pattern=PROFILE_NAME, description="one of the language-model profiles the operator configured "
                                                         "(GET /v1/llm lists them), for this request only; needs the "
@@ -107,17 +112,19 @@ PROFILE = Field(None, pattern=PROFILE_NAME, description="one of the language-mod
 
 
 class QueryRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
-    text: str = Field(..., min_length=1, max_length=10_000, description="what to look for, in words")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
+    text: str = Field(..., min_length=1, max_length=10_000, pattern=SOME_TEXT, description="what to look for, in words")
     k: int | None = Field(None, ge=1, le=50)
     mode: Literal["hierarchical", "flat"] = "hierarchical"
     use_robot_location: bool = Field(True, description="rank nearer candidates higher when the robot's position is known")
     llm: str | None = PROFILE
 
+    _k_integral = field_validator("k", mode="before")(_integral)
+
 
 class GoalRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
-    instruction: str = Field(..., min_length=1, max_length=10_000,
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
+    instruction: str = Field(..., min_length=1, max_length=10_000, pattern=SOME_TEXT,
                              description='the goal in words, e.g. "the mailbox by the library"')
     tolerance_m: float | None = Field(None, gt=0, le=1000.0)
     look_around: bool | None = Field(None, description="turn once on the spot on arrival before it counts as "
@@ -129,7 +136,7 @@ class GoalRequest(BaseModel):
 
 
 class LLMChoice(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
     profile: str = Field(..., pattern=PROFILE_NAME, description="the configured profile that answers from now on")
 
 
@@ -235,19 +242,6 @@ class LLMReply(BaseModel):
     profiles: list[LLMProfileReply]
 
 
-@dataclass(frozen=True)
-class ApiLimits:
-    """What the API lets a caller do (`RetrievalOptions` fills it in the service)."""
-
-    max_body_bytes: int = 64 * 1024
-    allowed_hosts: tuple[str, ...] = ()  # besides the loopback names
-    cors_origins: tuple[str, ...] = ()
-    live_max_clients: int = 8
-    live_queue: int = 8
-    live_idle_s: float = 30.0
-    live_max_s: float = 3600.0
-
-
 # what every operation may answer besides its success (documented, so that a client, and the
 # fuzzer, can hold the API to it)
 COMMON = {400: {"model": ErrorReply, "description": "a Host header this API does not answer to"},
@@ -303,11 +297,11 @@ def create_app(backend: RetrievalBackend, limits: ApiLimits | None = None) -> Fa
                                      "retrieval.api_token", headers={"WWW-Authenticate": "Bearer"})
 
     def checked_text(text: str) -> str:
+        if len(text) > backend.max_text_chars:  # as sent: the document's maxLength says so
+            raise HTTPException(422, f"the text has {len(text)} characters; at most {backend.max_text_chars}")
         text = " ".join(text.split())
         if not text:
             raise HTTPException(422, "the text is empty")
-        if len(text) > backend.max_text_chars:
-            raise HTTPException(422, f"the text has {len(text)} characters; at most {backend.max_text_chars}")
         return text
 
     def checked_profile(request: Request, name: str | None) -> str | None:
@@ -451,6 +445,27 @@ def create_app(backend: RetrievalBackend, limits: ApiLimits | None = None) -> Fa
         return llm_reply()
 
     add_web_routes(app, backend, limits)
+
+    def document() -> dict[str, Any]:
+        """The OpenAPI document as this service answers: the profiles a request may name are
+        the ones configured, and texts are as long as `max_text_chars` allows."""
+        if app.openapi_schema is None:
+            schema = FastAPI.openapi(app)
+            models = schema.get("components", {}).get("schemas", {})
+            names = sorted(backend.llm.profiles)
+            for model, field in (("QueryRequest", "llm"), ("GoalRequest", "llm"), ("LLMChoice", "profile")):
+                prop = models.get(model, {}).get("properties", {}).get(field)
+                for branch in prop.get("anyOf", [prop]) if prop else []:
+                    if branch.get("type") == "string":
+                        branch.pop("pattern", None)
+                        branch["enum"] = names
+            for model, field in (("QueryRequest", "text"), ("GoalRequest", "instruction")):
+                if (prop := models.get(model, {}).get("properties", {}).get(field)) is not None:
+                    prop["maxLength"] = backend.max_text_chars
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = document  # type: ignore[method-assign]
     return app
 
 

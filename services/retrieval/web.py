@@ -25,17 +25,15 @@ import time
 from collections import deque
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 from fastapi import FastAPI, HTTPException, Query
 from fastapi.responses import FileResponse, Response
 
 from services.retrieval.core import GraphView
 from services.retrieval.goals import GoalBook
+from services.retrieval.http_common import ApiLimits, ErrorReply
 from services.retrieval.live import LiveState, graph_json
-
-if TYPE_CHECKING:
-    from services.retrieval.api import ApiLimits
 
 WEB = Path(__file__).with_name("web")
 STATIC = {"map.js": "text/javascript", "map.css": "text/css"}
@@ -68,16 +66,17 @@ class EventStream(Response):
 
     async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
         waiting: deque[str] = deque(maxlen=self.queue)
-        dropped = 0
+        dropped = lost = 0  # since the client was last told; in all
         ready = asyncio.Event()
         gone = asyncio.Event()
 
         async def produce() -> None:
-            nonlocal dropped
+            nonlocal dropped, lost
             made = 0
             while self.frames is None or made < self.frames:
                 if len(waiting) == waiting.maxlen:
                     dropped += 1  # the oldest goes
+                    lost += 1
                 waiting.append(json.dumps(self.frame(), separators=(",", ":")))
                 made += 1
                 ready.set()
@@ -94,7 +93,7 @@ class EventStream(Response):
         try:
             await asyncio.wait_for(send({"type": "http.response.start", "status": 200,
                                          "headers": self.raw_headers}), self.idle_s)
-            while not gone.is_set() and time.monotonic() < deadline and (self.frames is None or sent < self.frames):
+            while not gone.is_set() and time.monotonic() < deadline and (self.frames is None or sent + lost < self.frames):
                 if not waiting:
                     ready.clear()
                     with contextlib.suppress(TimeoutError):
@@ -107,7 +106,8 @@ class EventStream(Response):
                 await asyncio.wait_for(send({"type": "http.response.body", "body": chunk.encode(), "more_body": True}),
                                        self.idle_s)
                 sent += 1
-            await asyncio.wait_for(send({"type": "http.response.body", "body": b"", "more_body": False}), self.idle_s)
+            tail = f"event: dropped\ndata: {json.dumps({'dropped': dropped})}\n\n".encode() if dropped else b""
+            await asyncio.wait_for(send({"type": "http.response.body", "body": tail, "more_body": False}), self.idle_s)
         except (TimeoutError, OSError):
             return  # the client stopped reading (or went): the connection is dropped
         finally:
@@ -153,11 +153,13 @@ def add_web_routes(app: FastAPI, backend: LiveBackend, limits: ApiLimits) -> Non
     def release() -> None:
         streams["open"] -= 1
 
-    @app.get("/v1/live", response_class=EventStream,
-             responses={200: {"content": {"text/event-stream": {"schema": {"type": "string"}}},
+    # the errors are JSON as everywhere else; the stream alone is text/event-stream, each
+    # event's data a JSON object
+    @app.get("/v1/live", response_model=None,
+             responses={200: {"content": {"text/event-stream": {"schema": {"type": "object"}}},
                               "description": "`event: state` frames (as /v1/live/state), and `event: dropped` "
                                              "with how many a slow client lost"},
-                        429: {"description": "as many streams as the service allows are open"}})
+                        429: {"model": ErrorReply, "description": "as many streams as the service allows are open"}})
     async def live(period: float = Query(0.25, ge=0.1, le=5.0, description="seconds between frames"),
                    frames: int | None = Query(None, ge=1, le=1_000_000,
                                               description="stop after this many (default: never)")) -> EventStream:

@@ -96,6 +96,19 @@ class OpenAIStub:
                     return self._send(status, payload, "text/plain")
                 self._send(status, json.dumps(payload).encode(), "application/json")
 
+            def _record_only(self) -> None:
+                # a chat client only POSTs; anything else that reaches the stub is recorded all
+                # the same (a test that nothing else is asked of it counts on every request)
+                length = int(self.headers.get("Content-Length") or 0)
+                raw = self.rfile.read(length) if length else b""
+                with stub._lock:
+                    stub.requests.append({"path": self.path, "method": self.command,
+                                          "headers": {k.lower(): v for k, v in self.headers.items()},
+                                          "body": raw.decode(errors="replace")})
+                self._send(404, b"not found", "text/plain")
+
+            do_GET = do_PUT = do_DELETE = do_PATCH = do_HEAD = _record_only  # noqa: N815
+
             def _send(self, status: int, data: bytes, content_type: str) -> None:
                 try:
                     self.send_response(status)
