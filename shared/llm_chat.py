@@ -2,7 +2,8 @@
 
 GPT-4o and the local servers a robot is likely to carry (Ollama, vLLM, llama.cpp) all accept
 the same request, so one client covers them; only the default `base_url`, the default model
-and whether a key is required differ. The settings are what `PUT /v1/llm` sets at run time.
+and whether a key is required differ. The settings are one profile of the operator's
+(`LLMProfiles`); `PUT /v1/llm {profile}` chooses among them at run time.
 
 A chat model is an optional upgrade, never a dependency: retrieval must answer even when the
 server is down, slow, unreachable or talking nonsense. So every failure — no key, a timeout,
@@ -101,7 +102,7 @@ _FENCE = re.compile(r"^```[A-Za-z0-9_-]*[ \t]*\n?(.*?)\n?```$", re.DOTALL)
 
 
 class LLMSettings(BaseModel):
-    """Which language model answers, as `PUT /v1/llm {backend, model, base_url}` sets it.
+    """One language model: a profile of the operator's (`LLMProfiles`), chosen by its name.
     `model` and `base_url` are filled in with the backend's defaults when left out."""
 
     model_config = ConfigDict(extra="forbid")
