@@ -24,6 +24,19 @@ MapOption = Annotated[Path | None, typer.Option(
                   "CAUSALNAV_MAP); default: central Helsinki")]
 
 
+SecureOption = Annotated[Path | None, typer.Option(
+    "--secure", help="the certificates folder (`causalnav certs`): mutual TLS on every link, the router's access "
+                     "control by certificate; default: loopback only, unauthenticated")]
+SECURE_HUB = "tls/127.0.0.1:7447"
+
+
+def certs_folder(folder: Path | None) -> Path | None:
+    if folder is not None and not (folder / "ca.pem").is_file():
+        raise typer.BadParameter(f"{folder} holds no ca.pem: make the certificates with `causalnav certs {folder}`",
+                                 param_hint="--secure")
+    return folder
+
+
 def map_env(map_file: Path | None) -> dict[str, str]:
     """The environment that puts every service on `map_file` (nothing for the default)."""
     if map_file is None:
@@ -33,8 +46,9 @@ def map_env(map_file: Path | None) -> dict[str, str]:
     return {"CAUSALNAV_MAP": str(map_file.resolve())}
 
 
-def tool_settings(hub: str | None, config: Path | None) -> ServiceSettings:
-    """Settings for a command-line tool: a Zenoh client of the hub (it routes for us)."""
+def tool_settings(hub: str | None, config: Path | None, secure: Path | None = None) -> ServiceSettings:
+    """Settings for a command-line tool: a Zenoh client of the hub (it routes for us); with
+    `secure`, over TLS under the tool identity (it reads, it cannot command)."""
     try:
         settings = load_settings(ServiceSettings, config)
     except ConfigError as exc:
@@ -43,18 +57,48 @@ def tool_settings(hub: str | None, config: Path | None) -> ServiceSettings:
     settings.zenoh.listen = []
     if hub:
         settings.zenoh.connect = [hub]
+    if secure is not None:
+        from shared.certs import TOOL
+        from shared.secure import client_zenoh
+
+        certs_folder(secure)
+        settings.zenoh = client_zenoh(secure, TOOL, [hub] if hub else [SECURE_HUB])
     return settings
 
 
 @app.command()
 def router(
     listen: Annotated[list[str] | None, typer.Option("--listen", help="endpoint(s) to listen on")] = None,
+    secure: SecureOption = None,
 ) -> None:
     """Run the Zenoh hub (zenoh-python in router mode) until Ctrl-C."""
     from shared.router import run_router
 
     logging.basicConfig(level=logging.INFO)
-    run_router(listen or [DEFAULT_HUB])
+    if certs_folder(secure) is None:
+        run_router(listen or [DEFAULT_HUB])
+        return
+    from shared.secure import router_zenoh
+
+    try:
+        run_router(settings=router_zenoh(secure, listen or [SECURE_HUB]))
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--listen") from None
+
+
+@app.command()
+def certs(
+    folder: Annotated[Path, typer.Argument(help="where to write them (made if missing; an existing CA is kept)")],
+    host: Annotated[list[str] | None, typer.Option("--host", help="a name or address the router is reached by "
+                                                                   "(default: localhost, 127.0.0.1)")] = None,
+    days: Annotated[int, typer.Option(help="how long they are valid")] = 825,
+) -> None:
+    """The secure mode's certificates: a CA of this deployment's own and a key pair for the
+    router, each service, the operator and tools, each named by its common name."""
+    from shared.certs import make_certs
+
+    written = make_certs(folder, days=days, hosts=host or ("localhost", "127.0.0.1"))
+    typer.echo(f"wrote {len(written)} files to {folder} (keys 0600; keep ca.key with the operator)")
 
 
 @app.command()
@@ -65,6 +109,7 @@ def up(
     no_router: Annotated[bool, typer.Option("--no-router", help="use a hub that is already running")] = False,
     config: ConfigOption = None,
     map_file: MapOption = None,
+    secure: SecureOption = None,
     grace: Annotated[float, typer.Option(help="seconds a service gets to stop before SIGKILL")] = 8.0,
 ) -> None:
     """Start the hub and every service as its own process; restart crashed ones; Ctrl-C stops all.
@@ -74,9 +119,11 @@ def up(
     names = [s.strip() for s in only.split(",") if s.strip()] if only else list(DEFAULT_SERVICES)
     if sim and "sim" not in names:
         names.insert(0, "sim")
+    if certs_folder(secure) is not None and hub == DEFAULT_HUB:
+        hub = SECURE_HUB
     try:
         specs = service_specs(names, hub=hub, config_file=str(config) if config else None, with_router=not no_router,
-                              extra_env=map_env(map_file))
+                              extra_env=map_env(map_file), certs=secure)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     raise typer.Exit(asyncio.run(Supervisor(specs, grace_s=grace).run_until_signalled()))
@@ -129,9 +176,10 @@ def status(
     robot: Annotated[str | None, typer.Option(help="only this robot")] = None,
     wait: Annotated[float, typer.Option(help="seconds to wait for health reports")] = 1.5,
     as_json: Annotated[bool, typer.Option("--json", help="JSON lines instead of a table")] = False,
+    secure: SecureOption = None,
 ) -> None:
     """List the live services (from their liveliness tokens) with their latest health."""
-    rows = asyncio.run(_status(tool_settings(hub, config), robot, wait))
+    rows = asyncio.run(_status(tool_settings(hub, config, secure), robot, wait))
     if as_json:
         for row in rows:
             typer.echo(json.dumps(row))
@@ -160,6 +208,7 @@ def monitor(
     fmt: Annotated[str, typer.Option("--format", help="json (lines) or table (live, a row per key)")] = "json",
     hub: HubOption = None,
     config: ConfigOption = None,
+    secure: SecureOption = None,
 ) -> None:
     """Subscribe and print decoded messages as JSON lines (arrays summarised), or watch a live
     table of every key: rate, bandwidth, size, age and latest value (`--format table`)."""
@@ -169,7 +218,7 @@ def monitor(
 
     if fmt not in ("json", "table"):
         raise typer.BadParameter(f"--format is json or table, not {fmt!r}")
-    settings = tool_settings(hub, config)
+    settings = tool_settings(hub, config, secure)
 
     async def go() -> int:
         async with Bus(settings.zenoh, settings.bus) as bus:

@@ -193,7 +193,14 @@ class KeySpace:
 
     @property
     def emergency_stop(self) -> str:
+        """Engage an e-stop here (anyone may stop the robot); a release here is refused."""
         return self.topic("control", "estop")
+
+    @property
+    def estop_release(self) -> str:
+        """The operator's: an `EmergencyStop(engaged=False)` here releases the robot (in the
+        secure mode only the operator's certificate may put under `operator/`)."""
+        return self.topic("operator", "estop")
 
     # simulator-only
     @property

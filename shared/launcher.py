@@ -26,6 +26,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from shared.config import CONFIG_ENV, DEFAULT_HUB, EXIT_CONFIG
 from shared.keys import SERVICES
@@ -81,7 +82,10 @@ def service_specs(
     config_file: str | None = None,
     with_router: bool = True,
     extra_env: dict[str, str] | None = None,
+    certs: Path | None = None,
 ) -> list[ProcessSpec]:
+    """The hub and `services` as processes. With `certs` (the secure mode): the hub on TLS with
+    its access control, each service a client of it under its own certificate."""
     env = {"PYTHONUNBUFFERED": "1", "CAUSALNAV_ZENOH__CONNECT": json.dumps([hub])}
     if "sim" in services:
         # with the simulator in the stack, time is the simulator's: stamps, staleness and rates
@@ -92,11 +96,19 @@ def service_specs(
     env.update(extra_env or {})
     specs = []
     if with_router:
-        specs.append(ProcessSpec("router", [sys.executable, "-m", "shared.cli", "router", "--listen", hub], dict(env), ready_endpoint=hub))
+        secure = ["--secure", str(certs)] if certs is not None else []
+        specs.append(ProcessSpec("router", [sys.executable, "-m", "shared.cli", "router", "--listen", hub, *secure],
+                                 dict(env), ready_endpoint=hub))
     for name in services:
         if name not in SERVICES:
             raise ValueError(f"unknown service {name!r}; services are {', '.join(SERVICES)}")
-        specs.append(ProcessSpec(name, [sys.executable, "-m", f"services.{name}"], dict(env)))
+        own = dict(env)
+        if certs is not None:
+            from shared.certs import identity
+            from shared.secure import client_env
+
+            own.update(client_env(certs, identity(name), [hub]))
+        specs.append(ProcessSpec(name, [sys.executable, "-m", f"services.{name}"], own))
     return specs
 
 

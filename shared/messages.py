@@ -492,7 +492,8 @@ class ControlCommand(Message):
 
 
 class EmergencyStop(Message):
-    """Engaged, the robot stops until a message with `engaged=False` releases it."""
+    """Engaged (on `control/estop`, from anyone), the robot stops until the operator releases
+    it with `engaged=False` on `operator/estop` (a release on `control/estop` is refused)."""
 
     engaged: bool = True
     source: str = ""

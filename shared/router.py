@@ -45,11 +45,12 @@ def wait_for_port(endpoint: str, timeout: float = 10.0) -> bool:
     return False
 
 
-def run_router(listen: list[str] | None = None) -> None:
-    """Serve until SIGINT/SIGTERM, then close the session cleanly."""
+def run_router(listen: list[str] | None = None, settings: ZenohSettings | None = None) -> None:
+    """Serve until SIGINT/SIGTERM, then close the session cleanly. `settings`: the whole
+    configuration instead (the secure mode's: TLS and access control, `shared/secure.py`)."""
     import zenoh
 
-    settings = router_settings(listen)
+    settings = settings or router_settings(listen)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

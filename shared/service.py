@@ -59,6 +59,8 @@ class ServiceContext:
     # CPU seconds of the worker processes the service runs, by name (its own threads are in
     # `time.process_time()` already): added to its health's `cpu_s`
     worker_cpu_s: dict[str, float] = field(default_factory=dict)
+    # messages dropped past the bus's own queues (an Inbox's queued slot full), by key
+    dropped_extra: dict[str, int] = field(default_factory=dict)
     loop_lag_ms: float = 0.0
     # "starting" in its health until the service says it is ready (its inputs subscribed, its
     # state loaded): a lockstep simulator waits for that before its first tick
@@ -143,6 +145,8 @@ def build_health(ctx: ServiceContext, previous: dict[str, int], dt: float) -> He
         name = f"pub:{pub.key}"
         rates[name] = round((pub.sent - previous.get(name, 0)) / dt, 3) if dt > 0 else 0.0
         previous[name] = pub.sent
+    for key, count in ctx.dropped_extra.items():
+        dropped[key] = dropped.get(key, 0) + count
     for q in ctx.bus.queryables:
         malformed[q.key] = q.stats.malformed
     return Health(
@@ -320,26 +324,59 @@ class Inbox:
     fill it on the event loop; the cycle empties it between two steps of its core, so the core
     never sees an input change under it."""
 
-    def __init__(self, ctx: ServiceContext) -> None:
+    def __init__(self, ctx: ServiceContext, max_queued: int = 64) -> None:
         self.ctx = ctx
         self.latest: dict[str, Any] = {}
         self.queued: dict[str, list[Any]] = {}
+        # a queued slot holds at most this many between two cycles; beyond, the oldest go and
+        # are counted among the key's dropped in health (a flood must not grow a service's memory)
+        self.max_queued = max_queued
 
     def follow(self, key: str, kind: type, slot: str, queued: bool = False) -> None:
         if queued:
             self.queued.setdefault(slot, [])
         self.ctx.spawn(self._pump(key, kind, slot, queued), f"inbox {key}")
 
+    def _put(self, slot: str, message: Any, key: str) -> None:
+        waiting = self.queued[slot]
+        waiting.append(message)
+        if len(waiting) > self.max_queued:
+            del waiting[: len(waiting) - self.max_queued]
+            self.ctx.dropped_extra[key] = self.ctx.dropped_extra.get(key, 0) + 1
+
     async def _pump(self, key: str, kind: type, slot: str, queued: bool) -> None:
         async for received in self.ctx.bus.subscribe(key, kind, queue_size=16):
             if queued:
-                self.queued[slot].append(received.message)
+                self._put(slot, received.message, key)
             else:
                 self.latest[slot] = received.message
 
     def take(self, slot: str) -> Any | None:
         """The newest message of a slot since the last take, or None."""
         return self.latest.pop(slot, None)
+
+    def follow_estops(self, slot: str = "estop") -> None:
+        """The e-stops into a queued slot: engagements from `control/estop` (anyone may stop the
+        robot), releases only from the operator's `operator/estop`. A release on the first, or
+        an engagement on the second, is dropped and counted (`estop_refused` in health)."""
+        from shared.messages import EmergencyStop
+
+        self.queued.setdefault(slot, [])
+        self.ctx.health_extra.setdefault("estop_refused", 0)
+
+        async def pump(key: str, engaged: bool) -> None:
+            async for received in self.ctx.bus.subscribe(key, EmergencyStop, queue_size=16):
+                if received.message.engaged is not engaged:
+                    self.ctx.health_extra["estop_refused"] = int(self.ctx.health_extra["estop_refused"]) + 1
+                    self.ctx.log.warning("refused an e-stop %s on %s (from %r): %s", "release" if not engaged else
+                                         "engagement", key, received.message.source,
+                                         "only the operator releases, on " + self.ctx.keys.estop_release
+                                         if engaged else "engage it on " + self.ctx.keys.emergency_stop)
+                    continue
+                self._put(slot, received.message, key)
+
+        self.ctx.spawn(pump(self.ctx.keys.emergency_stop, True), "e-stops")
+        self.ctx.spawn(pump(self.ctx.keys.estop_release, False), "e-stop releases")
 
     def take_all(self, slot: str) -> list[Any]:
         """Every message of a queued slot since the last take, oldest first."""

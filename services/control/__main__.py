@@ -27,7 +27,6 @@ from shared.messages import (
     ControlCommand,
     ControlStatus,
     EgoState,
-    EmergencyStop,
     LidarInfo,
     LocalTrajectory,
     MoverTracks,
@@ -50,7 +49,7 @@ async def main(ctx: ServiceContext) -> None:
                             (keys.mover_tracks, MoverTracks, "movers"), (keys.nav_status, NavStatus, "status"),
                             (keys.lidar, PointCloud, "cloud")):
         inbox.follow(key, kind, slot)
-    inbox.follow(keys.emergency_stop, EmergencyStop, "estop", queued=True)  # every e-stop message counts
+    inbox.follow_estops("estop")  # every e-stop message counts; a release only from the operator
     mount: dict[str, np.ndarray] = {}
     if options.lidar_mount is not None:
         x, y, z, yaw = options.lidar_mount

@@ -31,7 +31,6 @@ from services.planner.voxel_map import warm_up
 from shared.graph_replica import GraphReplica, follow_graph
 from shared.messages import (
     EgoState,
-    EmergencyStop,
     GlobalPlan,
     LocalTrajectory,
     MoverTracks,
@@ -68,7 +67,7 @@ async def main(ctx: ServiceContext) -> None:
                  sum(d["length_m"] for _, _, d in network.graph.edges(data=True)) / 1000)
     inbox = Inbox(ctx)
     inbox.follow(keys.nav_goal, NavGoal, "goal", queued=True)  # every goal, in order
-    inbox.follow(keys.emergency_stop, EmergencyStop, "estop", queued=True)  # a held robot is not stuck
+    inbox.follow_estops("estop")  # a held robot is not stuck
     for key, kind, slot in ((keys.ego_state, EgoState, "ego"), (keys.lidar, PointCloud, "cloud"),
                             (keys.mover_tracks, MoverTracks, "movers")):
         inbox.follow(key, kind, slot)

@@ -80,7 +80,14 @@ async def test_tracking_then_the_watchdog_then_the_estop(hub_env, make_bus):
         held_until = time.monotonic() + 0.5
         while time.monotonic() < held_until:  # the inputs keep coming; the e-stop holds
             assert (await commands.recv(timeout=5)).message.linear == 0.0, "the e-stop did not hold"
-        estop.put(EmergencyStop(stamp=time.time(), engaged=False, source="test"))
+        # a release where anyone may engage is refused: only the operator's key releases
+        estop.put(EmergencyStop(stamp=time.time(), engaged=False, source="anyone"))
+        held_until = time.monotonic() + 0.5
+        while time.monotonic() < held_until:
+            assert (await commands.recv(timeout=5)).message.linear == 0.0, "a release on control/estop was taken"
+        release = bus.publisher(f"{keys}/operator/estop", EmergencyStop)
+        assert await release.wait_for_subscribers(10)
+        release.put(EmergencyStop(stamp=time.time(), engaged=False, source="operator"))
         await commands_until(commands, lambda c: c.reason == "tracking")
 
         bus.publisher(f"{keys}/planner/local_trajectory", ControlCommand).put(ControlCommand(stamp=0.0))

@@ -14,11 +14,13 @@ import time
 import pytest
 
 from shared.bus import Bus
+from shared.certs import TOOL, make_certs
 from shared.config import ZenohSettings
 from shared.http_client import post_goal
 from shared.keys import SERVICES, KeySpace
 from shared.messages import Health, NavState, NavStatus
 from shared.router import wait_for_port
+from shared.secure import client_zenoh
 from shared.world.identity import identify
 from tests.campus import write_campus
 from tests.conftest import free_port, spawn
@@ -48,15 +50,25 @@ def ended(process: subprocess.Popen, timeout: float) -> tuple[int, str]:
 
 
 @pytest.mark.timeout(600)
-async def test_a_goal_on_a_town_in_another_hemisphere_is_reached_with_every_service_on_its_map(tmp_path):
+@pytest.mark.parametrize("secure", [False, True], ids=["loopback", "secure"])
+async def test_a_goal_on_a_town_in_another_hemisphere_is_reached_with_every_service_on_its_map(tmp_path, secure):
+    """Also in the secure mode (`up --secure`): every service a TLS client of the router under
+    its own certificate, the router's access control on, and the mission goes as on loopback."""
     town = write_town(tmp_path, FAR_TOWN, "far-town.geojson")
     sha = identify(town).sha256
-    hub, port = f"tcp/127.0.0.1:{free_port()}", free_port()
-    stack = up(hub, "--sim", "--map", str(town), env={**LIGHT, "CAUSALNAV_RETRIEVAL__HTTP_PORT": str(port)})
+    port = free_port()
+    certs = []
+    if secure:
+        make_certs(tmp_path / "certs")
+        certs = ["--secure", str(tmp_path / "certs")]
+    hub = f"{'tls' if secure else 'tcp'}/127.0.0.1:{free_port()}"
+    stack = up(hub, "--sim", "--map", str(town), *certs, env={**LIGHT, "CAUSALNAV_RETRIEVAL__HTTP_PORT": str(port)})
     outcome, maps = None, {}
+    watcher = client_zenoh(tmp_path / "certs", TOOL, [hub]) if secure else ZenohSettings(mode="client", connect=[hub],
+                                                                                            listen=[])
     try:
         assert await asyncio.to_thread(wait_for_port, hub, 30), "the hub did not start"
-        async with Bus(ZenohSettings(mode="client", connect=[hub], listen=[])) as bus:
+        async with Bus(watcher) as bus:
             keys = KeySpace()
             health = bus.subscribe(keys.all_health, Health, queue_size=256)
             statuses = bus.subscribe(keys.nav_status, NavStatus, queue_size=256)
