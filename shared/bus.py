@@ -232,6 +232,7 @@ class Subscription(Generic[M]):
         """The sample as a message, counted as delivered; None (counted as malformed) if it is not one."""
         try:
             message = decode(raw.payload, self.message_type, self._bus.max_payload)
+            self._bus.check_stamp(message)
         except CodecError as exc:
             self._count_malformed(raw, exc)
             return None
@@ -402,6 +403,10 @@ class Queryable(Generic[M]):
             task.cancel()
 
 
+class StampInFuture(CodecError):
+    """A message stamped later than the receiver's clock allows."""
+
+
 class Bus:
     """One Zenoh session, used from one asyncio event loop."""
 
@@ -417,6 +422,17 @@ class Bus:
         self._other: list[Any] = []
         self._loop: asyncio.AbstractEventLoop | None = None
         self._malformed_log = RateLimitedLog(log, self.settings.malformed_log_interval_s)
+        # the receiver's clock, where it is known: a stamp later than now() + max_future_s is a
+        # malformed message (the service shell sets it; a tool's bus checks no stamps)
+        self.clock_now: Callable[[], float | None] | None = None
+
+    def check_stamp(self, message: Message) -> None:
+        """`StampInFuture` for a message stamped ahead of this process's clock by more than
+        `max_future_s` (nothing is checked while the clock is not known)."""
+        now = self.clock_now() if self.clock_now is not None else None
+        if now is not None and message.stamp > now + self.settings.max_future_s:
+            raise StampInFuture(f"{type(message).__name__} stamped {message.stamp:.3f}, "
+                                f"{message.stamp - now:.1f} s ahead of this clock ({now:.3f})")
 
     # --- lifecycle --------------------------------------------------------------------
     async def open(self) -> Bus:

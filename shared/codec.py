@@ -10,9 +10,11 @@ Encoding joins the envelope and the array buffers in one copy; decoding wraps th
 cloud costs one memory copy out and none in, and never a per-element loop.
 
 Decoding checks, in order: the payload size against the limit, the framing, that the envelope
-is msgpack, that the type is known, that the schema version is one this build reads, and that
-the fields validate. Each failure is its own `CodecError` subclass so a subscriber can count
-them apart.
+is msgpack, that the type is known, that the schema version is one this build reads, that every
+number in it is finite (a NaN or an infinity from another process is never a measurement; the
+arrays too), and that the fields validate. Each failure is its own `CodecError` subclass so a
+subscriber can count them apart. (The bus checks one more thing, the stamp against the
+receiver's clock: `shared.bus`.)
 """
 
 from __future__ import annotations
@@ -57,6 +59,28 @@ class UnknownSchemaVersion(CodecError):
 
 class UnexpectedMessageType(CodecError):
     pass
+
+
+class NotFinite(CodecError):
+    """A NaN or an infinity in a message from the bus."""
+
+
+def check_finite(value: Any, where: str = "") -> None:
+    """Raise `NotFinite` naming the first field that holds a NaN or an infinity (in a float, or
+    in a float array: one vectorised test per array, so a point cloud costs a fraction of a ms)."""
+    if isinstance(value, float):
+        if value != value or value in (float("inf"), float("-inf")):
+            raise NotFinite(f"{where or 'a field'} is {value}")
+    elif isinstance(value, dict):
+        for k, v in value.items():
+            if isinstance(v, float | dict | list | np.ndarray):
+                check_finite(v, f"{where}.{k}" if where else str(k))
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            if isinstance(v, float | dict | list | np.ndarray):
+                check_finite(v, f"{where}[{i}]")
+    elif isinstance(value, np.ndarray) and value.dtype.kind in "fc" and value.size and not np.isfinite(value).all():
+        raise NotFinite(f"{where or 'an array'} holds NaN or infinity")
 
 
 class EncodeError(CodecError):
@@ -195,6 +219,7 @@ def decode(
         raise UnknownSchemaVersion(
             f"{type_name} schema version {version}; this build reads version {cls.SCHEMA_VERSION}"
         )
+    check_finite(fields)
     try:
         return cls.model_validate(fields)
     except ValidationError as exc:

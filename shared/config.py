@@ -85,6 +85,9 @@ class BusSettings(BaseModel):
     max_payload_bytes: int = Field(DEFAULT_MAX_PAYLOAD, gt=0)
     queue_size: int = Field(64, gt=0, description="per-subscription queue; oldest dropped when full")
     malformed_log_interval_s: float = Field(10.0, gt=0)
+    max_future_s: float = Field(
+        2.0, gt=0, description="a message stamped further ahead of the receiver's clock than this is malformed "
+                               "(a stamp in the future is never stale; once the clock is known)")
     retain_freed_memory_mb: int = Field(
         64, ge=0, description="freed heap a process keeps for the next payloads (glibc); 0 = allocator defaults"
     )

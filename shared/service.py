@@ -218,6 +218,8 @@ async def serve(name: str, main: Callable[[ServiceContext], Awaitable[Any]], set
     bus = Bus(settings.zenoh, settings.bus)
     await bus.open()
     clock: Clock = SimClock() if settings.clock.source == "sim" else WallClock()
+    # stamps are checked against this clock once it is known (a simulated one from its first tick)
+    bus.clock_now = (lambda: clock.now() if clock.tick >= 0 else None) if isinstance(clock, SimClock) else clock.now
     ctx = ServiceContext(name, settings, bus, clock, keys, log)
     ctx._failure = loop.create_future()
     status = EXIT_OK

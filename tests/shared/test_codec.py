@@ -31,7 +31,8 @@ from shared.messages import ArraySpec, Detection2D, Detections2D, Message, Point
 
 INT64 = st.integers(min_value=-(2**63), max_value=2**63 - 1)
 TEXT = st.text(alphabet=st.characters(blacklist_categories=("Cs",)), max_size=12)
-FLOAT = st.floats(allow_nan=True, allow_infinity=True)
+# every number on the bus is finite: a NaN or an infinity is refused (test below)
+FLOAT = st.floats(allow_nan=False, allow_infinity=False)
 
 
 def array_strategy(spec: ArraySpec) -> st.SearchStrategy[np.ndarray]:
@@ -40,7 +41,8 @@ def array_strategy(spec: ArraySpec) -> st.SearchStrategy[np.ndarray]:
         shape = hnp.array_shapes(min_dims=0, max_dims=3, min_side=0, max_side=4)
     else:
         shape = st.tuples(*[st.just(d) if d is not None else st.integers(0, 6) for d in spec.shape])
-    return hnp.arrays(dtype, shape)
+    elements = {"allow_nan": False, "allow_infinity": False} if dtype.kind in "fc" else None
+    return hnp.arrays(dtype, shape, elements=elements)
 
 
 def strategy_for(annotation: typing.Any) -> st.SearchStrategy[typing.Any]:
@@ -229,3 +231,20 @@ def test_a_tracks_history_travels_as_one_array_and_gives_its_boxes_back():
     assert MoverTrack(track_id=1, box=Box3D()).history.shape == (0, 8)
     with pytest.raises(ValueError, match="shape"):
         MoverTrack(track_id=1, box=Box3D(), history=np.zeros((3, 7)))
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), float("-inf")])
+def test_a_nan_or_an_infinity_is_refused_in_a_field_or_an_array(bad):
+    from shared.codec import NotFinite
+    from shared.messages import EgoState, Pose
+
+    ego = encode(EgoState(stamp=1.0, pose=Pose(x=bad)))
+    with pytest.raises(NotFinite, match="pose.x"):
+        decode(ego, EgoState)
+    points = np.zeros((100, 3), np.float32)
+    points[57, 2] = bad
+    with pytest.raises(NotFinite, match="points"):
+        decode(encode(PointCloud(stamp=1.0, points=points)), PointCloud)
+    with pytest.raises(NotFinite):
+        decode(encode(EgoState(stamp=bad)), EgoState)
+    assert decode(encode(PointCloud(stamp=1.0, points=np.zeros((100, 3), np.float32))), PointCloud).stamp == 1.0

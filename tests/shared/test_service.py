@@ -163,3 +163,33 @@ def test_a_map_mismatch_is_one_line_naming_both_maps(tmp_path):
     line = mismatch("planner", ours, str(b), theirs.sha256)
     assert "\n" not in line and str(a) in line and str(b) in line
     assert ours.sha256[:12] in line and theirs.sha256[:12] in line
+
+
+async def test_a_message_stamped_ahead_of_the_services_clock_is_dropped_and_counted(hub, make_bus):
+    """A stamp in the future is never stale (a watchdog would trust it for ever): beyond
+    `bus.max_future_s` ahead of the receiver's clock it is malformed."""
+    robot = f"fut{free_port()}"
+    observer = await make_bus()
+    health = observer.subscribe(f"causalnav/{robot}/clocked/health", Health, queue_size=64)
+    feed = observer.publisher(f"causalnav/{robot}/test/in", Text)
+    got: list[str] = []
+
+    async def main(ctx):
+        async for received in ctx.bus.subscribe(f"causalnav/{ctx.keys.robot}/test/in", Text):
+            got.append(received.message.text)
+
+    service = asyncio.create_task(serve("clocked", main, settings_for(hub, robot)))
+    try:
+        assert await feed.wait_for_subscribers(10)
+        feed.put(Text(stamp=time.time() + 3600.0, text="from the future"))
+        feed.put(Text(stamp=time.time() + 1.0, text="a second ahead: clocks differ that much"))
+        feed.put(Text(stamp=time.time(), text="now"))
+        for _ in range(50):
+            report = (await health.recv(timeout=5)).message
+            if report.malformed.get(f"causalnav/{robot}/test/in") and len(got) == 2:
+                break
+        assert report.malformed[f"causalnav/{robot}/test/in"] == 1
+        assert got == ["a second ahead: clocks differ that much", "now"]
+    finally:
+        os.kill(os.getpid(), __import__("signal").SIGTERM)
+        assert await asyncio.wait_for(service, 10) == EXIT_OK
