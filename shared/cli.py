@@ -92,12 +92,20 @@ def certs(
     host: Annotated[list[str] | None, typer.Option("--host", help="a name or address the router is reached by "
                                                                    "(default: localhost, 127.0.0.1)")] = None,
     days: Annotated[int, typer.Option(help="how long they are valid")] = 825,
+    mount: Annotated[str | None, typer.Option(help="where a container sees the folder (compose: /certs): also write "
+                                                   "zenohd.json5, the official router's configuration")] = None,
 ) -> None:
     """The secure mode's certificates: a CA of this deployment's own and a key pair for the
     router, each service, the operator and tools, each named by its common name."""
     from shared.certs import make_certs
 
     written = make_certs(folder, days=days, hosts=host or ("localhost", "127.0.0.1"))
+    if mount is not None:
+        from shared.secure import zenohd_config
+
+        path = folder / "zenohd.json5"
+        path.write_text(json.dumps(zenohd_config(mount, ["tls/[::]:7447"]), indent=1) + "\n")
+        written.append(path)
     typer.echo(f"wrote {len(written)} files to {folder} (keys 0600; keep ca.key with the operator)")
 
 

@@ -89,6 +89,15 @@ def router_zenoh(certs: Path, listen: list[str]) -> ZenohSettings:
                          extra={**tls_settings(certs, ROUTER), "access_control": access_control()})
 
 
+def zenohd_config(certs: str, listen: list[str]) -> dict[str, Any]:
+    """The same router as a configuration file for the official `zenohd` (compose's router
+    container), the certificates under `certs` as the container sees them."""
+    tls = {path.rsplit("/", 1)[1]: value for path, value in tls_settings(Path(certs), ROUTER).items()}
+    return {"mode": "router", "listen": {"endpoints": list(listen)}, "connect": {"endpoints": []},
+            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+            "transport": {"link": {"tls": tls}}, "access_control": access_control()}
+
+
 def client_zenoh(certs: Path, name: str, router: list[str]) -> ZenohSettings:
     """A process of the secure mode: a client of the router over TLS under identity `name`."""
     return ZenohSettings(mode="client", listen=[], connect=list(router), gossip=False, extra=tls_settings(certs, name))

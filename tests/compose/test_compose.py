@@ -372,3 +372,31 @@ def test_services_run_on_the_wall_clock_unless_told_the_simulator_is_in(services
             continue
         raw = (service.get("environment") or {}).get("CAUSALNAV_CLOCK__SOURCE")
         assert raw == "${CAUSALNAV_CLOCK__SOURCE:-wall}", name  # sim with CAUSALNAV_CLOCK__SOURCE=sim
+
+
+def test_the_secure_override_makes_every_service_a_tls_client_under_its_own_certificate(tmp_path) -> None:
+    """compose/docker-compose.secure.yml is what `causalnav up --secure` runs, in containers:
+    each service's Zenoh settings are `shared.secure.client_env` for its identity, the router
+    zenohd on the configuration `causalnav certs --mount /certs` writes."""
+    import json as _json
+    import subprocess
+    import sys
+
+    from shared.certs import identity
+    from shared.keys import SERVICES
+    from shared.secure import access_control, client_env
+
+    secure = yaml.safe_load((COMPOSE_DIR / "docker-compose.secure.yml").read_text())["services"]
+    assert secure["router"]["command"] == ["-c", "/certs/zenohd.json5"]
+    for service in SERVICES:
+        assert secure[service]["environment"] == client_env(Path("/certs"), identity(service), ["tls/router:7447"]), service
+        assert secure[service]["volumes"] == ["${CAUSALNAV_CERTS:-./certs}:/certs:ro"]
+    written = subprocess.run([sys.executable, "-m", "shared.cli", "certs", str(tmp_path), "--host", "router",
+                              "--mount", "/certs"], capture_output=True, text=True, timeout=60)
+    assert written.returncode == 0, written.stderr
+    config = _json.loads((tmp_path / "zenohd.json5").read_text())
+    assert config["listen"]["endpoints"] == ["tls/[::]:7447"] and config["scouting"]["multicast"]["enabled"] is False
+    assert config["transport"]["link"]["tls"]["enable_mtls"] is True
+    assert config["transport"]["link"]["tls"]["listen_certificate"] == "/certs/causalnav-router.pem"
+    assert config["access_control"] == access_control() and config["access_control"]["default_permission"] == "deny"
+    assert oct((tmp_path / "ca.key").stat().st_mode & 0o777) == "0o600"
