@@ -194,6 +194,10 @@ class Subscription(Generic[M]):
     def depth(self) -> int:
         return len(self._queue)
 
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
     async def next_raw(self, timeout: float | None = None) -> RawSample:
         """The next payload as received; TimeoutError after `timeout` seconds."""
         while not self._queue:

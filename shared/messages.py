@@ -524,7 +524,7 @@ class ClockTick(Message):
 class Health(Message):
     """Periodic self-report of a service (rates in messages per second)."""
 
-    SCHEMA_VERSION: ClassVar[int] = 2  # 2: cpu_s
+    SCHEMA_VERSION: ClassVar[int] = 3  # 2: cpu_s; 3: subscribed, superseded
 
     robot: str
     service: str
@@ -539,6 +539,12 @@ class Health(Message):
     queue_depths: dict[str, int] = Field(default_factory=dict)
     dropped: dict[str, int] = Field(default_factory=dict)
     malformed: dict[str, int] = Field(default_factory=dict)
+    # the keys it follows, with how many subscriptions of its own each (a payload on a key two
+    # of them follow is counted by both)
+    subscribed: dict[str, int] = Field(default_factory=dict)
+    # samples a newest-only subscription let a newer one replace before it was read (by design:
+    # the web map's inputs), never decoded
+    superseded: dict[str, int] = Field(default_factory=dict)
     extra: dict[str, Scalar] = Field(default_factory=dict)
 
 

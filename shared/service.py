@@ -130,11 +130,17 @@ def build_health(ctx: ServiceContext, previous: dict[str, int], dt: float) -> He
     dropped: dict[str, int] = {}
     malformed: dict[str, int] = {}
     received: dict[str, int] = {}
+    subscribed: dict[str, int] = {}
+    superseded: dict[str, int] = {}
     for sub in ctx.bus.subscriptions:  # a key two subscriptions follow is one key: their sums
+        if not sub.closed:
+            subscribed[sub.key] = subscribed.get(sub.key, 0) + 1
         received[sub.key] = received.get(sub.key, 0) + sub.stats.received
         depths[sub.key] = depths.get(sub.key, 0) + sub.depth
         dropped[sub.key] = dropped.get(sub.key, 0) + sub.stats.dropped
         malformed[sub.key] = malformed.get(sub.key, 0) + sub.stats.malformed
+        if sub.newest_only:
+            superseded[sub.key] = superseded.get(sub.key, 0) + sub.stats.superseded
     for key, count in received.items():
         name = f"sub:{key}"
         rates[name] = round((count - previous.get(name, 0)) / dt, 3) if dt > 0 else 0.0
@@ -162,6 +168,8 @@ def build_health(ctx: ServiceContext, previous: dict[str, int], dt: float) -> He
         queue_depths=depths,
         dropped=dropped,
         malformed=malformed,
+        subscribed=subscribed,
+        superseded=superseded,
         extra=dict(ctx.health_extra),
     )
 

@@ -146,11 +146,12 @@ async def main(ctx: ServiceContext) -> None:
                         waiting_for_goal=not runner.begun)
 
     def goal_posted() -> SimPhase | None:
-        """The harness's word that the current episode's goal is out: its clock starts."""
+        """The harness's word that the current episode's goal is out: its clock starts. Read
+        every tick, waiting or not, so that nothing piles up in the queue."""
         for got in episode_goals.take_all():
             said = got.message
-            if runner.begun or said.index != runner.index:
-                continue  # said again, or of an episode before
+            if runner is None or explorer is not None or runner.begun or said.index != runner.index:
+                continue  # said again, of an episode before, or with no episode waiting
             runner.begin()
             ctx.log.info("episode %s: goal %s; its clock starts", runner.current.task.id,
                          said.goal_id or f"refused ({said.refused})")
@@ -249,7 +250,7 @@ async def main(ctx: ServiceContext) -> None:
                     phase = next_episode()
                 phase = phase.model_copy(update={"explored_m": round(explored.length_m, 1)})
                 phase_pub.put(phase)
-        if runner is not None and explorer is None and not runner.begun and (begun := goal_posted()) is not None:
+        if (begun := goal_posted()) is not None:
             phase = begun
             phase_pub.put(phase)
         if output is None:
