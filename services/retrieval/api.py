@@ -27,6 +27,7 @@ position and the bus.
 from __future__ import annotations
 
 import json
+import re
 import secrets
 import time
 from collections.abc import Awaitable, Callable
@@ -98,7 +99,12 @@ class ReadyReply(BaseModel):
     reason: str | None = Field(None, description="why not ready")
 
 
-SOME_TEXT = r"\S"  # not only spaces
+# spaces as every regex engine the text meets counts them (Python's str.split, the schema's
+# ECMA regex a client checks it by, pydantic's Rust regex): written out, not `\s`, whose
+# meaning differs between them
+SPACES = r"\t\n\v\f\r \x1c-\x1f\x85\u00a0\u1680\u2000-\u200a\u2028\u2029\u202f\u205f\u3000\ufeff"
+SOME_TEXT = f"[^{SPACES}]"  # not only spaces
+_RUN_OF_SPACES = re.compile(f"[{SPACES}]+")
 
 
 def _integral(cls: Any, value: Any) -> Any:
@@ -299,7 +305,7 @@ def create_app(backend: RetrievalBackend, limits: ApiLimits | None = None) -> Fa
     def checked_text(text: str) -> str:
         if len(text) > backend.max_text_chars:  # as sent: the document's maxLength says so
             raise HTTPException(422, f"the text has {len(text)} characters; at most {backend.max_text_chars}")
-        text = " ".join(text.split())
+        text = _RUN_OF_SPACES.sub(" ", text).strip(" ")
         if not text:
             raise HTTPException(422, "the text is empty")
         return text
