@@ -40,7 +40,7 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from services.retrieval.core import Answer, GraphView, Retriever
+from services.retrieval.core import Answer, GraphView, Hit, LevelTrace, Retriever
 from services.retrieval.goals import GoalBook, GoalRecord
 from services.retrieval.http_common import ApiLimits, ErrorReply
 from services.retrieval.live import LiveState
@@ -146,32 +146,6 @@ class LLMChoice(BaseModel):
     profile: str = Field(..., pattern=PROFILE_NAME, description="the configured profile that answers from now on")
 
 
-class HitReply(BaseModel):
-    node_id: str
-    kind: str
-    label: str
-    x: float
-    y: float
-    z: float
-    lat: float | None
-    lon: float | None
-    score: float = Field(description="the ranking value (relevance weighed with nearness where the robot is known)")
-    relevance: float
-    path: list[str] = Field(description="the hierarchy from its root down to the node")
-    path_score: float
-    search: list[tuple[float, float]] = Field(description="where to look next if it is not found there")
-
-
-class LevelReply(BaseModel):
-    depth: int
-    candidates: int
-    top: list[dict[str, Any]]
-    opened: list[str]
-    backend: str
-    degraded: bool
-    reason: str
-
-
 class AnswerReply(BaseModel):
     query: str
     mode: str
@@ -181,8 +155,8 @@ class AnswerReply(BaseModel):
     calls: int
     prompt_tokens: int
     latency_ms: float
-    hits: list[HitReply]
-    explanation: list[LevelReply]
+    hits: list[Hit]  # the core's own records: the document shows what is sent
+    explanation: list[LevelTrace]
     summary: str
     spatial: dict[str, Any] | None
 
@@ -212,8 +186,8 @@ class GoalReply(BaseModel):
 
 
 class GoalCreated(GoalReply):
-    alternatives: list[HitReply]
-    explanation: list[LevelReply]
+    alternatives: list[Hit]
+    explanation: list[LevelTrace]
     summary: str
     spatial: dict[str, Any] | None
     backend: str

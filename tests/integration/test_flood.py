@@ -37,7 +37,7 @@ from shared.messages import (
 )
 from shared.router import wait_for_port
 from tests.conftest import free_port
-from tests.integration.test_second_map import LIGHT, ended, up
+from tests.integration.test_second_map import LIGHT, ended, until_the_goal_ends, up
 from tests.town import FAR_TOWN, write_town
 
 FLOOD_PER_KEY = 300
@@ -99,16 +99,8 @@ async def flood_during_a_mission(tmp_path, per_key: int) -> None:
                 await asyncio.sleep(0.03)
             for pub in publishers.values():
                 pub.undeclare()
-            sent_at = time.monotonic()
-            after: dict[str, Health] = {}
-            while time.monotonic() < sent_at + 240 and (outcome is None or time.monotonic() < sent_at + 5):
-                for got in health.take_all():
-                    after[got.message.service] = got.message
-                for got in statuses.take_all():
-                    if got.message.goal_id == reply.goal["goal_id"] and got.message.state in (
-                            NavState.REACHED, NavState.FAILED):
-                        outcome = got.message
-                await asyncio.sleep(0.2)
+            # (a few health reports after the flood, so that every count is in)
+            outcome, after = await until_the_goal_ends(health, statuses, reply.goal["goal_id"], 240, at_least_s=5.0)
     finally:
         stack.send_signal(signal.SIGINT)
         code, out = ended(stack, 60)

@@ -35,6 +35,24 @@ def up(hub: str, *args: str, env: dict[str, str] | None = None) -> subprocess.Po
     return spawn([sys.executable, "-m", "shared.cli", "up", "--hub", hub, *args], env=env)
 
 
+async def until_the_goal_ends(health, statuses, goal_id: str, timeout: float, at_least_s: float = 0.0):
+    """Follow the bus until the goal is reached or failed and every service has reported its
+    health since (`timeout` at most, `at_least_s` at least): (the goal's last status or None,
+    each service's newest health)."""
+    outcome, reports = None, {}
+    started = time.monotonic()
+    while time.monotonic() < started + timeout:
+        for got in health.take_all():
+            reports[got.message.service] = got.message
+        for got in statuses.take_all():
+            if got.message.goal_id == goal_id and got.message.state in (NavState.REACHED, NavState.FAILED):
+                outcome = got.message
+        if outcome is not None and len(reports) == len(SERVICES) and time.monotonic() >= started + at_least_s:
+            break
+        await asyncio.sleep(0.2)
+    return outcome, reports
+
+
 def ended(process: subprocess.Popen, timeout: float) -> tuple[int, str]:
     """The launcher's exit status and output, SIGINT (Ctrl-C) first if it is still running."""
     try:
@@ -77,15 +95,8 @@ async def test_a_goal_on_a_town_in_another_hemisphere_is_reached_with_every_serv
             assert reply.goal is not None, reply.why
             target = reply.goal["target"]
             assert target["label"] == "Library" and target["lat"] < 0 and target["lon"] < 0  # the far town's
-            deadline = time.monotonic() + 240
-            while time.monotonic() < deadline and (outcome is None or len(maps) < len(SERVICES)):
-                for got in health.take_all():
-                    maps[got.message.service] = got.message.extra.get("map_sha256")
-                for got in statuses.take_all():
-                    if got.message.goal_id == reply.goal["goal_id"] and got.message.state in (
-                            NavState.REACHED, NavState.FAILED):
-                        outcome = got.message
-                await asyncio.sleep(0.2)
+            outcome, reports = await until_the_goal_ends(health, statuses, reply.goal["goal_id"], 240)
+            maps = {service: h.extra.get("map_sha256") for service, h in reports.items()}
     finally:
         stack.send_signal(signal.SIGINT)
         code, out = ended(stack, 60)
