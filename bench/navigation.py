@@ -6,11 +6,17 @@ simulator in lockstep, goals in words over HTTP.
 
 1. **Tasks**: the file given (the simulator's task format, targets by lat/lon), or made for the
    map (`services.sim.make_tasks`: 25 a range, 2 with `--quick`); copied to `OUT/tasks.json`.
-2. **Exploration** (once, then cached): the stack with the simulator's autopilot driving past
-   every target (`sim.explore=only`) while perception sees and the graph service maps; the
-   buildings come from the map, the objects only from perception. The graph's SQLite store is
-   kept in `var/bench/cache/graph-<key>.sqlite`, keyed by the map, the tasks, the seed and the
-   graph's settings, and reused by later runs.
+2. **Exploration** (once, then cached): the stack with the simulator's autopilot driving a
+   coverage route over the walking network of an area (`--explore-area`; by default the area
+   the tasks are made in, or a given task file's bounding box and 30 m) while perception sees
+   and the graph service maps; the buildings come from the map, the objects only from
+   perception. The route depends on the map and the area alone: the simulator is not given
+   the task file, so that nobody tells the robot where its goals will be
+   (`services.sim.exploration`). `--explore past-targets` drives past every task's target
+   instead, as older runs did; its numbers are labelled so. The graph's SQLite store is kept
+   in `var/bench/cache/graph-<key>.sqlite`, keyed by the map, the area and the route's
+   parameters (or the tasks, for past-targets), the seed and the graph's settings, and
+   reused by later runs.
 3. **Episodes**: per variant and trial a fresh stack on a copy of that graph, the simulator in
    lockstep (each tick waits for control's command and perception's tracks) running the
    tasks; at the start of each the harness POSTs its instruction to the retrieval API, and
@@ -25,7 +31,9 @@ simulator in lockstep, goals in words over HTTP.
    graph, the goal each setting would send the robot to for each task, its accuracy and the
    walking distance to it (planned TL).
 5. **Tables** under `OUT`: Markdown, CSV and a PNG each, and `summary.json`, which is also the
-   last line printed.
+   last line printed. Tables I and III give SR and SPL at the paper's 10 m and at 3 m, and each
+   episode's diagnosis (`bench.diagnosis`): how far its goal resolved from the truth, whether
+   its target was in the explored graph, and the class of each miss (`failures.md` lists them).
 
 Variants: `causalnav` (everything as shipped), `no-cbf` (the controller without barrier
 functions), `velocity-filter` (the graph keeps movers out by a velocity threshold instead of
@@ -56,10 +64,11 @@ from typing import Any
 
 import numpy as np
 
-from bench import goal_ablation
+from bench import diagnosis, goal_ablation
 from bench.progress import PhaseBars
 from services.planner.global_route import suspect_route
-from services.sim.scoring import RANGES
+from services.sim.exploration import ExploreArea, area_polygon, coverage_route
+from services.sim.scoring import RANGES, SUCCESS_RADIUS_M
 from services.sim.tasks import Task, dump_tasks, load_tasks
 from shared.bus import Bus
 from shared.config import ZenohSettings
@@ -83,7 +92,109 @@ from shared.world.identity import file_sha256
 CACHE = Path("var/bench/cache")  # explored graphs, reused across runs (--cache)
 # part of the cache key: raised when the exploration itself changes (its route, its driving, the
 # world it sees), so that a graph explored the old way is not reused
-EXPLORATION_VERSION = 3  # 3: map objects stand on their base (they were half underground)
+EXPLORATION_VERSION = 4  # 3: map objects stand on their base (they were half underground); 4: coverage routes
+TASKS_MARGIN_M = 30.0  # the default area round a task file: its bounding box grown by this
+
+
+@dataclass(frozen=True)
+class Exploration:
+    """How the robot explores before its tasks: a coverage route over an area (blind to the
+    tasks) or, labelled as such, past every task's target."""
+
+    route: str = "coverage"  # or "past-targets"
+    area: ExploreArea | None = None
+    km: float | None = None
+    cover_m: float = 12.0
+
+    @property
+    def label(self) -> str:
+        if self.route == "past-targets":
+            return "past every target (the route knows the tasks)"
+        cap = f", at most {self.km:g} km" if self.km else ""
+        return f"coverage of {self.area.describe()} (edges within {self.cover_m:g} m{cap}; blind to the tasks)"
+
+    def env(self, tasks_file: Path) -> dict[str, str]:
+        """The simulator's settings for it; a coverage exploration is not given the task file."""
+        if self.route == "past-targets":
+            return {"CAUSALNAV_SIM__TASKS": str(tasks_file.resolve()), "CAUSALNAV_SIM__EXPLORE_ROUTE": "past_targets"}
+        env = {"CAUSALNAV_SIM__EXPLORE_ROUTE": "coverage", "CAUSALNAV_SIM__EXPLORE_COVER_M": str(self.cover_m),
+               "CAUSALNAV_SIM__EXPLORE_AREA": self.area.model_dump_json(exclude_none=True)}
+        if self.km is not None:
+            env["CAUSALNAV_SIM__EXPLORE_KM"] = str(self.km)
+        return env
+
+    def identity(self, tasks_file: Path) -> bytes:
+        """What the explored graph depends on besides the map, seed and graph settings: the
+        area and the route's parameters, or for past-targets the tasks themselves."""
+        if self.route == "past-targets":
+            return b"past-targets\0" + tasks_file.read_bytes()
+        return json.dumps({"area": self.area.model_dump(mode="json"), "km": self.km, "cover_m": self.cover_m},
+                          sort_keys=True).encode()
+
+
+def parse_area(spec: str | None, tasks: list[Task], area_m: float | None, tasks_given: bool) -> ExploreArea:
+    """`--explore-area`: `R` (metres round the map's origin), `R@LAT,LON`, a GeoJSON file with a
+    polygon, `tasks` or `tasks+M` (the task file's bounding box grown by M metres, default 30),
+    `all` (the whole map). Default: the area tasks are made in (`--area-m` round the origin and
+    20 m more), or round a given task file its bounding box grown by 30 m."""
+    if spec is None:
+        if tasks_given:
+            spec = f"tasks+{TASKS_MARGIN_M:g}"
+        else:
+            return ExploreArea(radius_m=area_m + 20.0) if area_m else ExploreArea()
+    spec = spec.strip()
+    if spec == "all":
+        return ExploreArea()
+    if spec == "tasks" or spec.startswith("tasks+"):
+        margin = float(spec[6:]) if spec.startswith("tasks+") else TASKS_MARGIN_M
+        if not math.isfinite(margin) or margin < 0:
+            raise ValueError(f"--explore-area {spec}: the margin must be a number of metres >= 0")
+        lats = [p for t in tasks for p in (t.target.lat, t.start.lat)]
+        lons = [p for t in tasks for p in (t.target.lon, t.start.lon)]
+        mid = math.radians((min(lats) + max(lats)) / 2)
+        dlat, dlon = margin / 111_320.0, margin / (111_320.0 * max(math.cos(mid), 1e-6))
+        s_, n_, w_, e_ = min(lats) - dlat, max(lats) + dlat, min(lons) - dlon, max(lons) + dlon
+        return ExploreArea(polygon=[(s_, w_), (s_, e_), (n_, e_), (n_, w_)])
+    if "@" in spec or spec.replace(".", "", 1).isdigit():
+        radius, _, at = spec.partition("@")
+        centre = tuple(float(v) for v in at.split(",")) if at else None
+        if centre is not None and len(centre) != 2:
+            raise ValueError(f"--explore-area {spec}: a centre is LAT,LON")
+        return ExploreArea(radius_m=float(radius), centre=centre)
+    path = Path(spec)
+    if not path.exists():
+        raise ValueError(f"--explore-area {spec}: not a radius, 'tasks', 'all' or a GeoJSON file")
+    return ExploreArea(polygon=geojson_ring(json.loads(path.read_text()), spec))
+
+
+def geojson_ring(data: Any, source: str) -> list[tuple[float, float]]:
+    """The outer ring of the first polygon in a GeoJSON object, as (lat, lon) pairs."""
+    if data.get("type") == "FeatureCollection":
+        for feature in data.get("features", []):
+            try:
+                return geojson_ring(feature, source)
+            except ValueError:
+                continue
+        raise ValueError(f"{source}: no polygon in the feature collection")
+    geometry = data.get("geometry", data) if data.get("type") == "Feature" else data
+    kind, coords = geometry.get("type"), geometry.get("coordinates")
+    if kind == "MultiPolygon" and coords:
+        coords, kind = coords[0], "Polygon"
+    if kind != "Polygon" or not coords:
+        raise ValueError(f"{source}: not a polygon")
+    return [(float(lat), float(lon)) for lon, lat, *_ in coords[0]]
+
+
+def planned_coverage(map_file: Path | None, plan: Exploration) -> dict[str, Any]:
+    """The coverage route's figures (its length, the area's edges, the fraction within reach),
+    computed here as the simulator computes it: the same pure function on the same map."""
+    from shared.world import load_world
+
+    world = load_world(map_file, synthetic_density=0)
+    area = area_polygon(plan.area, lambda lat, lon: world.frame.to_enu(lat, lon, 0.0), bounds=world.bounds)
+    route = coverage_route(world.walk_network.largest_component(), area, cover_m=plan.cover_m,
+                           max_m=plan.km * 1000.0 if plan.km else None)
+    return route.summary()
 
 
 @dataclass(frozen=True)
@@ -353,11 +464,14 @@ def make_tasks(map_file: Path | None, per_range: int, seed: int, out: Path, area
     return load_tasks(out)
 
 
-def cache_key(map_file: Path | None, tasks_file: Path, seed: int, graph_env: dict[str, str]) -> str:
+def cache_key(map_file: Path | None, tasks_file: Path, seed: int, graph_env: dict[str, str],
+              plan: Exploration = Exploration(route="past-targets")) -> str:
+    """(map, area, seed, route parameters, graph settings): two task files on one area share
+    one coverage exploration; a past-targets exploration is keyed by its tasks."""
     h = hashlib.sha256()
     if map_file is not None:  # the map by its bytes: the same file anywhere is the same map
         h.update(file_sha256(map_file).encode())
-    h.update(tasks_file.read_bytes())
+    h.update(plan.identity(tasks_file))
     h.update(json.dumps([EXPLORATION_VERSION, seed, sorted(graph_env.items())]).encode())
     return h.hexdigest()[:16]
 
@@ -383,9 +497,10 @@ def base_env(map_file: Path | None, seed: int, trial: int = 0) -> dict[str, str]
 
 
 async def explore(map_file: Path | None, tasks_file: Path, seed: int, graph_env: dict[str, str], out: Path,
-                  wall_limit_s: float, cache: Path = CACHE, bars: PhaseBars | None = None) -> tuple[Path, dict[str, Any]]:
-    """The cached graph for these tasks, exploring first if there is none."""
-    key = cache_key(map_file, tasks_file, seed, graph_env)
+                  wall_limit_s: float, cache: Path = CACHE, bars: PhaseBars | None = None,
+                  plan: Exploration = Exploration(route="past-targets")) -> tuple[Path, dict[str, Any]]:
+    """The cached explored graph, exploring first if there is none."""
+    key = cache_key(map_file, tasks_file, seed, graph_env, plan)
     cached = cache / f"graph-{key}.sqlite"
     info = cache / f"graph-{key}.json"
     if cached.exists() and info.exists():
@@ -394,10 +509,13 @@ async def explore(map_file: Path | None, tasks_file: Path, seed: int, graph_env:
     work = out / "runs" / f"explore-{key}"
     shutil.rmtree(work, ignore_errors=True)
     store = work / "graph.sqlite"
-    env = {**base_env(map_file, seed), **graph_env, "CAUSALNAV_SIM__TASKS": str(tasks_file.resolve()),
+    env = {**base_env(map_file, seed), **graph_env, **plan.env(tasks_file),
            "CAUSALNAV_SIM__EXPLORE": "only", "CAUSALNAV_GRAPH__STORE": str(store.resolve())}
-    log(f"== exploration: the autopilot drives past every target; perception and the graph map it "
-        f"(services' output in {work / 'services.log'})")
+    route = planned_coverage(map_file, plan) if plan.route == "coverage" else {}
+    log(f"== exploration: the autopilot drives {plan.label}; perception and the graph map it "
+        f"(services' output in {work / 'services.log'})"
+        + (f"\n   route {route['route_m']:.0f} m over {route['edges_m']:.0f} m of walkable edges (x{route['route_over_edges']}), "
+           f"{100 * route['edges_seen']:.1f} % of them within {plan.cover_m:g} m" if route else ""))
     def on_phase(phase: SimPhase) -> None:
         if bars is not None and phase.phase == Phase.EXPLORING:
             bars.update(completed=phase.explored_m, total=phase.route_m or None, note="m driven")
@@ -411,7 +529,8 @@ async def explore(map_file: Path | None, tasks_file: Path, seed: int, graph_env:
     copy_store(store, cached)
     with sqlite3.connect(cached) as db:
         counts = dict(db.execute("SELECT kind, COUNT(*) FROM nodes GROUP BY kind").fetchall()) if _has_table(db, "nodes") else {}
-    summary = {"explored_m": round(session.explored_m, 1), "sim_s": round(session.sim_s, 1),
+    summary = {"route": plan.route, "label": plan.label, **({"coverage": route} if route else {}),
+               "explored_m": round(session.explored_m, 1), "sim_s": round(session.sim_s, 1),
                "wall_s": round(session.wall_s, 1), "nodes": counts}
     info.write_text(json.dumps(summary))
     log(f"== explored {summary['explored_m']:.0f} m in {summary['sim_s']:.0f} s simulated, {summary['wall_s']:.0f} s wall; "
@@ -603,8 +722,10 @@ def draw_episodes(session: Session, store: Path, map_file: Path | None, out: Pat
 # --- the tables ------------------------------------------------------------------------------
 
 def summarise(results: list[dict[str, Any]], ranges: tuple[str, ...] = RANGES) -> dict[str, dict[str, Any]]:
-    """Per range: SR and SPL in %, CC (contacts per episode) and TL (m) as means, and the
-    number of episodes; a range without episodes is left out."""
+    """Per range: SR and SPL in % (at the paper's 10 m), CC (contacts per episode) and TL (m)
+    as means, and the number of episodes; with diagnosed episodes (`diagnosed`) also SR and
+    SPL at 3 m, grounding accuracy at 10 m and 3 m, the targets seen in exploration and the
+    failures by class. A range without episodes is left out."""
     table = {}
     for name in ranges:
         rows = [r for r in results if r["range"] == name]
@@ -617,7 +738,8 @@ def summarise(results: list[dict[str, Any]], ranges: tuple[str, ...] = RANGES) -
                           if all(r.get("spl_free") is not None for r in rows) else {}),
                        "CC": round(float(np.mean([r["collisions"] for r in rows])), 2),
                        "TL": round(float(np.mean([r["path_length_m"] for r in rows])), 1),
-                       "episodes": len(rows)}
+                       "episodes": len(rows),
+                       **(diagnosis.grounding_row(rows) if all("failure" in r for r in rows) else {})}
     return table
 
 
@@ -677,6 +799,13 @@ def markdown_table(rows: list[list[Any]], header: list[str]) -> str:
     return "\n".join(lines)
 
 
+def failures_text(failures: dict[str, int] | None) -> str | None:
+    """`wrong target 2, timeout 1`; "none" when every episode succeeded; None when not diagnosed."""
+    if failures is None:
+        return None
+    return ", ".join(f"{name} {n}" for name, n in failures.items()) or "none"
+
+
 def write_tables(summary: dict[str, Any], out: Path) -> list[Path]:
     """Markdown, CSV and a PNG per table; returns the files written."""
     import matplotlib
@@ -688,9 +817,12 @@ def write_tables(summary: dict[str, Any], out: Path) -> list[Path]:
     for table in ("table1", "table3"):
         if not summary.get(table):
             continue
-        header = ["variant", "range", "SR %", "SPL %", "SPL free way %", "CC", "TL m", "episodes"]
-        rows = [[VARIANTS[v].title if v in VARIANTS else v, r, m["SR"], m["SPL"], m.get("SPL_free", ""), m["CC"], m["TL"],
-                 m["episodes"]] for v, by_range in summary[table].items() for r, m in by_range.items()]
+        header = ["variant", "range", "SR %", "SPL %", "SR 3 m %", "SPL 3 m %", "SPL free way %", "CC", "TL m",
+                  "grounded ≤10 m %", "grounded ≤3 m %", "targets seen %", "failures", "episodes"]
+        rows = [[VARIANTS[v].title if v in VARIANTS else v, r, m["SR"], m["SPL"], m.get("SR_3m"), m.get("SPL_3m"),
+                 m.get("SPL_free", ""), m["CC"], m["TL"], m.get("grounding_10m"), m.get("grounding_3m"), m.get("targets_seen"),
+                 failures_text(m.get("failures")), m["episodes"]]
+                for v, by_range in summary[table].items() for r, m in by_range.items()]
         (out / f"{table}.md").write_text(markdown_table(rows, header) + "\n")
         with (out / f"{table}.csv").open("w", newline="") as f:
             csv.writer(f).writerows([header, *rows])
@@ -811,9 +943,16 @@ async def bench(args: argparse.Namespace) -> dict[str, Any]:
             area = 2 * args.area_m if args.area_m else None
             changed = make_tasks(args.map, args.per_range or (2 if args.quick else 25), args.seed, changed_file, area, 1)
         log(f"== changed world: {len(changed)} tasks for objects new on day 1")
+    try:
+        plans = {table: exploration_for(args, table_tasks, table) for table, table_tasks in (("table1", tasks), ("table3", changed))}
+    except ValueError as exc:
+        raise HarnessError(str(exc)) from exc
+    log(f"== exploration: {plans['table1'].label}")
     summary: dict[str, Any] = {"table1": {}, "table3": {}, "table4": {}, "ablation": {}, "realtime_factor": None,
                                "tasks": len(tasks), "trials": trials, "seed": args.seed, "exploration": {},
-                               "goals_resolved": {}, "unfinished_sessions": 0, "pace": args.pace}
+                               "exploration_route": args.explore, "goals_resolved": {}, "unfinished_sessions": 0,
+                               "pace": args.pace}
+    misses: list[dict[str, Any]] = []
     sessions: dict[str, list[Session]] = {}
     with PhaseBars() as bars:
         for variant in variants:
@@ -823,7 +962,7 @@ async def bench(args: argparse.Namespace) -> dict[str, Any]:
                 continue
             limit = wall_limit(v_tasks)
             graph, explored = await explore(args.map, v_file, args.seed, variant.graph_env, out, limit, args.cache,
-                                            bars)
+                                            bars, plans[variant.table])
             summary["exploration"][variant.name] = explored
             if variant.name == "causalnav" and args.ablation:
                 # the goal each α / β / γ would send the robot to, over this graph (no episodes)
@@ -839,15 +978,64 @@ async def bench(args: argparse.Namespace) -> dict[str, Any]:
                                                session, bars, args.pace)
                 sessions.setdefault(variant.name, []).append(session)
                 summary["unfinished_sessions"] += not session.finished
-            results = [r.model_dump(mode="json") for s in sessions.get(variant.name, []) for r in s.results]
+            results = diagnosed(variant, sessions.get(variant.name, []), v_tasks, graph, out)
+            misses += [{"variant": variant.name, **r} for r in results if r["failure"]]
             summary[variant.table][variant.name] = summarise(results)
             goals = [g for s in sessions.get(variant.name, []) for g in s.goals]
             summary["goals_resolved"][variant.name] = {"posted": len(goals), "refused": sum(g["refused"] is not None for g in goals)}
             log(f"== {variant.name}: " + "; ".join(f"{r} SR {m['SR']}% SPL {m['SPL']}% CC {m['CC']} TL {m['TL']} m ({m['episodes']})"
                                                    for r, m in summary[variant.table][variant.name].items()))
+            write_failures(misses, out)
             write_summary(summary, sessions, out, started, quiet=True)  # what is done so far, in case the run is cut short
     write_summary(summary, sessions, out, started)
     return summary
+
+
+def exploration_for(args: argparse.Namespace, tasks: list[Task], table: str) -> Exploration:
+    """The exploration before one table's tasks, as the arguments say (see `parse_area`): the
+    changed world's tasks are made in twice the area."""
+    if args.explore == "past-targets":
+        return Exploration(route="past-targets")
+    if table == "table3":
+        given, area_m = args.changed_tasks is not None, 2 * args.area_m if args.area_m else None
+    else:
+        given, area_m = args.tasks is not None, args.area_m
+    return Exploration(route="coverage", area=parse_area(args.explore_area, tasks, area_m, given), km=args.explore_km,
+                       cover_m=args.explore_cover_m)
+
+
+def diagnosed(variant: Variant, sessions: list[Session], tasks: list[Task], explored: Path, out: Path) -> list[dict[str, Any]]:
+    """Every scored episode of a variant with its diagnosis (`bench.diagnosis`), also written to
+    each run's `diagnosis.json`. A target counts as seen if the explored graph holds it; in the
+    changed world (Table III), whose targets appeared after the exploration, if the run's own
+    graph held it by its end (online updates map it, or nothing does)."""
+    explored_index = diagnosis.GraphIndex.from_store(explored)
+    records = []
+    for trial, session in enumerate(sessions):
+        work = out / "runs" / f"{variant.name}-{trial}"
+        index = explored_index
+        if variant.table == "table3" and (work / "graph.sqlite").exists():
+            index = diagnosis.GraphIndex.from_store(work / "graph.sqlite")
+        rows = diagnosis.diagnose([r.model_dump(mode="json", exclude={"trail", "contacts_at"}) for r in session.results],
+                                  session.goals, tasks, index, SUCCESS_RADIUS_M)
+        rows = [{**row, "trial": trial} for row in rows]
+        work.mkdir(parents=True, exist_ok=True)
+        (work / "diagnosis.json").write_text(json.dumps(rows, indent=1))
+        records += rows
+    return records
+
+
+def write_failures(misses: list[dict[str, Any]], out: Path) -> Path:
+    """Every miss, one row each: what it was asked, what it resolved to, how far from the
+    truth, whether the target was seen, and its class."""
+    rows = [[m["variant"], m["trial"] + 1, m["task_id"], m["range"], m["instruction"], m["failure"],
+             (m["goal"] or {}).get("resolved") or (m["goal"] or {}).get("refused"), m["resolved_off_m"],
+             "yes" if m["target_seen"] else "no", round(m["final_distance_m"], 1)] for m in misses]
+    header = ["variant", "trial", "task", "range", "instruction", "class", "resolved to", "resolved off m", "target seen",
+              "final distance m"]
+    path = out / "failures.md"
+    path.write_text(markdown_table(rows, header) + "\n")
+    return path
 
 
 def cpu_per_sim_s(sessions: list[Session]) -> dict[str, float]:
@@ -903,6 +1091,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--area-m", type=float, default=150.0,
                         help="made tasks: targets and starts within this many metres of the map's origin, the task "
                              "area the exploration covers (default 150; 0: anywhere)")
+    parser.add_argument("--explore", choices=("coverage", "past-targets"), default="coverage",
+                        help="the exploration before the tasks: a coverage route over --explore-area that knows "
+                             "nothing of the tasks (default), or past every task's target (labelled: it knows them)")
+    parser.add_argument("--explore-area",
+                        help="coverage: R (metres round the map's origin), R@LAT,LON, a GeoJSON polygon file, "
+                             "tasks[+M] (the task file's bounding box grown by M m, default 30) or all (default: "
+                             "--area-m + 20 m round the origin, or tasks+30 for a given task file)")
+    parser.add_argument("--explore-km", type=float, help="coverage: cut the route at this many km (a large area)")
+    parser.add_argument("--explore-cover-m", type=float, default=12.0,
+                        help="coverage: an edge is seen when the robot passes within this many metres (default 12)")
     parser.add_argument("--changed-tasks", type=Path,
                         help="tasks for the changed-world table (default: made for objects new on day 1)")
     parser.add_argument("--pace", type=float,
@@ -922,6 +1120,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"no map file {args.map}")
     if args.pace is not None and args.pace <= 0:
         parser.error(f"--pace must be above 0, not {args.pace}")
+    if args.explore_km is not None and not 0 < args.explore_km <= 1000:
+        parser.error(f"--explore-km must be in (0, 1000], not {args.explore_km}")
+    if not 0 < args.explore_cover_m <= 60:
+        parser.error(f"--explore-cover-m must be in (0, 60], not {args.explore_cover_m}")
     try:
         summary = asyncio.run(bench(args))
     except HarnessError as exc:

@@ -27,9 +27,11 @@ from services.sim.autopilot import follow, route_length, start_state
 from services.sim.change import next_day
 from services.sim.config import SimSettings
 from services.sim.episodes import EpisodePolicy, EpisodeRunner, exploration_route, place_tasks
+from services.sim.exploration import area_polygon, coverage_route
 from services.sim.recorder import FlightRecorder
 from services.sim.scoring import PathMeter, aggregate
 from services.sim.tasks import load_tasks
+from shared.config import ConfigError
 from shared.messages import (
     CameraInfo,
     ClockTick,
@@ -165,16 +167,16 @@ async def main(ctx: ServiceContext) -> None:
     ctx.mark_ready()
     explorer = None
     explored = PathMeter()
-    if runner is None:
-        phase = SimPhase(stamp=sim.stamp, phase=Phase.DRIVING)
-    elif options.explore != "off":
-        route = exploration_route(sim.world.walk_network.largest_component(), runner.tasks)
+    if options.explore != "off":
+        route = await asyncio.to_thread(plan_exploration, options, sim, runner)
         sim.reset_robot(start_state(route))
         placed()
         explorer = follow(sim, route, speed=options.explore_speed_mps)
-        ctx.log.info("exploring: %.0f m past %d targets before the tasks", route_length(route), len(runner.tasks))
-        phase = SimPhase(stamp=sim.stamp, phase=Phase.EXPLORING, count=len(runner.tasks), started=sim.stamp,
+        count = len(runner.tasks) if runner is not None else 0
+        phase = SimPhase(stamp=sim.stamp, phase=Phase.EXPLORING, count=count, started=sim.stamp,
                          route_m=round(route_length(route), 1))
+    elif runner is None:
+        phase = SimPhase(stamp=sim.stamp, phase=Phase.DRIVING)
     else:
         phase = next_episode()
     phase_pub.put(phase)
@@ -243,8 +245,9 @@ async def main(ctx: ServiceContext) -> None:
             else:
                 explorer = None
                 ctx.log.info("explored %.0f m in %.0f s of simulated time", explored.length_m, sim.stamp - phase.started)
-                if options.explore == "only":
-                    phase = SimPhase(stamp=sim.stamp, phase=Phase.DONE, count=len(runner.tasks), started=sim.stamp)
+                if options.explore == "only" or runner is None:
+                    phase = SimPhase(stamp=sim.stamp, phase=Phase.DONE if options.explore == "only" else Phase.DRIVING,
+                                     count=len(runner.tasks) if runner is not None else 0, started=sim.stamp)
                     runner = None
                 else:
                     phase = next_episode()
@@ -294,6 +297,32 @@ async def main(ctx: ServiceContext) -> None:
             phase_pub.put(phase)
             if phase.phase == Phase.DONE:
                 runner = None
+
+
+def plan_exploration(options: Any, sim: Any, runner: EpisodeRunner | None):
+    """The exploration's route: over the walking network of the configured area (the default,
+    blind to the tasks), or past every task's target (`past_targets`, which needs the tasks)."""
+    import logging
+
+    log = logging.getLogger(NAME)
+    walk = sim.world.walk_network.largest_component()
+    if options.explore_route == "past_targets":
+        if runner is None:
+            raise ConfigError("sim.explore_route past_targets needs a task file (sim.tasks)")
+        route = exploration_route(walk, runner.tasks)
+        log.info("exploring: %.0f m past %d targets before the tasks (the route knows the tasks)",
+                 route_length(route), len(runner.tasks))
+        return route
+    area = area_polygon(options.explore_area, lambda lat, lon: sim.world.frame.to_enu(lat, lon, 0.0),
+                        bounds=sim.world.bounds)
+    max_m = options.explore_km * 1000.0 if options.explore_km is not None else None
+    plan = coverage_route(walk, area, cover_m=options.explore_cover_m, max_m=max_m)
+    if len(plan.points) < 2:
+        raise ConfigError(f"sim.explore_area ({options.explore_area.describe()}) holds no walkable edge of the map")
+    log.info("exploring %s: a %.0f m coverage route over %.0f m of walkable edges (%.0f %% of them within %.0f m%s)",
+             options.explore_area.describe(), plan.length_m, plan.edges_m, 100 * plan.seen_fraction, plan.cover_m,
+             f", cut at {options.explore_km} km" if plan.capped else "")
+    return plan.points
 
 
 async def _wait_until_ready(ctx: ServiceContext, services: list[str], timeout: float, info_pubs: list,

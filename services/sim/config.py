@@ -5,7 +5,12 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from services.sim.exploration import ExploreArea
 from shared.config import ServiceSettings
+
+# the task generator's default area (150 m round the map's origin) and a margin: what the robot
+# explores when nothing else is said
+DEFAULT_EXPLORE_AREA = ExploreArea(radius_m=170.0)
 
 
 class SimOptions(BaseModel):
@@ -43,8 +48,18 @@ class SimOptions(BaseModel):
                                 "(None) the next step's ray cast runs beside the stack's loop and every core is busy; "
                                 "paced, the loop's latency is the one the stack has on a robot")
     explore: Literal["off", "first", "only"] = Field(
-        "off", description="with tasks: the autopilot first drives past every task's target, so that perception "
-                           "and the graph map the area, then runs the tasks ('first') or stops ('only')")
+        "off", description="the autopilot first drives the exploration route, so that perception and the graph "
+                           "map the area, then runs the tasks ('first') or stops ('only')")
+    explore_route: Literal["coverage", "past_targets"] = Field(
+        "coverage", description="coverage: over the walking network of `explore_area`, knowing nothing of the tasks "
+                                "(every edge within `explore_cover_m` once); past_targets: past every task's target, "
+                                "nearest first (knows the tasks: a run with it is labelled so)")
+    explore_area: ExploreArea = Field(DEFAULT_EXPLORE_AREA, description="the area a coverage route covers: "
+                                      "{radius_m, centre: [lat, lon]}, {polygon: [[lat, lon], ...]} or {} (the whole map)")
+    explore_cover_m: float = Field(12.0, gt=0, le=60.0, description="coverage: an edge is seen when the robot "
+                                                                     "passes within this (its sensors see that far aside)")
+    explore_km: float | None = Field(None, gt=0, le=1000.0, description="coverage: the route stops at this length "
+                                                                        "(a large area, partly explored)")
     episode_start: Literal["placed", "goal"] = Field(
         "placed", description="with tasks: when an episode's clock starts: when the robot is placed at its start, or "
                               "('goal', a benchmark harness) once the harness says its goal was posted and answered "

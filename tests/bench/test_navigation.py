@@ -325,3 +325,85 @@ async def test_an_api_that_never_holds_the_graph_is_a_harness_error():
 
     with pytest.raises(HarnessError, match="did not hold the graph within 1 s"):
         await api_holds_the_graph(free_port(), 1.0)  # nothing listens there
+
+
+def _tasks_file(path, targets):
+    from services.sim.tasks import dump_tasks, parse_tasks
+
+    return dump_tasks(parse_tasks([{"id": f"t{i}", "instruction": "go", "range": "small",
+                                    "start": {"lat": 60.17, "lon": 24.94}, "target": {"lat": lat, "lon": lon}}
+                                   for i, (lat, lon) in enumerate(targets)]), path)
+
+
+def test_a_coverage_exploration_is_keyed_by_its_area_not_by_the_tasks(tmp_path):
+    """Two task files on one area share one exploration; its area, reach and cap each change
+    it; the simulator is never given the task file for it. A past-targets exploration is keyed
+    by its tasks (it drives past them)."""
+    from bench.navigation import Exploration
+    from services.sim.exploration import ExploreArea
+
+    one = _tasks_file(tmp_path / "one.json", [(60.171, 24.941)])
+    two = _tasks_file(tmp_path / "two.json", [(60.169, 24.939), (60.172, 24.943)])
+    plan = Exploration(area=ExploreArea(radius_m=170.0))
+    assert cache_key(None, one, 0, {}, plan) == cache_key(None, two, 0, {}, plan)
+    for other in (Exploration(area=ExploreArea(radius_m=200.0)), Exploration(area=ExploreArea(radius_m=170.0), km=2.0),
+                  Exploration(area=ExploreArea(radius_m=170.0), cover_m=8.0)):
+        assert cache_key(None, one, 0, {}, other) != cache_key(None, one, 0, {}, plan)
+    assert cache_key(None, one, 1, {}, plan) != cache_key(None, one, 0, {}, plan)
+    env = plan.env(one)
+    assert "CAUSALNAV_SIM__TASKS" not in env and env["CAUSALNAV_SIM__EXPLORE_ROUTE"] == "coverage"
+    assert ExploreArea.model_validate_json(env["CAUSALNAV_SIM__EXPLORE_AREA"]) == plan.area
+    past = Exploration(route="past-targets")
+    assert cache_key(None, one, 0, {}, past) != cache_key(None, two, 0, {}, past)
+    assert past.env(one)["CAUSALNAV_SIM__TASKS"] == str(one.resolve()) and "knows the tasks" in past.label
+    assert "blind to the tasks" in plan.label
+
+
+def test_explore_area_specs(tmp_path):
+    from bench.navigation import parse_area
+    from services.sim.exploration import ExploreArea
+    from services.sim.tasks import load_tasks
+
+    tasks = load_tasks(_tasks_file(tmp_path / "t.json", [(60.171, 24.941), (60.169, 24.945)]))
+    assert parse_area("250", tasks, 150.0, True) == ExploreArea(radius_m=250.0)
+    assert parse_area("80@60.17,24.94", tasks, 150.0, True) == ExploreArea(radius_m=80.0, centre=(60.17, 24.94))
+    assert parse_area("all", tasks, 150.0, True) == ExploreArea()
+    # made tasks: their own area and a margin; a given task file: its bounding box and 30 m
+    assert parse_area(None, tasks, 150.0, False) == ExploreArea(radius_m=170.0)
+    assert parse_area(None, tasks, 0.0, False) == ExploreArea()
+    ring = parse_area(None, tasks, 150.0, True).polygon
+    lats, lons = [p[0] for p in ring], [p[1] for p in ring]
+    assert min(lats) == pytest.approx(60.169 - 30 / 111_320) and max(lats) == pytest.approx(60.171 + 30 / 111_320)
+    assert min(lons) < 24.94 and max(lons) > 24.945  # the starts are in it too
+    assert parse_area("tasks+0", tasks, 150.0, True).polygon[0] == pytest.approx((60.169, 24.94))
+    polygon = tmp_path / "area.geojson"
+    polygon.write_text(json.dumps({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "geometry": {"type": "Point", "coordinates": [24.9, 60.1]}, "properties": {}},
+        {"type": "Feature", "properties": {}, "geometry": {"type": "Polygon", "coordinates": [
+            [[24.94, 60.17], [24.95, 60.17], [24.95, 60.18], [24.94, 60.17]]]}}]}))
+    assert parse_area(str(polygon), tasks, 150.0, True).polygon[:2] == [(60.17, 24.94), (60.17, 24.95)]
+    for bad in ("tasks+-5", "nowhere.geojson", "80@60.17"):
+        with pytest.raises(ValueError):
+            parse_area(bad, tasks, 150.0, True)
+
+
+def test_tables_carry_the_strict_radius_grounding_and_the_failures(tmp_path):
+    from bench.navigation import summarise, write_failures
+
+    def row(task_id, success, final, off, failure, seen=True):
+        return {"index": 0, "task_id": task_id, "range": "small", "instruction": f"go to {task_id}", "trial": 0,
+                "success": success, "spl": 0.9 if success else 0.0, "collisions": 0, "path_length_m": 40.0,
+                "shortest_path_m": 36.0, "timed_out": False, "final_distance_m": final, "resolved_off_m": off,
+                "target_seen": seen, "failure": failure, "goal": {"resolved": "bench"}}
+
+    records = [row("a", True, 1.0, 0.5, None), row("b", True, 6.0, 5.0, None), row("c", False, 60.0, 55.0, "wrong target"),
+               row("d", False, 80.0, None, "target never seen", seen=False)]
+    summary = {"table1": {"causalnav": summarise(records)}}
+    small = summary["table1"]["causalnav"]["small"]
+    assert small["SR"] == 50.0 and small["SR_3m"] == 25.0 and small["grounding_10m"] == 50.0
+    assert small["grounding_3m"] == 25.0 and small["failures"] == {"wrong target": 1, "target never seen": 1}
+    write_tables(summary, tmp_path)
+    table = (tmp_path / "table1.md").read_text()
+    assert "SR 3 m %" in table and "wrong target 1, target never seen 1" in table
+    misses = write_failures([{"variant": "causalnav", **r} for r in records if r["failure"]], tmp_path).read_text()
+    assert "go to c" in misses and "target never seen" in misses and "go to a" not in misses

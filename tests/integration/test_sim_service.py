@@ -273,7 +273,8 @@ async def test_exploration_drives_past_the_targets_then_the_episode_begins_where
     poses = bus.subscribe(f"causalnav/{robot}/perception/initial_pose", InitialPose, queue_size=16)
     process = spawn(
         [sys.executable, "-m", "services.sim", "--map", str(campus_file), "--tasks", str(task_file), "--seed", "1"],
-        env=sim_env(hub_env, robot, CAUSALNAV_SIM__EXPLORE="first", CAUSALNAV_SIM__REAL_TIME_FACTOR="20"),
+        env=sim_env(hub_env, robot, CAUSALNAV_SIM__EXPLORE="first", CAUSALNAV_SIM__EXPLORE_ROUTE="past_targets",
+                    CAUSALNAV_SIM__REAL_TIME_FACTOR="20"),
     )
     try:
         seen: list[SimPhase] = []
@@ -293,6 +294,38 @@ async def test_exploration_drives_past_the_targets_then_the_episode_begins_where
         assert second.stamp == pytest.approx(episode.started)
         # the map frame is the sim's own: compare the two placements, both at the task's start
         assert math.hypot(first.pose.x - second.pose.x, first.pose.y - second.pose.y) < 1.0
+    finally:
+        assert stop(process) == 0
+
+
+async def test_a_coverage_exploration_needs_no_tasks_and_ends_when_its_area_is_covered(campus_file, hub_env, make_bus):  # noqa: F811
+    """explore=only with no task file: the autopilot drives the coverage route of the area (what
+    the route planner makes of the map and the area alone), then the phase is done."""
+    from services.sim.exploration import ExploreArea, area_polygon, coverage_route
+    from shared.world import load_world
+
+    area = ExploreArea(radius_m=45.0)
+    world = load_world(campus_file, synthetic_density=0.0)
+    planned = coverage_route(world.walk_network.largest_component(),
+                             area_polygon(area, lambda lat, lon: world.frame.to_enu(lat, lon, 0.0)), cover_m=10.0)
+    robot = f"cov{free_port()}"
+    bus = await make_bus()
+    phases = bus.subscribe("causalnav/sim/truth/phase", SimPhase, queue_size=256)
+    process = spawn(
+        [sys.executable, "-m", "services.sim", "--map", str(campus_file), "--seed", "1"],
+        env=sim_env(hub_env, robot, CAUSALNAV_SIM__EXPLORE="only", CAUSALNAV_SIM__EXPLORE_AREA=area.model_dump_json(),
+                    CAUSALNAV_SIM__EXPLORE_COVER_M="10", CAUSALNAV_SIM__REAL_TIME_FACTOR="30"),
+    )
+    try:
+        seen: list[SimPhase] = []
+        while not seen or seen[-1].phase != Phase.DONE:
+            message = (await phases.recv(timeout=60)).message
+            if not seen or message.phase != seen[-1].phase:
+                seen.append(message)
+        assert [p.phase for p in seen] == [Phase.EXPLORING, Phase.DONE]
+        assert seen[0].count == 0  # no tasks
+        assert seen[0].route_m == pytest.approx(planned.length_m, abs=0.1) and planned.seen_fraction == pytest.approx(1.0)
+        assert 0.7 * seen[0].route_m < seen[-1].explored_m < 1.3 * seen[0].route_m + 2.0
     finally:
         assert stop(process) == 0
 
