@@ -1,12 +1,12 @@
 """Make a task file for a map: `python -m services.sim.make_tasks [--map FILE] --out tasks.json`.
 
-Targets are the map's outdoor objects (labelled, with the nearest named building as their
-landmark for phrases like "the bench near the main library") and its named buildings (the
-robot's goal is the walking-network point nearest the footprint, and a building is reached at
-any side of it: its walking distance is to the nearest side). Starts are walking-network
-nodes. Tasks fall near the paper's 40 / 85 / 140 m walking distances. An object its description
-could not tell from another is no target: one of its kind 10-40 m off, or, with no building to
-name it by, one elsewhere in the area or a kind the crowd parks anywhere (scooters, carts).
+Targets are the map's outdoor objects and its named buildings (the robot's goal is the
+walking-network point nearest the footprint, and a building is reached at any side of it: its
+walking distance is to the nearest side). Each task's instruction is drawn, with the task seed,
+from the ways people would ask for its target that fit it alone (`services.sim.phrasing`: by a
+landmark, a street, a corner, across a street, a name, an attribute, a purpose, a question...),
+and the task records its family and the evidence. Starts are walking-network nodes. Tasks fall
+near the paper's 40 / 85 / 140 m walking distances.
 """
 
 from __future__ import annotations
@@ -23,7 +23,15 @@ from shapely.ops import nearest_points
 
 from services.sim.agents import QUASI_STATIC_TYPES
 from services.sim.change import next_day
+from services.sim.phrasing import (
+    NEAR_M,
+    MapIndex,
+    building_phrasings,
+    english_name,
+    object_phrasings,
+)
 from services.sim.tasks import (
+    LABEL_PARAPHRASES,
     StartCandidate,
     TargetCandidate,
     TaskCandidates,
@@ -34,8 +42,7 @@ from shared.world import load_world
 from shared.world.labels import category_for_text
 from shared.world.model import World
 
-NEAR_M = 30.0  # "the bench by the library": within this of the library's outline
-AMBIGUOUS_M = (10.0, 40.0)  # another of the kind this far away: the description would not tell them apart
+SCOPE_MARGIN_M = 100.0  # a description must fit its target alone within the area and this much round it
 # the kinds of the crowd's quasi-static things (scooters, carts): one may stand anywhere on the
 # paths at any time, so "go to the scooter" never says which one the task means
 # a start no nearer a road's centreline: the robot is put there with the crowd already
@@ -48,48 +55,35 @@ def candidates_from_world(world: World, max_starts: int = 400, seed: int = 0,
                           area_m: float | None = None, roaming: frozenset[str] = ROAMING) -> TaskCandidates:
     """Targets and starts; with `area_m`, only those within that many metres of the map frame's
     origin (where the simulator's robot starts): a task area, as the paper's campus, that an
-    exploration can cover. An object of a `roaming` kind (what the crowd parks and moves) is a
-    target only with a building to name it by. No start lies within `ROAD_CLEARANCE_M` of a
-    road."""
+    exploration can cover. A target carries every way of asking for it that fits it alone
+    (`services.sim.phrasing`, checked against everything within `SCOPE_MARGIN_M` of the area);
+    a thing no description singles out is no target. An object of a `roaming` kind (what the
+    crowd parks and moves) is asked for only by the place it stands at. No start lies within
+    `ROAD_CLEARANCE_M` of a road."""
     walk = world.walk_network.largest_component()
 
     def inside(x: float, y: float) -> bool:
         return area_m is None or math.hypot(x, y) <= area_m
 
-    named = [b for b in world.buildings if b.name]
-    centroids = np.array([b.centroid_xy for b in named]) if named else np.zeros((0, 2))
+    def in_scope(x: float, y: float) -> bool:
+        return area_m is None or math.hypot(x, y) <= area_m + SCOPE_MARGIN_M
+
+    index = MapIndex(world, in_scope)
     targets: list[TargetCandidate] = []
-    outdoor = [o for o in world.objects if not o.indoor]
-    where = np.array([o.position[:2] for o in outdoor]) if outdoor else np.zeros((0, 2))
-    categories = np.array([o.category for o in outdoor])
-    in_area = np.array([inside(*xy) for xy in where], bool) if len(where) else np.zeros(0, bool)
-    for o in outdoor:
+    for o in index.objects:
         x, y = o.position[0], o.position[1]
         if not inside(x, y) or walk.snap(x, y)[1] > 8.0:  # out of the area, or of reach from the paths
             continue
-        # one that cannot be told from another of its kind nearby (farther than the success
-        # radius, so going to that one fails) makes an unfair task
-        gap = np.hypot(where[:, 0] - x, where[:, 1] - y)
-        if np.any((categories == o.category) & (gap > AMBIGUOUS_M[0]) & (gap <= AMBIGUOUS_M[1])):
+        phrasings = object_phrasings(o, index, o.category in roaming, LABEL_PARAPHRASES)
+        if not phrasings:
             continue
-        near = near_xy = None
-        if len(centroids):
-            point = Point(x, y)
-            close = np.flatnonzero(np.hypot(centroids[:, 0] - x, centroids[:, 1] - y) < 200.0)
-            outline = [(named[j].footprint.distance(point), j) for j in close]
-            if outline and (best := min(outline))[0] <= NEAR_M:
-                b = named[best[1]]
-                near, near_xy = b.names.get("name:en", b.name), tuple(centroids[best[1]])
-        if near is None and (o.category in roaming
-                             or np.any((categories == o.category) & (gap > AMBIGUOUS_M[0]) & in_area)):
-            # "go to the hydrant" with another hydrant in the area (or a scooter, of which the
-            # crowd parks its own): the robot rightly takes the nearer one, and a task that
-            # counts only this one would call that a failure
-            continue
+        near = index.nearest_building(x, y, NEAR_M)
         lat, lon, _ = world.frame.to_wgs84(x, y, 0.0)
         targets.append(TargetCandidate(id=o.id, label=o.label, kind="object", category=o.category, xy=(x, y),
-                                       lat=float(lat), lon=float(lon), near=near, near_xy=near_xy))
-    for b in named:
+                                       lat=float(lat), lon=float(lon), phrasings=tuple(phrasings),
+                                       near=english_name(near[0]) if near else None,
+                                       near_xy=near[0].centroid_xy if near else None))
+    for b in index.buildings:
         (px, py), distance = walk.snap(*b.centroid_xy)
         if distance > 60.0:
             continue
@@ -98,12 +92,16 @@ def candidates_from_world(world: World, max_starts: int = 400, seed: int = 0,
         (gx, gy), _ = walk.snap(edge.x, edge.y)
         if not inside(gx, gy):
             continue
+        phrasings = building_phrasings(b, index)
+        if not phrasings:
+            continue
         lat, lon, _ = world.frame.to_wgs84(gx, gy, 0.0)
         aliases = tuple(v for k, v in b.names.items() if v != b.name)
         parts = getattr(b.footprint, "geoms", [b.footprint])
         outline = tuple(tuple((float(x), float(y)) for x, y, *_ in part.exterior.coords) for part in parts)
-        targets.append(TargetCandidate(id=b.id, label=b.names.get("name:en", b.name), kind="building", category=b.kind,
-                                       xy=(gx, gy), lat=float(lat), lon=float(lon), aliases=aliases, outline=outline))
+        targets.append(TargetCandidate(id=b.id, label=english_name(b), kind="building", category=b.kind,
+                                       xy=(gx, gy), lat=float(lat), lon=float(lon), aliases=aliases, outline=outline,
+                                       phrasings=tuple(phrasings)))
     def off_the_road(x: float, y: float) -> bool:
         return world.road_network.distance_to(Point(x, y)) >= ROAD_CLEARANCE_M
 

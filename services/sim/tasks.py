@@ -85,6 +85,8 @@ class Task(_Lenient):
     start: Start
     range: RangeName
     shortest_path_m: float | None = Field(None, ge=0, allow_inf_nan=False)
+    family: str | None = Field(None, description="how the instruction asks for its target (services.sim.phrasing)")
+    evidence: str | None = Field(None, description="why the instruction fits its target alone, as the maker checked")
 
     @field_validator("instruction")
     @classmethod
@@ -232,6 +234,17 @@ def snap_start(
 # The generator
 
 
+class Phrasing(BaseModel):
+    """One way of asking for a target: its family, the wordings (any one will do) and why it
+    fits the target alone (`services.sim.phrasing` makes them from the map)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    family: str
+    texts: tuple[str, ...] = Field(min_length=1)
+    evidence: str
+
+
 class TargetCandidate(BaseModel):
     """Something a task can ask for: an object (label, category) or a named building.
 
@@ -255,6 +268,7 @@ class TargetCandidate(BaseModel):
     near_xy: XY | None = None
     aliases: tuple[str, ...] = ()
     outline: tuple[tuple[XY, ...], ...] = ()
+    phrasings: tuple[Phrasing, ...] = Field((), description="ways to ask for it; none: the templates below")
 
     def footprint(self):
         """The outline as one shapely geometry, or None without one."""
@@ -358,6 +372,16 @@ def instruction_for(target: TargetCandidate, rng: random.Random) -> str:
             direction = direction_word(dx, dy)
             templates = OBJECT_NEAR_TEMPLATES + OBJECT_DIRECTION_TEMPLATES
     return rng.choice(templates).format(label=label, near=target.near, direction=direction)
+
+
+def describe(target: TargetCandidate, rng: random.Random) -> tuple[str, str | None, str | None]:
+    """(instruction, family, evidence): with phrasings, a family drawn uniformly among the
+    target's, then one of its wordings; without, `instruction_for`."""
+    if not target.phrasings:
+        return instruction_for(target, rng), None, None
+    family = rng.choice(sorted({p.family for p in target.phrasings}))
+    chosen = rng.choice([p for p in target.phrasings if p.family == family])
+    return rng.choice(chosen.texts), chosen.family, chosen.evidence
 
 
 def _latlon(
@@ -505,10 +529,13 @@ def generate_tasks(
             t_lat, t_lon = _latlon(
                 target.xy, target.lat, target.lon, to_latlon, f"target {target.id!r}"
             )
+            instruction, family, evidence = describe(target, rng)
             tasks.append(
                 Task(
                     id=f"{range_name}-{made:03d}",
-                    instruction=instruction_for(target, rng),
+                    instruction=instruction,
+                    family=family,
+                    evidence=evidence,
                     target=Target(
                         lat=t_lat,
                         lon=t_lon,

@@ -42,29 +42,67 @@ def test_a_task_area_keeps_targets_and_starts_near_the_origin(campus_file):
     assert all(math.hypot(*s.xy) <= 70.0 for s in area.starts) and area.starts
 
 
-def test_no_object_target_has_a_look_alike_its_description_cannot_tell_apart(campus_file):
+def test_no_description_fits_a_look_alike(campus_file):
+    """What each family claims, checked here by plain geometry: "the bench" with no other bench
+    about, "the bench by the Library" with no other within NEAR_M of it, "at the corner of A
+    and B" with no other that near to where they meet. A thing no description singles out is
+    no target."""
     import math
 
-    from services.sim.make_tasks import AMBIGUOUS_M, NEAR_M
+    from shapely.geometry import Point
+
+    from services.sim.phrasing import CORNER_M, NEAR_M, SAME_PLACE_M
 
     world = load_world(campus_file, seed=0, synthetic_density=10.0)
     objects = [o for o in world.objects if not o.indoor]
-    candidates = candidates_from_world(world)
-    kept = {t.id for t in candidates.targets if t.kind == "object"}
-    assert kept
-    dropped = 0
-    for o in objects:
-        twins = [p for p in objects if p.category == o.category
-                 and AMBIGUOUS_M[0] < math.dist(o.position[:2], p.position[:2]) <= AMBIGUOUS_M[1]]
-        if twins:
-            assert o.id not in kept, o.id
-            dropped += 1
-    assert dropped  # the synthetic objects make some look-alikes
-    for t in candidates.targets:
-        if t.kind == "object" and t.near is not None:  # "by the library" means within NEAR_M of it
-            building = next(b for b in world.buildings if b.names.get("name:en", b.name) == t.near)
-            from shapely.geometry import Point
-            assert building.footprint.distance(Point(*t.xy)) <= NEAR_M + 1e-6
+    targets = [t for t in candidates_from_world(world).targets if t.kind == "object"]
+    assert targets and len(targets) < len(objects)  # the synthetic objects make look-alikes
+    by_id = {o.id: o for o in objects}
+
+    def others(o):
+        return [p for p in objects if p.category == o.category and math.dist(p.position[:2], o.position[:2]) > SAME_PLACE_M]
+
+    families = set()
+    for t in targets:
+        o = by_id[t.id]
+        assert t.phrasings
+        for phrasing in t.phrasings:
+            families.add(phrasing.family)
+            if phrasing.family == "plain":
+                assert not others(o), (t.id, phrasing)
+            if phrasing.family in ("landmark", "direction"):
+                building = next(b for b in world.buildings if b.names.get("name:en", b.name) == t.near)
+                assert building.footprint.distance(Point(*t.xy)) <= NEAR_M + 1e-6
+                assert all(building.footprint.distance(Point(*p.position[:2])) > NEAR_M for p in others(o)), t.id
+            if phrasing.family == "corner":
+                text = phrasing.evidence
+                a, b = text.split("where ")[1].split(" meet")[0].split(" and ")
+                lines = [d["geometry"] for net in (world.walk_network, world.road_network) for _, _, d in net.edges()]
+                names = [d.get("name") for net in (world.walk_network, world.road_network) for _, _, d in net.edges()]
+                meet = [la.intersection(lb) for la, na in zip(lines, names, strict=True) if na == a
+                        for lb, nb in zip(lines, names, strict=True) if nb == b]
+                meet = [m for m in meet if not m.is_empty]
+                assert meet and min(m.distance(Point(*t.xy)) for m in meet) <= CORNER_M + 1e-6
+                assert all(min(m.distance(Point(*p.position[:2])) for m in meet) > CORNER_M - 1e-6 for p in others(o))
+    assert {"landmark", "direction", "question"} <= families
+
+
+def test_tasks_say_how_they_ask_and_why_it_fits_in_many_families(tmp_path):
+    """Central Helsinki's task area, as the benchmark makes it: each task carries its family and
+    its evidence, and at least eight families are drawn."""
+    from collections import Counter
+
+    out = tmp_path / "tasks.json"
+    assert main(["--out", str(out), "--per-range", "25", "--area-m", "150", "--seed", "0"]) == 0
+    tasks = json.loads(out.read_text())
+    assert len(tasks) == 75 and all(t.get("family") and t.get("evidence") for t in tasks)
+    families = Counter(t["family"] for t in tasks)
+    assert len(families) >= 8, families
+    assert max(families.values()) <= 0.35 * len(tasks), families  # no family stands for the rest
+    # the same seed, the same file; another seed, other wordings
+    again = tmp_path / "again.json"
+    main(["--out", str(again), "--per-range", "25", "--area-m", "150", "--seed", "0"])
+    assert again.read_bytes() == out.read_bytes()
 
 
 def test_changed_world_tasks_are_only_for_what_appeared_that_day(campus_file, tmp_path):

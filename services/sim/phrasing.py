@@ -1,0 +1,420 @@
+"""How people would ask for a target: descriptions of several families, each checked against the
+map to fit the target and nothing else.
+
+A person asking a robot for the fire hydrant does not say "take me to the fire hydrant" when
+three stand in the area: they say "the hydrant at the corner of Kaivokatu and Keskuskatu", "the
+one across Mikonkatu from Ateneum", or only "I need cash". The task maker draws one family per
+task (with the task seed) among those that fit its target, and writes the family and the
+evidence (why the words fit it alone) into the task.
+
+Families (what each needs of the map):
+- `plain`: "go to the bench" — the only one of its kind in the area.
+- `landmark`: "the bench by Ateneum" — the only one of its kind within `NEAR_M` of the building.
+- `direction`: "the bench north-east of Ateneum" — as landmark, with the compass bearing.
+- `street`: "the bench on Kaivokatu" — the only one of its kind whose nearest named street,
+  within `ON_STREET_M`, is that street.
+- `corner`: "the bench at the corner of Kaivokatu and Keskuskatu" — the only one within
+  `CORNER_M` of where the two named streets meet.
+- `across`: "the bench across Kaivokatu from Ateneum" — the only one of its kind within
+  `ACROSS_M` of the building whose line of sight to it crosses that street.
+- `named`: "the Aleksis Kivi Memorial", "the Rautatientori bus stop", "the Otto ATM by the
+  station" — a name (or brand) the map records, English first, with a landmark when the
+  name alone is shared.
+- `attribute`: "the statue by Wäinö Aaltonen", "parking meter 129", "the building designed by
+  Eliel Saarinen", "the museum built in 1887" — a tag the map records that no other of its
+  kind in the area shares.
+- `purpose`: "I need cash", "where can I lock my bike" — what the target is for, when it is
+  the only thing in the area for it (or near a landmark: "I need cash, somewhere near Ateneum").
+- `question`: "is there a post box near Ateneum? take me there".
+- Buildings also by `english_name`, `local_name` (the map's own, often Finnish, name when
+  it has an English one too), `other_name` (alt_name, loc_name, short_name, official_name,
+  old_name: "Steissi" for the central station) and `kind_on_street` ("the museum on
+  Kaivokatu").
+
+Lines that serve a stop and brands of shops are not in this map's data (route relations are
+not loaded; few shops carry `brand`): a stop is asked for by its name or number, an ATM by its
+operator's name. Pure: the map comes in as a `World`.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from shapely.geometry import LineString, Point
+from shapely.ops import nearest_points
+
+from services.sim.tasks import Phrasing, direction_word
+from shared.world.model import Building, MapObject, World
+
+NEAR_M = 30.0  # "by the library": within this of its outline
+ON_STREET_M = 15.0  # "on Kaivokatu": its nearest named street, this near
+CORNER_M = 20.0  # "at the corner of A and B": this near to where they meet
+ACROSS_M = 60.0  # "across A from B": this near to B, the street between them
+SAME_PLACE_M = 3.0  # another of the kind this near is the same place for a robot with a 10 m radius
+
+# what a thing is for, as people say it: category (objects) or kind word (buildings)
+PURPOSES: dict[str, tuple[str, ...]] = {
+    "atm": ("I need cash", "where can I get some cash", "I need to withdraw money"),
+    "post_box": ("I need to post a letter", "where can I mail this letter"),
+    "public_toilet": ("I need a toilet", "somewhere to wash my hands", "I need the restroom"),
+    "bus_stop": ("where can I catch a bus", "I need to take the bus"),
+    "bicycle_rack": ("where can I lock my bike", "somewhere to park my bicycle"),
+    "bike_share_station": ("where can I rent a city bike", "I want to borrow a city bike"),
+    "ticket_machine": ("I need to buy a transit ticket", "where can I buy a bus ticket"),
+    "parking_meter": ("I need to pay for my parking", "where do I pay for parking"),
+    "trash_can": ("where can I throw this away", "I need to get rid of some litter"),
+    "waste_basket": ("where can I throw this away", "I need to get rid of some litter"),
+    "bench": ("I need to sit down for a moment", "somewhere to sit"),
+    "drinking_water": ("I'm thirsty, where can I get some water",),
+    "charging_station": ("where can I charge my car", "I need to charge my electric car"),
+    "vending_machine": ("I want a snack from a machine",),
+    "museum": ("I'd like to visit a museum", "I want to see an exhibition"),
+    "theatre": ("I want to see a play", "where can I watch a play tonight"),
+    "railway station": ("I need to catch a train", "where can I take the train"),
+    "library": ("I want to borrow a book", "I need a quiet place to read"),
+    "café": ("I need a coffee", "where can I get a coffee"),
+    "fast-food kiosk": ("I'm hungry, somewhere for a quick bite", "where can I grab something to eat"),
+    "shopping centre": ("I need to do some shopping", "where can I go shopping"),
+    "hotel": ("I need a room for the night",),
+    "church": ("I'd like to visit a church",),
+    "cathedral": ("I'd like to visit the cathedral",),
+    "pharmacy": ("I need a pharmacy", "where can I buy some medicine"),
+}
+
+# a building's kind as people name it, from its tags (the first that says)
+KIND_WORDS: tuple[tuple[str, str, str], ...] = (
+    ("tourism", "museum", "museum"), ("amenity", "theatre", "theatre"), ("amenity", "library", "library"),
+    ("amenity", "cafe", "café"), ("amenity", "fast_food", "fast-food kiosk"), ("amenity", "pharmacy", "pharmacy"),
+    ("amenity", "place_of_worship", "church"), ("tourism", "hotel", "hotel"), ("shop", "mall", "shopping centre"),
+    ("public_transport", "station", "railway station"), ("building", "train_station", "railway station"),
+    ("building", "cathedral", "cathedral"), ("building", "church", "church"), ("building", "museum", "museum"),
+    ("building", "hotel", "hotel"), ("building", "mall", "shopping centre"), ("building", "kiosk", "kiosk"),
+    ("building", "university", "university building"), ("building", "school", "school"),
+)
+
+OTHER_NAME_TAGS = ("alt_name", "loc_name", "short_name", "official_name", "old_name")
+
+
+def article(word: str) -> str:
+    return "an" if word[:1].lower() in "aeiou" else "a"
+
+
+def kind_word(building: Building) -> str | None:
+    tags = {**building.osm_tags, "building": building.osm_tags.get("building", building.kind)}
+    for key, value, word in KIND_WORDS:
+        if tags.get(key) == value:
+            return word
+    return None
+
+
+def english_name(building: Building) -> str | None:
+    return building.names.get("name:en") or building.name
+
+
+def year_of(text: str | None) -> str | None:
+    match = re.match(r"^\s*(\d{4})", text or "")
+    return match.group(1) if match else None
+
+
+@dataclass(frozen=True)
+class _Street:
+    name: str
+    geometry: LineString
+
+
+class MapIndex:
+    """The map's named streets, corners, buildings and objects, as the phrasing reads them.
+    `scope(x, y)`: what counts as the area when a description is checked to fit one thing
+    only (a margin beyond the task area, so that a twin just outside it counts)."""
+
+    def __init__(self, world: World, scope: Callable[[float, float], bool] = lambda x, y: True):
+        self.world = world
+        self.objects = [o for o in world.objects if not o.indoor and scope(o.position[0], o.position[1])]
+        self.xy = np.array([o.position[:2] for o in self.objects], float).reshape(-1, 2)
+        self.categories = np.array([o.category for o in self.objects])
+        self.buildings = [b for b in world.buildings if b.name]
+        self.scoped_buildings = [b for b in self.buildings if scope(*b.centroid_xy)]
+        streets: list[_Street] = []
+        corners: dict[tuple[str, str], list[tuple[float, float]]] = {}
+        for network in (world.road_network, world.walk_network):
+            names_at: dict[object, set[str]] = {}
+            for u, v, d in network.edges():
+                if d.get("name"):
+                    streets.append(_Street(str(d["name"]), d["geometry"]))
+                    for n in (u, v):
+                        names_at.setdefault(n, set()).add(str(d["name"]))
+            for n, names in names_at.items():
+                ordered = sorted(names)
+                for i, a in enumerate(ordered):
+                    for b in ordered[i + 1:]:
+                        corners.setdefault((a, b), []).append(network.node_xy(n))
+        self.streets = streets
+        self.street_tree = shapely.STRtree([s.geometry for s in streets]) if streets else None
+        self.corners = {k: np.array(v, float) for k, v in corners.items()}
+        self.building_tree = shapely.STRtree([b.footprint for b in self.buildings]) if self.buildings else None
+
+    # --- what is where ---------------------------------------------------------------------
+    def same_kind(self, obj: MapObject) -> np.ndarray:
+        """Indices of the objects of obj's kind, not obj itself nor at its place."""
+        gap = np.hypot(*(self.xy - obj.position[:2]).T) if len(self.xy) else np.zeros(0)
+        return np.flatnonzero((self.categories == obj.category) & (gap > SAME_PLACE_M))
+
+    def nearest_street(self, x: float, y: float, within: float) -> str | None:
+        if self.street_tree is None:
+            return None
+        point = Point(x, y)
+        hits = self.street_tree.query(point, predicate="dwithin", distance=within)
+        if not len(hits):
+            return None
+        best = min(hits, key=lambda i: (self.streets[int(i)].geometry.distance(point), self.streets[int(i)].name))
+        return self.streets[int(best)].name
+
+    def street_between(self, a: tuple[float, float], b: tuple[float, float]) -> str | None:
+        """The named street the straight line from a to b crosses (the first on the way)."""
+        if self.street_tree is None:
+            return None
+        line = LineString([a, b])
+        hits = [int(i) for i in self.street_tree.query(line, predicate="intersects")]
+        if not hits:
+            return None
+        start = Point(a)
+        return min((start.distance(line.intersection(self.streets[i].geometry)), self.streets[i].name) for i in hits)[1]
+
+    def nearest_building(self, x: float, y: float, within: float) -> tuple[Building, float] | None:
+        if self.building_tree is None:
+            return None
+        point = Point(x, y)
+        hits = self.building_tree.query(point, predicate="dwithin", distance=within)
+        if not len(hits):
+            return None
+        found = min((self.buildings[int(i)].footprint.distance(point), self.buildings[int(i)].id, int(i)) for i in hits)
+        return self.buildings[found[2]], float(found[0])
+
+    def kind_near(self, obj: MapObject, building: Building, within: float) -> list[int]:
+        """Others of obj's kind within `within` of the building's outline."""
+        return [int(i) for i in self.same_kind(obj)
+                if building.footprint.distance(Point(*self.xy[int(i)])) <= within]
+
+
+def _label_words(obj: MapObject, paraphrases: dict[str, tuple[str, ...]]) -> tuple[str, ...]:
+    return tuple(dict.fromkeys((obj.label, *paraphrases.get(obj.label.lower(), ()))))
+
+
+def object_phrasings(obj: MapObject, index: MapIndex, roaming: bool,
+                     paraphrases: dict[str, tuple[str, ...]]) -> list[Phrasing]:
+    """Every family that describes `obj` and nothing else in the index's area. `roaming`: a
+    kind the crowd parks anywhere (only a description by a place can say which one is meant)."""
+    x, y = obj.position[0], obj.position[1]
+    labels = _label_words(obj, paraphrases)
+    kind_count = 1 + len(index.same_kind(obj))
+    out: list[Phrasing] = []
+
+    def add(family: str, texts: Iterable[str], evidence: str) -> None:
+        texts = tuple(dict.fromkeys(texts))
+        if texts:
+            out.append(Phrasing(family=family, texts=texts, evidence=evidence))
+
+    alone = kind_count == 1 and not roaming
+    if alone:
+        add("plain", (t.format(label=label) for label in labels
+                      for t in ("go to the {label}", "find the {label}", "take me to the {label}")),
+            f"the only {obj.label} in the area")
+    near = index.nearest_building(x, y, NEAR_M)
+    landmark = None
+    if near is not None and not index.kind_near(obj, near[0], NEAR_M):
+        landmark = english_name(near[0])
+        others = kind_count - 1
+        evidence = f"the only {obj.label} within {NEAR_M:.0f} m of {landmark} ({others} more in the area)"
+        add("landmark", (t.format(label=label, near=landmark) for label in labels
+                         for t in ("go to the {label} near {near}", "find the {label} by {near}",
+                                   "take me to the {label} next to {near}", "head for the {label} beside {near}")),
+            evidence)
+        cx, cy = near[0].centroid_xy
+        if math.hypot(x - cx, y - cy) >= 1.0:
+            direction = direction_word(x - cx, y - cy)
+            add("direction", (t.format(label=label, near=landmark, direction=direction) for label in labels
+                              for t in ("go to the {label} {direction} of {near}",
+                                        "find the {label} on the {direction} side of {near}")),
+                evidence + f"; it is {direction} of the building's centre")
+        add("question", (t.format(a=article(label), label=label, near=landmark) for label in labels[:2]
+                         for t in ("is there {a} {label} near {near}? take me there",
+                                   "is there {a} {label} by {near}? I'd like to go to it")), evidence)
+    if roaming:  # the crowd parks its own anywhere along the streets: only a building says which is meant
+        return out
+    street = index.nearest_street(x, y, ON_STREET_M)
+    if street is not None:
+        rivals = [i for i in index.same_kind(obj)
+                  if index.nearest_street(*index.xy[i], ON_STREET_M) == street]
+        if not rivals:
+            add("street", (t.format(label=label, street=street) for label in labels
+                           for t in ("go to the {label} on {street}", "find the {label} along {street}")),
+                f"the only {obj.label} whose nearest named street, within {ON_STREET_M:.0f} m, is {street}")
+            if landmark is None:
+                add("question", (f"is there {article(label)} {label} on {street}? take me there" for label in labels[:2]),
+                    f"the only {obj.label} on {street}")
+    corner = _nearest_corner(index, x, y)
+    if corner is not None:
+        (a, b), points = corner
+        rivals = [i for i in index.same_kind(obj)
+                  if np.min(np.hypot(*(points - index.xy[i]).T)) <= CORNER_M]
+        if not rivals:
+            add("corner", (t.format(label=label, a=a, b=b) for label in labels
+                           for t in ("go to the {label} at the corner of {a} and {b}",
+                                     "the {label} where {a} meets {b}, please")),
+                f"the only {obj.label} within {CORNER_M:.0f} m of where {a} and {b} meet")
+    across = _across(index, obj)
+    if across is not None:
+        street_name, building = across
+        name = english_name(building)
+        add("across", (t.format(label=label, street=street_name, near=name) for label in labels
+                       for t in ("go to the {label} across {street} from {near}",
+                                 "find the {label} on the other side of {street} from {near}")),
+            f"the only {obj.label} within {ACROSS_M:.0f} m of {name} with {street_name} between them")
+    name = obj.osm_tags.get("name:en") or obj.name
+    if name:
+        _named(obj, name, index, landmark, add)
+    _object_attributes(obj, index, add)
+    purposes = PURPOSES.get(obj.category, ())
+    if purposes and alone:
+        add("purpose", purposes, f"the only {obj.label} in the area")
+    elif purposes and landmark is not None:
+        add("purpose", (f"{p}, somewhere near {landmark}" for p in purposes),
+            f"the only {obj.label} within {NEAR_M:.0f} m of {landmark}")
+    return out
+
+
+def _nearest_corner(index: MapIndex, x: float, y: float):
+    best = None
+    for names, points in index.corners.items():
+        d = float(np.min(np.hypot(*(points - (x, y)).T)))
+        if d <= CORNER_M and (best is None or (d, names) < (best[0], best[1][0])):
+            best = (d, (names, points))
+    return None if best is None else best[1]
+
+
+def _across(index: MapIndex, obj: MapObject):
+    """(street, building): a named building within ACROSS_M whose nearest point is across a
+    named street from obj, and no other of obj's kind so placed."""
+    if index.building_tree is None:
+        return None
+    x, y = obj.position[0], obj.position[1]
+    point = Point(x, y)
+    hits = sorted(index.building_tree.query(point, predicate="dwithin", distance=ACROSS_M),
+                  key=lambda i: (index.buildings[int(i)].footprint.distance(point), index.buildings[int(i)].id))
+    for i in hits:
+        building = index.buildings[int(i)]
+        if building.footprint.distance(point) < 8.0:
+            continue  # beside it, not across anything
+        nearest = nearest_points(building.footprint, point)[0]
+        street = index.street_between((x, y), (nearest.x, nearest.y))
+        if street is None or index.nearest_street(x, y, ACROSS_M) is None:
+            continue
+        rivals = []
+        for j in index.same_kind(obj):
+            p = Point(*index.xy[j])
+            if building.footprint.distance(p) <= ACROSS_M:
+                q = nearest_points(building.footprint, p)[0]
+                if index.street_between(tuple(index.xy[j]), (q.x, q.y)) == street:
+                    rivals.append(j)
+        if not rivals:
+            return street, building
+    return None
+
+
+def _named(obj: MapObject, name: str, index: MapIndex, landmark: str | None, add) -> None:
+    """By the name (or operator's brand) the map gives it: alone if no other of its kind has it."""
+    label = obj.label
+    twins = [i for i in index.same_kind(obj)
+             if (index.objects[i].osm_tags.get("name:en") or index.objects[i].name or "").casefold() == name.casefold()]
+    bare = re.sub(r"\s*\(.*?\)\s*", " ", name).strip()
+    if not twins:
+        if obj.category in ("sculpture", "artwork", "memorial", "statue") or label.lower() in name.lower():
+            texts = (f"take me to the {bare}", f"go to {bare}")
+        else:
+            texts = (f"take me to the {bare} {label}", f"go to the {label} called {bare}")
+        add("named", texts, f"the only {label} named {name!r} in the area")
+        return
+    ref = obj.osm_tags.get("ref") or obj.osm_tags.get("local_ref")
+    if ref and not any(index.objects[i].osm_tags.get("ref") == ref or index.objects[i].osm_tags.get("local_ref") == ref
+                       for i in twins):
+        add("named", (f"go to the {bare} {label}, number {ref}", f"take me to {label} {ref} at {bare}"),
+            f"{len(twins) + 1} {label}s are named {name!r}; only this one is number {ref}")
+    elif landmark is not None:
+        add("named", (f"go to the {bare} {label} near {landmark}", f"the {bare} {label} by {landmark}, please"),
+            f"the only {label} named {name!r} within {NEAR_M:.0f} m of {landmark}")
+
+
+def _object_attributes(obj: MapObject, index: MapIndex, add) -> None:
+    tags, label = obj.osm_tags, obj.label
+    others = [index.objects[i] for i in index.same_kind(obj)]
+    artist = tags.get("artist_name")
+    if artist and not any(o.osm_tags.get("artist_name") == artist for o in others):
+        word = "statue" if tags.get("memorial") == "statue" else label
+        add("attribute", (f"take me to the {word} by {artist}", f"the {word} made by {artist}, please"),
+            f"the only {label} by {artist} in the area (artist_name)")
+    year = year_of(tags.get("start_date"))
+    if year and tags.get("tourism") == "artwork" and not any(year_of(o.osm_tags.get("start_date")) == year for o in others):
+        add("attribute", (f"go to the {label} from {year}",), f"the only {label} from {year} in the area (start_date)")
+    ref = tags.get("ref")
+    if ref and obj.category in ("parking_meter", "bus_stop", "bike_share_station", "ticket_machine") \
+            and not any(o.osm_tags.get("ref") == ref for o in others):
+        add("attribute", (f"go to {label} number {ref}", f"take me to {label} {ref}"),
+            f"the only {label} numbered {ref} in the area (ref)")
+    if tags.get("shelter") == "yes" and obj.category == "bus_stop" and not any(o.osm_tags.get("shelter") == "yes" for o in others):
+        add("attribute", ("go to the bus stop with a shelter",), "the only bus stop in the area with a shelter")
+
+
+def building_phrasings(building: Building, index: MapIndex) -> list[Phrasing]:
+    """Every family that names `building` and no other."""
+    out: list[Phrasing] = []
+
+    def add(family: str, texts: Iterable[str], evidence: str) -> None:
+        texts = tuple(dict.fromkeys(texts))
+        if texts:
+            out.append(Phrasing(family=family, texts=texts, evidence=evidence))
+
+    def unique(name: str) -> bool:
+        folded = name.casefold()
+        return not any(b is not building and any(n.casefold() == folded for n in b.names.values())
+                       for b in index.buildings)
+
+    english, local = english_name(building), building.name
+    if english and unique(english):
+        add("english_name", (t.format(name=english) for t in ("take me to {name}", "go to {name}", "navigate to {name}",
+                                                              "I want to go to {name}", "head to {name}")),
+            f"no other building is called {english!r}")
+        add("question", (f"where is {english}? take me there", f"can you take me to {english}?"),
+            f"no other building is called {english!r}")
+    if local and english and local != english and unique(local):
+        add("local_name", (f"take me to {local}", f"go to {local}"),
+            f"{local!r} is the map's own name of {english} (name), no other building's")
+    for tag in OTHER_NAME_TAGS:
+        other = building.osm_tags.get(tag) or building.names.get(tag)
+        if other and other not in (english, local) and unique(other):
+            add("other_name", (f"take me to {other}", f"go to {other}"), f"{other!r} is the map's {tag} of {english}")
+    word = kind_word(building)
+    street = (building.osm_tags.get("addr:street") or "").split(",")[0].strip()
+    others = [b for b in index.scoped_buildings if b is not building]
+    if word and street and not any(kind_word(b) == word and (b.osm_tags.get("addr:street") or "").split(",")[0].strip() == street
+                                   for b in others):
+        add("kind_on_street", (f"go to the {word} on {street}", f"take me to the {word} on {street}"),
+            f"the only {word} in the area whose address is on {street}")
+    architect = building.osm_tags.get("architect")
+    if architect and not any(b.osm_tags.get("architect") == architect for b in others):
+        add("attribute", (f"take me to the building designed by {architect}",),
+            f"the only building in the area by {architect} (architect)")
+    year = year_of(building.osm_tags.get("start_date"))
+    if word and year and not any(kind_word(b) == word and year_of(b.osm_tags.get("start_date")) == year for b in others):
+        add("attribute", (f"go to the {word} built in {year}",), f"the only {word} in the area built in {year} (start_date)")
+    colour = building.osm_tags.get("building:colour")
+    if word and colour and not any(kind_word(b) == word and b.osm_tags.get("building:colour") == colour for b in others):
+        add("attribute", (f"take me to the {colour} {word}",), f"the only {colour} {word} in the area (building:colour)")
+    purposes = PURPOSES.get(word or "", ())
+    if purposes and not any(kind_word(b) == word for b in others):
+        add("purpose", purposes, f"the only {word} in the area")
+    return out
