@@ -123,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--per-range", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--area-m", type=float, help="targets and starts within this many metres of the map's "
-                                                     "origin (default: anywhere)")
+                                                     "origin (default, or 0: anywhere)")
     parser.add_argument("--day", type=int, default=0, help="the world on this day of change (as the simulator's --day)")
     parser.add_argument("--new-per-100m", type=float, default=0.05,
                         help="with --day: objects new by day 1 per 100 m of path (as the simulator's "
@@ -138,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.day:
         world, change = next_day(world, args.seed, args.day, add_density_per_100m=args.new_per_100m)
     walk = world.walk_network.largest_component()
-    candidates = candidates_from_world(world, seed=args.seed, area_m=args.area_m)
+    candidates = candidates_from_world(world, seed=args.seed, area_m=args.area_m or None)
     if args.new_only:
         new = set(change.added)
         candidates = candidates.model_copy(update={"targets": tuple(t for t in candidates.targets if t.id in new)})
