@@ -163,8 +163,21 @@ def diagnose(results: Iterable[dict[str, Any]], goals: Iterable[dict[str, Any]],
         if goal is not None and off is not None:
             goal = {**goal, "resolved_off_m": round(off, 1)}
         records.append({**r, "goal": goal, "target_seen": seen, "resolved_off_m": None if off is None else round(off, 1),
+                        "family": task.family if task is not None else None,
                         "failure": classify(r, goal, seen, radius_m)})
     return records
+
+
+def by_family(records: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per instruction family (the task maker's, "unknown" for a task without one): episodes,
+    SR (%), grounding at 10 m (%) and the failures by class."""
+    table: dict[str, dict[str, Any]] = {}
+    for family in sorted({r.get("family") or "unknown" for r in records}):
+        rows = [r for r in records if (r.get("family") or "unknown") == family]
+        row = grounding_row(rows)
+        table[family] = {"episodes": len(rows), "SR": round(100.0 * float(np.mean([bool(r["success"]) for r in rows])), 1),
+                         "grounding_10m": row["grounding_10m"], "failures": row["failures"]}
+    return table
 
 
 def success_within(record: dict[str, Any], radius_m: float) -> bool:

@@ -842,6 +842,12 @@ def write_tables(summary: dict[str, Any], out: Path) -> list[Path]:
         figure.savefig(out / f"{table}.png", dpi=110)
         plt.close(figure)
         written += [out / f"{table}.md", out / f"{table}.csv", out / f"{table}.png"]
+    if summary.get("by_family"):
+        rows = [[VARIANTS[v].title if v in VARIANTS else v, family, m["episodes"], m["SR"], m["grounding_10m"],
+                 failures_text(m["failures"])] for v, families in summary["by_family"].items() for family, m in families.items()]
+        (out / "families.md").write_text(markdown_table(rows, ["variant", "instruction family", "episodes", "SR %",
+                                                               "grounded ≤10 m %", "failures"]) + "\n")
+        written.append(out / "families.md")
     if summary.get("table4"):
         rows = [[name, v["p50"], v["p95"], v["samples"]] for name, v in summary["table4"].items()]
         pace = summary.get("pace")
@@ -950,7 +956,7 @@ async def bench(args: argparse.Namespace) -> dict[str, Any]:
     log(f"== exploration: {plans['table1'].label}")
     summary: dict[str, Any] = {"table1": {}, "table3": {}, "table4": {}, "ablation": {}, "realtime_factor": None,
                                "tasks": len(tasks), "trials": trials, "seed": args.seed, "exploration": {},
-                               "exploration_route": args.explore, "goals_resolved": {}, "unfinished_sessions": 0,
+                               "exploration_route": args.explore, "by_family": {}, "goals_resolved": {}, "unfinished_sessions": 0,
                                "pace": args.pace}
     misses: list[dict[str, Any]] = []
     sessions: dict[str, list[Session]] = {}
@@ -981,6 +987,7 @@ async def bench(args: argparse.Namespace) -> dict[str, Any]:
             results = diagnosed(variant, sessions.get(variant.name, []), v_tasks, graph, out)
             misses += [{"variant": variant.name, **r} for r in results if r["failure"]]
             summary[variant.table][variant.name] = summarise(results)
+            summary["by_family"][variant.name] = diagnosis.by_family(results)
             goals = [g for s in sessions.get(variant.name, []) for g in s.goals]
             summary["goals_resolved"][variant.name] = {"posted": len(goals), "refused": sum(g["refused"] is not None for g in goals)}
             log(f"== {variant.name}: " + "; ".join(f"{r} SR {m['SR']}% SPL {m['SPL']}% CC {m['CC']} TL {m['TL']} m ({m['episodes']})"

@@ -133,3 +133,14 @@ def test_the_grounding_row_counts_accuracy_strict_success_and_failures():
     assert row["targets_seen"] == 75.0
     assert row["failures"] == {"wrong target": 1, "timeout": 1}
     assert grounding_row([]) == {}
+
+
+def test_misses_are_counted_per_instruction_family():
+    from bench.diagnosis import by_family
+
+    records = [{**result(success=True, final=1.0), "family": "corner", "resolved_off_m": 1.0, "failure": None},
+               {**result(), "family": "corner", "resolved_off_m": 40.0, "failure": "wrong target"},
+               {**result(), "family": None, "resolved_off_m": None, "failure": "no answer"}]
+    table = by_family(records)
+    assert table["corner"] == {"episodes": 2, "SR": 50.0, "grounding_10m": 50.0, "failures": {"wrong target": 1}}
+    assert table["unknown"]["failures"] == {"no answer": 1}
