@@ -39,6 +39,7 @@ from services.sim.tasks import (
     generate_tasks,
 )
 from shared.world import load_world
+from shared.world.knowledge import MapKnowledge, load_knowledge
 from shared.world.labels import category_for_text
 from shared.world.model import World
 
@@ -52,10 +53,12 @@ ROAMING = frozenset(c.name for label, *_ in QUASI_STATIC_TYPES if (c := category
 
 
 def candidates_from_world(world: World, max_starts: int = 400, seed: int = 0,
-                          area_m: float | None = None, roaming: frozenset[str] = ROAMING) -> TaskCandidates:
+                          area_m: float | None = None, roaming: frozenset[str] = ROAMING,
+                          knowledge: MapKnowledge | None = None) -> TaskCandidates:
     """Targets and starts; with `area_m`, only those within that many metres of the map frame's
     origin (where the simulator's robot starts): a task area, as the paper's campus, that an
-    exploration can cover. A target carries every way of asking for it that fits it alone
+    exploration can cover. `knowledge`: the map's streets, corners and stops, as the graph
+    service gives them to the robot (none: descriptions by them are not made). A target carries every way of asking for it that fits it alone
     (`services.sim.phrasing`, checked against everything within `SCOPE_MARGIN_M` of the area);
     a thing no description singles out is no target. An object of a `roaming` kind (what the
     crowd parks and moves) is asked for only by the place it stands at. No start lies within
@@ -68,7 +71,7 @@ def candidates_from_world(world: World, max_starts: int = 400, seed: int = 0,
     def in_scope(x: float, y: float) -> bool:
         return area_m is None or math.hypot(x, y) <= area_m + SCOPE_MARGIN_M
 
-    index = MapIndex(world, in_scope)
+    index = MapIndex(world, knowledge, in_scope)
     targets: list[TargetCandidate] = []
     for o in index.objects:
         x, y = o.position[0], o.position[1]
@@ -138,7 +141,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.day:
         world, change = next_day(world, args.seed, args.day, add_density_per_100m=args.new_per_100m)
     walk = world.walk_network.largest_component()
-    candidates = candidates_from_world(world, seed=args.seed, area_m=args.area_m or None)
+    knowledge = load_knowledge(args.map, world.frame)
+    candidates = candidates_from_world(world, seed=args.seed, area_m=args.area_m or None, knowledge=knowledge)
     if args.new_only:
         new = set(change.added)
         candidates = candidates.model_copy(update={"targets": tuple(t for t in candidates.targets if t.id in new)})

@@ -17,6 +17,8 @@ Families (what each needs of the map):
   `CORNER_M` of where the two named streets meet.
 - `across`: "the bench across Kaivokatu from Ateneum" — the only one of its kind within
   `ACROSS_M` of the building whose line of sight to it crosses that street.
+- `line`: "the stop for the 7 to Pasila" — a stop by a line that serves it, from the map's
+  route relations, when no other stop in the area serves that line in that direction.
 - `named`: "the Aleksis Kivi Memorial", "the Rautatientori bus stop", "the Otto ATM by the
   station" — a name (or brand) the map records, English first, with a landmark when the
   name alone is shared.
@@ -31,9 +33,8 @@ Families (what each needs of the map):
   old_name: "Steissi" for the central station) and `kind_on_street` ("the museum on
   Kaivokatu").
 
-Lines that serve a stop and brands of shops are not in this map's data (route relations are
-not loaded; few shops carry `brand`): a stop is asked for by its name or number, an ATM by its
-operator's name. Pure: the map comes in as a `World`.
+Shops by brand are hardly in this map's data (few carry `brand`): an ATM is asked for by its
+operator's name. Pure: the map comes in as a `World` and its `MapKnowledge`.
 """
 
 from __future__ import annotations
@@ -49,12 +50,14 @@ from shapely.geometry import LineString, Point
 from shapely.ops import nearest_points
 
 from services.sim.tasks import Phrasing, direction_word
+from shared.world.knowledge import MapKnowledge
 from shared.world.model import Building, MapObject, World
 
 NEAR_M = 30.0  # "by the library": within this of its outline
 ON_STREET_M = 15.0  # "on Kaivokatu": its nearest named street, this near
 CORNER_M = 20.0  # "at the corner of A and B": this near to where they meet
 ACROSS_M = 60.0  # "across A from B": this near to B, the street between them
+STOP_M = 10.0  # a stop of the map's knowledge this near a bus-stop object is its stop
 SAME_PLACE_M = 3.0  # another of the kind this near is the same place for a robot with a 10 m radius
 
 # what a thing is for, as people say it: category (objects) or kind word (buildings)
@@ -124,38 +127,37 @@ def year_of(text: str | None) -> str | None:
 @dataclass(frozen=True)
 class _Street:
     name: str
-    geometry: LineString
+    geometry: object  # a shapely line or lines, map frame
 
 
 class MapIndex:
-    """The map's named streets, corners, buildings and objects, as the phrasing reads them.
-    `scope(x, y)`: what counts as the area when a description is checked to fit one thing
-    only (a margin beyond the task area, so that a twin just outside it counts)."""
+    """The map's named streets, corners, places, buildings and objects, as the phrasing reads
+    them: the streets, corners and places (stops with the lines that serve them) are the map
+    knowledge the graph service gives the robot (`shared.world.knowledge`), so a description
+    names only what the robot's graph can know. `scope(x, y)`: what counts as the area when a
+    description is checked to fit one thing only (a margin beyond the task area, so that a twin
+    just outside it counts)."""
 
-    def __init__(self, world: World, scope: Callable[[float, float], bool] = lambda x, y: True):
+    def __init__(self, world: World, knowledge: MapKnowledge | None = None,
+                 scope: Callable[[float, float], bool] = lambda x, y: True):
         self.world = world
+        knowledge = knowledge or MapKnowledge()
         self.objects = [o for o in world.objects if not o.indoor and scope(o.position[0], o.position[1])]
         self.xy = np.array([o.position[:2] for o in self.objects], float).reshape(-1, 2)
         self.categories = np.array([o.category for o in self.objects])
         self.buildings = [b for b in world.buildings if b.name]
         self.scoped_buildings = [b for b in self.buildings if scope(*b.centroid_xy)]
-        streets: list[_Street] = []
+        # one part per line, so that "the nearest street" is measured to the nearest part
+        self.streets = [_Street(street.label, part) for street in knowledge.streets
+                        for part in getattr(street.geometry, "geoms", [street.geometry])]
+        self.street_tree = shapely.STRtree([s.geometry for s in self.streets]) if self.streets else None
+        labels = {street.id: street.label for street in knowledge.streets}
         corners: dict[tuple[str, str], list[tuple[float, float]]] = {}
-        for network in (world.road_network, world.walk_network):
-            names_at: dict[object, set[str]] = {}
-            for u, v, d in network.edges():
-                if d.get("name"):
-                    streets.append(_Street(str(d["name"]), d["geometry"]))
-                    for n in (u, v):
-                        names_at.setdefault(n, set()).add(str(d["name"]))
-            for n, names in names_at.items():
-                ordered = sorted(names)
-                for i, a in enumerate(ordered):
-                    for b in ordered[i + 1:]:
-                        corners.setdefault((a, b), []).append(network.node_xy(n))
-        self.streets = streets
-        self.street_tree = shapely.STRtree([s.geometry for s in streets]) if streets else None
+        for corner in knowledge.intersections:
+            a, b = sorted(labels.get(i, i) for i in corner.streets)
+            corners.setdefault((a, b), []).append(corner.xy)
         self.corners = {k: np.array(v, float) for k, v in corners.items()}
+        self.stops = [p for p in knowledge.places if p.is_stop and scope(*p.xy)]
         self.building_tree = shapely.STRtree([b.footprint for b in self.buildings]) if self.buildings else None
 
     # --- what is where ---------------------------------------------------------------------
@@ -279,6 +281,7 @@ def object_phrasings(obj: MapObject, index: MapIndex, roaming: bool,
     if name:
         _named(obj, name, index, landmark, add)
     _object_attributes(obj, index, add)
+    _lines(obj, index, add)
     purposes = PURPOSES.get(obj.category, ())
     if purposes and alone:
         add("purpose", purposes, f"the only {obj.label} in the area")
@@ -347,6 +350,31 @@ def _named(obj: MapObject, name: str, index: MapIndex, landmark: str | None, add
     elif landmark is not None:
         add("named", (f"go to the {bare} {label} near {landmark}", f"the {bare} {label} by {landmark}, please"),
             f"the only {label} named {name!r} within {NEAR_M:.0f} m of {landmark}")
+
+
+def _lines(obj: MapObject, index: MapIndex, add) -> None:
+    """A stop by a line that serves it ("the stop for the 7 to Pasila"): a line and direction
+    that stop alone serves in the area."""
+    if not index.stops or obj.category not in ("bus_stop", "tram_stop", "platform"):
+        return
+    x, y = obj.position[0], obj.position[1]
+    gaps = [math.hypot(p.xy[0] - x, p.xy[1] - y) for p in index.stops]
+    mine = int(np.argmin(gaps))
+    if gaps[mine] > STOP_M:
+        return
+    stop = index.stops[mine]
+    others = [p for i, p in enumerate(index.stops) if i != mine and gaps[i] > SAME_PLACE_M]
+    for route in sorted(stop.routes, key=lambda r: (r.ref, r.destination)):
+        if not route.ref or not re.fullmatch(r"\d+[A-Za-z]?|[A-Za-z]", route.ref) or not route.destination:
+            continue
+        if any(r.ref == route.ref and r.destination == route.destination for p in others for r in p.routes):
+            continue
+        mode = route.mode.replace("_", " ")
+        add("line", (f"take me to the stop for the {route.ref} to {route.destination}",
+                     f"where do I catch the {mode} {route.ref} to {route.destination}? take me to the stop",
+                     f"go to the stop where I catch the {route.ref} to {route.destination}"),
+            f"the only stop in the area served by {mode} {route.ref} to {route.destination} (the map's route relations)")
+        return
 
 
 def _object_attributes(obj: MapObject, index: MapIndex, add) -> None:

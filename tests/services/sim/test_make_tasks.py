@@ -52,10 +52,12 @@ def test_no_description_fits_a_look_alike(campus_file):
     from shapely.geometry import Point
 
     from services.sim.phrasing import CORNER_M, NEAR_M, SAME_PLACE_M
+    from shared.world.knowledge import load_knowledge
 
     world = load_world(campus_file, seed=0, synthetic_density=10.0)
+    knowledge = load_knowledge(campus_file, world.frame)
     objects = [o for o in world.objects if not o.indoor]
-    targets = [t for t in candidates_from_world(world).targets if t.kind == "object"]
+    targets = [t for t in candidates_from_world(world, knowledge=knowledge).targets if t.kind == "object"]
     assert targets and len(targets) < len(objects)  # the synthetic objects make look-alikes
     by_id = {o.id: o for o in objects}
 
@@ -75,16 +77,12 @@ def test_no_description_fits_a_look_alike(campus_file):
                 assert building.footprint.distance(Point(*t.xy)) <= NEAR_M + 1e-6
                 assert all(building.footprint.distance(Point(*p.position[:2])) > NEAR_M for p in others(o)), t.id
             if phrasing.family == "corner":
-                text = phrasing.evidence
-                a, b = text.split("where ")[1].split(" meet")[0].split(" and ")
-                lines = [d["geometry"] for net in (world.walk_network, world.road_network) for _, _, d in net.edges()]
-                names = [d.get("name") for net in (world.walk_network, world.road_network) for _, _, d in net.edges()]
-                meet = [la.intersection(lb) for la, na in zip(lines, names, strict=True) if na == a
-                        for lb, nb in zip(lines, names, strict=True) if nb == b]
-                meet = [m for m in meet if not m.is_empty]
+                a, b = phrasing.evidence.split("where ")[1].split(" meet")[0].split(" and ")
+                labels = {street.id: street.label for street in knowledge.streets}
+                meet = [Point(c.xy) for c in knowledge.intersections if sorted(labels[i] for i in c.streets) == sorted((a, b))]
                 assert meet and min(m.distance(Point(*t.xy)) for m in meet) <= CORNER_M + 1e-6
                 assert all(min(m.distance(Point(*p.position[:2])) for m in meet) > CORNER_M - 1e-6 for p in others(o))
-    assert {"landmark", "direction", "question"} <= families
+    assert {"landmark", "direction", "question", "street"} <= families  # the campus has no two named streets that meet
 
 
 def test_tasks_say_how_they_ask_and_why_it_fits_in_many_families(tmp_path):
@@ -125,11 +123,14 @@ def test_a_kind_the_crowd_parks_anywhere_is_a_target_only_by_a_building():
 
     # the crowd's scooters and carts: "go to the scooter" could mean any of them
     assert {"scooter", "shopping_cart"} <= ROAMING
-    world = load_world(None, seed=0)  # its task area holds a scooter with no building near
-    unanchored = {t.id for t in candidates_from_world(world, area_m=150.0, roaming=frozenset()).targets
+    from shared.world.knowledge import load_knowledge
+
+    world = load_world(None, seed=0)  # its task area holds scooters a street or a corner would name
+    knowledge = load_knowledge(None, world.frame)
+    unanchored = {t.id for t in candidates_from_world(world, area_m=150.0, roaming=frozenset(), knowledge=knowledge).targets
                   if t.category in ROAMING and t.near is None}
     assert unanchored
-    kept = candidates_from_world(world, area_m=150.0).targets
+    kept = candidates_from_world(world, area_m=150.0, knowledge=knowledge).targets
     assert not [t for t in kept if t.category in ROAMING and t.near is None]
     assert not unanchored & {t.id for t in kept}
 
