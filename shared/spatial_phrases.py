@@ -14,7 +14,8 @@ before it is the target, the rest names the anchors. Relation kinds:
     next_to     next to X, beside X
     corner      at the corner of A and B, the intersection of A and B, where A meets B
     on_street   on S, along S, down S
-    across      across the street / road from X, across from X, opposite X
+    across      across the street / road from X, across from X, opposite X; across S from X,
+                on the other side of S from X (anchors X and the street S)
     front       in front of X
     behind      behind X, at the back of X
     between     between X and Y
@@ -90,6 +91,9 @@ _RELATIONS: tuple[tuple[str, re.Pattern], ...] = tuple((kind, re.compile(p, re.I
     ("corner", r"\b(?:(?:at|near|by)\s+)?the\s+(?:intersection|crossing|junction)\s+(?:of|between)\s+(?P<a>.+?)\s+(?:and|&)\s+(?P<b>.+)"),
     ("corner", r"\bwhere\s+(?P<a>.+?)\s+(?:meets|crosses|joins)\s+(?P<b>.+)"),
     ("between", r"\bbetween\s+(?P<a>.+?)\s+and\s+(?P<b>.+)"),
+    # "across Main Street from the town hall": the street named, a second anchor
+    ("across", r"\b(?:(?:right\s+|just\s+)?across|on\s+the\s+other\s+side\s+of)\s+"
+               r"(?P<b>(?!(?:the\s+)?(?:street|road|way)\s+from\b)(?!from\b)[^,]+?)\s+from\s+(?P<a>.+)"),
     ("across", r"\b(?:(?:right\s+|just\s+)?across\s+(?:the\s+)?(?:street|road|way)\s+from|across\s+from|"
                r"on\s+the\s+other\s+side\s+of\s+the\s+(?:street|road)\s+from|opposite(?:\s+to|\s+of)?)\s+(?P<a>.+)"),
     ("front", r"\b(?:right\s+|just\s+)?in\s+front\s+of\s+(?P<a>.+)"),
@@ -110,6 +114,36 @@ _ROUTE = re.compile(
 _STOP_WORDS = re.compile(r"\b(?:stop|station|platform)\b", re.IGNORECASE)
 
 
+_POLITE_TAIL = re.compile(r"[\s,;]*\b(?:please|thanks|thank\s+you)[\s.!]*$", re.IGNORECASE)
+# what follows a question to make it a request: "is there a bin by the hall? take me there"
+_FOLLOW_UP = re.compile(
+    r"^\s*(?:(?:and\s+|then\s+)?(?:please\s+)?(?:(?:can|could)\s+you\s+)?(?:take|bring|get|lead|guide)\s+me\s+"
+    r"(?:there|to\s+(?:it|them|one|the\s+stop|that\s+one))|i'?d\s+like\s+to\s+go\s+(?:there|to\s+it)|"
+    r"(?:let'?s\s+)?go\s+there|i\s+(?:want|need)\s+to\s+go\s+there)[\s.!,]*(?:please)?[\s.!]*$", re.IGNORECASE)
+_QUESTIONS: tuple[tuple[re.Pattern, str], ...] = tuple((re.compile(p, re.IGNORECASE), r) for p, r in (
+    (r"^(?:(?:do\s+you\s+know\s+)?(?:if\s+)?)?(?:is|are)\s+there\s+(?:a|an|any|some)\s+", ""),
+    (r"^where\s+(?:do|can|could|should|would)\s+(?:i|we)\s+(catch|take|get|board)\s+", r"the stop where I \1 "),
+    (r"^(?:do\s+you\s+know\s+)?where\s+(?:i|we)\s+can\s+find\s+", ""),
+    (r"^(?:do\s+you\s+know\s+)?where\s+(?:is|are)\s+", ""),
+))
+
+
+def normalise(text: str) -> str:
+    """A request as an order: "is there a bin by the hall? take me there" → "bin by the hall",
+    "where is the museum? take me there" → "the museum", "where do I catch the 4? take me to
+    the stop" → "the stop where I catch the 4"; and "..., please" without its please."""
+    flat = " ".join(text.split())
+    head, mark, rest = flat.partition("?")
+    if mark and (not rest.strip() or _FOLLOW_UP.match(rest)):
+        flat = head
+    flat = _POLITE_TAIL.sub("", flat)
+    for pattern, replacement in _QUESTIONS:
+        flat, n = pattern.subn(replacement, flat, count=1)
+        if n:
+            break
+    return flat.strip()
+
+
 def clean(text: str) -> str:
     """A phrase without the command, the article or the trailing punctuation."""
     text = _TAIL.sub("", " ".join(text.split()))
@@ -123,7 +157,7 @@ def _anchor(text: str) -> str:
 
 def parse_spatial(text: str) -> SpatialQuery:
     """The instruction's target, relations and route (see the module's doc)."""
-    flat = " ".join(text.split())
+    flat = normalise(text)
     route = _parse_route(flat)
     if route is not None:
         return route
@@ -141,7 +175,8 @@ def parse_spatial(text: str) -> SpatialQuery:
     if best is None:
         return SpatialQuery(text=text, target=clean(flat))
     _, kind, m = best
-    anchors = [_anchor(m.group("a"))] + ([_anchor(m.group("b"))] if kind in TWO_ANCHORS else [])
+    second = m.groupdict().get("b")
+    anchors = [_anchor(m.group("a"))] + ([_anchor(second)] if second is not None else [])
     if not all(anchors):
         return SpatialQuery(text=text, target=clean(flat))
     bearing = math.radians(COMPASS[m.group("side").casefold()]) if kind == "side" else None

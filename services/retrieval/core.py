@@ -52,7 +52,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from shared.llm import Candidate, LanguageModel, Scores
 from shared.messages import GraphEdge, GraphNode, NodeKind
-from shared.spatial_phrases import SpatialQuery, clean, parse_spatial
+from shared.spatial_phrases import SpatialQuery, clean, normalise, parse_spatial
 
 CHILD_EDGES = ("cluster_child", "building_child", "building_place")
 SEARCHABLE = (NodeKind.BUILDING, NodeKind.CLUSTER, NodeKind.OBJECT, NodeKind.PLACE)
@@ -382,9 +382,10 @@ class Retriever:
         answer = Answer(query=text, hits=[], backend=model.name)
         # "the bin across the road from the town hall": anchors and geometry (`spatial`)
         parsed = await self.parse(text, model, answer)
-        if parsed.spatial and not view.is_name(clean(text)):  # "Austrian embassy in Finland" is a name
+        if parsed.spatial and not view.is_name(clean(normalise(text))):  # "Austrian embassy in Finland" is a name
             return await self.spatial.answer(view, parsed, model, k, location, answer, started)
-        head = text
+        # "where is the museum? take me there" is the museum to an embedding; a chat model reads it whole
+        head = text if model.is_llm else normalise(text)
         relevance: dict[str, float] = {}
         lam: dict[str, float] = {}  # Λ of the path down to the node
         paths: dict[str, list[str]] = {}

@@ -21,7 +21,7 @@ nearer the kiosk win "the parking meter beside the kiosk"; squared (the default)
     side (north of X)   near, times 0.75 + 0.25 · max(0, cos(bearing seen from X − the side's))
     corner of A and B   g = f(d; 10 m, 15 m)               d: to the corner
     on S                g = f(d; 8 m, 10 m), none beyond 25 m
-    across from X       on the other side of X's street: f(|Δs|; 15 m, 20 m) · f(d_S; 8 m, 10 m)
+    across from X       on the other side of X's street (of S: "across S from X"): f(|Δs|; 15 m, 20 m) · f(d_S; 8 m, 10 m)
                         (Δs: how far apart along the street, d_S: from the street)
     in front of X       towards X's street from X: exp(−d / 10 m) · cos, cos > 0
     behind X            away from it: exp(−d / 10 m) · (−cos), cos < 0
@@ -224,7 +224,9 @@ class SpatialResolver:
         shapes = shapes_of(view)
         street_only = relation.kind in ("corner", "on_street")
         kinds = (NodeKind.STREET,) if street_only else ANCHOR_KINDS
-        anchors = [await self.anchor(view, text, kinds, model, answer) for text in relation.anchors]
+        # "across Main Street from the town hall": the second anchor is the street between
+        anchors = [await self.anchor(view, text, (NodeKind.STREET,) if relation.kind == "across" and i == 1 else kinds,
+                                     model, answer) for i, text in enumerate(relation.anchors)]
         answer.spatial = {"anchors": [{"text": a.text, "node_id": a.node_id, "label": a.label,
                                        "score": round(a.score, 4)} for a in anchors]}
         if any(a.node_id is None for a in anchors):
@@ -253,7 +255,9 @@ class SpatialResolver:
         scores = await self.retriever._score(view, query.target or query.text, ids, model)
         self.retriever._account(answer, scores)
         street = None
-        if relation.kind in ("across", "front", "behind"):
+        if relation.kind == "across" and len(anchors) == 2:
+            street = anchors[1].node_id
+        elif relation.kind in ("across", "front", "behind"):
             street = shapes.nearest_street(region)
             if street is None:
                 answer.reasons.append(f"no street by {anchors[0].label}: {relation.kind} means nothing there")

@@ -15,8 +15,9 @@ Families (what each needs of the map):
   within `ON_STREET_M`, is that street.
 - `corner`: "the bench at the corner of Kaivokatu and Keskuskatu" — the only one within
   `CORNER_M` of where the two named streets meet.
-- `across`: "the bench across Kaivokatu from Ateneum" — the only one of its kind within
-  `ACROSS_M` of the building whose line of sight to it crosses that street.
+- `across`: "the bench across Kaivokatu from Ateneum" — by that street (its nearest, within
+  `ACROSS_STREET_M`), the only one of its kind within `ACROSS_M` of the building whose line
+  of sight to it crosses that street.
 - `line`: "the stop for the 7 to Pasila" — a stop by a line that serves it, from the map's
   route relations, when no other stop in the area serves that line in that direction.
 - `named`: "the Aleksis Kivi Memorial", "the Rautatientori bus stop", "the Otto ATM by the
@@ -56,7 +57,8 @@ from shared.world.model import Building, MapObject, World
 NEAR_M = 30.0  # "by the library": within this of its outline
 ON_STREET_M = 15.0  # "on Kaivokatu": its nearest named street, this near
 CORNER_M = 20.0  # "at the corner of A and B": this near to where they meet
-ACROSS_M = 60.0  # "across A from B": this near to B, the street between them
+ACROSS_M = 40.0  # "across A from B": this near to B, the street between them
+ACROSS_STREET_M = 12.0  # and the thing this near to the street (on its far pavement)
 STOP_M = 10.0  # a stop of the map's knowledge this near a bus-stop object is its stop
 SAME_PLACE_M = 3.0  # another of the kind this near is the same place for a robot with a 10 m radius
 
@@ -315,7 +317,7 @@ def _across(index: MapIndex, obj: MapObject):
             continue  # beside it, not across anything
         nearest = nearest_points(building.footprint, point)[0]
         street = index.street_between((x, y), (nearest.x, nearest.y))
-        if street is None or index.nearest_street(x, y, ACROSS_M) is None:
+        if street is None or index.nearest_street(x, y, ACROSS_STREET_M) != street:
             continue
         rivals = []
         for j in index.same_kind(obj):

@@ -75,3 +75,30 @@ def test_the_command_and_the_article_are_not_the_target():
     assert clean("Please take me to the bench.") == "bench"
     assert clean("I want to go to a cafe") == "cafe"
     assert parse_spatial("near the library").relations == []  # no target before it: no relation
+
+
+@pytest.mark.parametrize(("text", "target", "kind", "anchors"), [
+    ("is there a post box near Ateneum? take me there", "post box", "near", ["Ateneum"]),
+    ("Is there an ATM by the station? I'd like to go to it", "ATM", "near", ["station"]),
+    ("is there a bench on Kaivokatu? take me there, please", "bench", "on_street", ["Kaivokatu"]),
+    ("the lamp post where Vilhonkatu meets Mikonkatu, please", "lamp post", "corner", ["Vilhonkatu", "Mikonkatu"]),
+    ("go to the bollard across Kaivokatu from the Pystygrilli", "bollard", "across", ["Pystygrilli", "Kaivokatu"]),
+    ("find the hydrant on the other side of Mikonkatu from the theatre", "hydrant", "across", ["theatre", "Mikonkatu"]),
+    ("the bin across the road from the town hall", "bin", "across", ["town hall"]),
+])
+def test_questions_and_named_streets_across(text, target, kind, anchors):
+    query = parse_spatial(text)
+    assert query.target == target and [r.kind for r in query.relations] == [kind]
+    assert query.relations[0].anchors == anchors
+
+
+def test_a_question_is_read_as_the_order_it_means():
+    from shared.spatial_phrases import normalise
+
+    assert normalise("where is Ateneum? take me there") == "Ateneum"
+    assert normalise("can you take me to the library?") == "can you take me to the library"
+    assert normalise("where do I catch the bus 64 to Pakila? take me to the stop") == "the stop where I catch the bus 64 to Pakila"
+    query = parse_spatial("where do I catch the bus 64 to Pakila? take me to the stop")
+    assert query.route is not None and query.route.ref == "64" and query.route.destination == "Pakila"
+    # a question that is not a request keeps what follows it
+    assert normalise("is it far? the bench near the hall") == "is it far? the bench near the hall"
