@@ -87,6 +87,9 @@ def write_town(directory, frame: EnuFrame = TOWN, name: str = "town.geojson") ->
         _point(100.0, 6.0, "node/200", highway="bus_stop", name="Raatihuone", **{"name:en": "Town Hall stop"}),
         _point(100.0, -6.0, "node/201", highway="bus_stop", name="Raatihuone", **{"name:en": "Town Hall stop"}),
         _point(155.0, 40.0, "node/202", highway="bus_stop", name="Satama", route_ref="7"),
+        # two platforms of one square, one name a prefix of the other's
+        _point(-60.0, 8.0, "node/203", highway="bus_stop", name="Kauppatori, laituri 1"),
+        _point(-150.0, 8.0, "node/204", highway="bus_stop", name="Kauppatori, laituri 11"),
         # routes: no geometry of their own (the world loader would take a line for a path)
         {"type": "Feature", "id": "relation/4", "geometry": None,
          "properties": {"type": "route", "route": "bus", "ref": "4", "name": "4 Airport–Harbour", "from": "Airport",

@@ -309,6 +309,10 @@ def modifies(kind: str, query: str) -> bool:
     return found
 
 
+WHOLE_NAME = 0.9  # a name spelled out in full in the query scores at least this (`Speller`)
+PART_OF_NAME = 0.85  # a name "A, B" of which the query says only A: another "A, ..." may be meant
+
+
 class Speller:
     """How alike a query is spelled to names: 1 for the name itself, near 1 for a typo of it,
     low for anything else (difflib's ratio, squared so that a few shared letters do not
@@ -317,7 +321,7 @@ class Speller:
 
     def __init__(self, query: str) -> None:
         self.query = query
-        self._padded = f" {query.replace(',', ' ')} "
+        self._padded = f" {' '.join(query.replace(',', ' ').split())} "
         self._matcher = difflib.SequenceMatcher(None, "", query, autojunk=False)
         self._known: dict[str, float] = {}
 
@@ -514,9 +518,16 @@ class Retriever:
                 node_id = c.id.split("\0", 1)[0]
                 if view.nodes[node_id].kind in NAMED and not c.id.endswith(f"\0{KIND}"):  # names, not kinds
                     via_place = "\0place/" in c.id
-                    name = name_key(c.text.split(",")[0] if "\0" not in c.id or via_place and c.id.count("\0") == 1
-                                    else c.text)
-                    spelled = speller(name) * (PLACE_IN_BUILDING if via_place else 1.0)
+                    text = c.text if "\0" in c.id and not (via_place and c.id.count("\0") == 1) else None
+                    name = name_key(text if text is not None else c.text.split(",")[0])
+                    spelled = speller(name)
+                    label = view.nodes[node_id].label if text is None and not via_place else ""
+                    if "," in label:
+                        # the whole name spelled out beats its first part: "Rautatientori, laituri 11"
+                        # is not "Rautatientori, laituri 1", which shares "Rautatientori" with it
+                        whole = speller(" ".join(name_key(label).replace(",", " ").split()))
+                        spelled = whole if whole >= WHOLE_NAME else spelled * PART_OF_NAME
+                    spelled *= PLACE_IN_BUILDING if via_place else 1.0
                     folded[node_id] = max(folded.get(node_id, 0.0), spelled)
             # and an object the detector called by the very words asked for ("traffic cone"
             # among "safety cone, pylon, road cone", whose embedding scores 0.72 for it, less

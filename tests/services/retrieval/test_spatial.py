@@ -42,6 +42,8 @@ def embedded():
     ("the bench near the Harbour Office", "object/11", "from Harbour Office"),
     ("the bench next to Raatihuone", "object/4", "next to Town Hall (Raatihuone)"),
     ("the bench on the north side of the Town Hall", "object/5", "north of Town Hall (Raatihuone)"),
+    ("go to the bin across Main Street from the Town Hall", "object/7", "across Main Street from Town Hall (Raatihuone)"),
+    ("is there a bench near the Harbour Office? take me there", "object/11", "from Harbour Office"),
 ])
 async def test_each_relation_picks_the_one_right_object_and_says_how(view, embedded, query, expected, words):
     answer = await Retriever().query(view, query, embedded, k=3, location=ROBOT)
@@ -337,3 +339,11 @@ async def test_nothing_mapped_at_all_by_the_anchor_sends_the_robot_there_to_look
     hit = answer.hits[0]
     assert view.nodes[hit.node_id].label == "Harbour Office" and hit.relevance == 0.0
     assert "no bicycle rack mapped" in answer.summary and len(hit.search) >= 2
+
+
+async def test_a_name_spelled_whole_beats_a_name_that_is_its_first_part(view, embedded):
+    """"Kauppatori, laituri 11" is not "Kauppatori, laituri 1", nearer as that one is."""
+    answer = await Retriever().query(view, "take me to the Kauppatori, laituri 11 bus stop", embedded, k=3, location=ROBOT)
+    assert answer.hits[0].node_id == "place/node/204", [(h.node_id, h.score) for h in answer.hits]
+    answer = await Retriever().query(view, "take me to Kauppatori, laituri 1", embedded, k=3, location=ROBOT)
+    assert answer.hits[0].node_id == "place/node/203", [(h.node_id, h.score) for h in answer.hits]
