@@ -374,12 +374,13 @@ def instruction_for(target: TargetCandidate, rng: random.Random) -> str:
     return rng.choice(templates).format(label=label, near=target.near, direction=direction)
 
 
-def describe(target: TargetCandidate, rng: random.Random) -> tuple[str, str | None, str | None]:
-    """(instruction, family, evidence): with phrasings, a family drawn uniformly among the
-    target's, then one of its wordings; without, `instruction_for`."""
+def describe(target: TargetCandidate, rng: random.Random, family: str | None = None) -> tuple[str, str | None, str | None]:
+    """(instruction, family, evidence): with phrasings, one of `family` (default: a family
+    drawn uniformly among the target's), then one of its wordings; without, `instruction_for`."""
     if not target.phrasings:
         return instruction_for(target, rng), None, None
-    family = rng.choice(sorted({p.family for p in target.phrasings}))
+    if family is None or not any(p.family == family for p in target.phrasings):
+        family = rng.choice(sorted({p.family for p in target.phrasings}))
     chosen = rng.choice([p for p in target.phrasings if p.family == family])
     return rng.choice(chosen.texts), chosen.family, chosen.evidence
 
@@ -414,7 +415,8 @@ def generate_tasks(
     """Tasks whose shortest walking path falls within ±tolerance of each range's nominal length.
 
     For each range (in the order given), up to `per_range` tasks: a target drawn by kind
-    (object with probability `object_fraction`, else building), then a start among those
+    (object with probability `object_fraction`, else building; among targets with
+    phrasings, a family of description first and then a target it fits), then a start among those
     within straight-line reach of the range's upper bound (a walking path is never shorter
     than the straight line), kept when `shortest_path_fn(start_xy, target_xy)` lands in the
     window. A target is used at most `max_per_target` times per range; a (start, target) pair
@@ -486,7 +488,15 @@ def generate_tasks(
             kind = "object" if rng.random() < object_fraction else "building"
             if not pools[kind]:
                 kind = "building" if kind == "object" else "object"
-            ti = rng.choice(pools[kind])
+            # the family first, then a target it fits: many stops would otherwise make most
+            # tasks ones that name a stop, however many other ways of asking there are
+            family = None
+            families = sorted({p.family for i in pools[kind] for p in targets[i].phrasings})
+            if families:
+                family = rng.choice(families)
+                ti = rng.choice([i for i in pools[kind] if any(p.family == family for p in targets[i].phrasings)])
+            else:
+                ti = rng.choice(pools[kind])
             target = targets[ti]
             footprint = footprints.get(ti)
             if ti not in reach:
@@ -529,7 +539,7 @@ def generate_tasks(
             t_lat, t_lon = _latlon(
                 target.xy, target.lat, target.lon, to_latlon, f"target {target.id!r}"
             )
-            instruction, family, evidence = describe(target, rng)
+            instruction, family, evidence = describe(target, rng, family)
             tasks.append(
                 Task(
                     id=f"{range_name}-{made:03d}",
