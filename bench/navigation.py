@@ -936,6 +936,7 @@ async def bench(args: argparse.Namespace) -> dict[str, Any]:
     log(f"== {len(tasks)} tasks: " + ", ".join(f"{r} {sum(t.range == r for t in tasks)}" for r in RANGES))
     variants = [VARIANTS[v] for v in args.variants]
     trials = args.trials or (1 if args.quick else 2)
+    baseline_trials = args.baseline_trials or trials
 
     # the changed world: tasks for what appeared on day 1, which the day-0 exploration cannot
     # have mapped (a wider area: such objects are few)
@@ -955,7 +956,8 @@ async def bench(args: argparse.Namespace) -> dict[str, Any]:
         raise HarnessError(str(exc)) from exc
     log(f"== exploration: {plans['table1'].label}")
     summary: dict[str, Any] = {"table1": {}, "table3": {}, "table4": {}, "ablation": {}, "realtime_factor": None,
-                               "tasks": len(tasks), "trials": trials, "seed": args.seed, "exploration": {},
+                               "tasks": len(tasks), "trials": trials, "baseline_trials": baseline_trials,
+                               "seed": args.seed, "exploration": {},
                                "exploration_route": args.explore, "by_family": {}, "goals_resolved": {}, "unfinished_sessions": 0,
                                "pace": args.pace}
     misses: list[dict[str, Any]] = []
@@ -975,7 +977,7 @@ async def bench(args: argparse.Namespace) -> dict[str, Any]:
                 summary["ablation"] = await goal_ablation.ablation(graph, v_tasks, args.map)
                 log("== ablation (goals over the explored graph): " + "; ".join(
                     f"{name} {row['accuracy']}% TL {row['TL']} m" for name, row in summary["ablation"].items()))
-            for trial in range(trials):
+            for trial in range(trials if variant.name == "causalnav" else baseline_trials):
                 session = earlier_run(out, variant, trial, v_tasks) if args.resume else None
                 if session is not None and session.finished:
                     log(f"== {variant.name}, trial {trial + 1}: the finished run in {out / 'runs'} (--resume)")
@@ -1083,6 +1085,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--map", type=Path, help="OSM PBF or GeoJSON (default: central Helsinki)")
     parser.add_argument("--tasks", type=Path, help="task file (default: made for the map)")
     parser.add_argument("--trials", type=int, help="trials per variant (default 2; 1 with --quick)")
+    parser.add_argument("--baseline-trials", type=int,
+                        help="trials of every variant but causalnav (default: --trials): CausalNav's spread needs more "
+                             "trials than a baseline's difference from it")
     parser.add_argument("--resume", action="store_true",
                         help="reuse the runs in --out that scored every task (one more trial) and run on those "
                              "cut short from the first task they did not score, instead of running them again")

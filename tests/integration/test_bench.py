@@ -29,7 +29,8 @@ def test_the_benchmark_explores_once_runs_episodes_and_writes_the_tables(tmp_pat
     tasks = small_tasks(tmp_path, per_range=1, count=1)
     out, cache = tmp_path / "out", tmp_path / "cache"
     run = subprocess.run([sys.executable, "-m", "shared.cli", "bench", "--tasks", str(tasks), "--variants",
-                          "causalnav,flat", "--trials", "1", "--out", str(out), "--cache", str(cache)],
+                          "causalnav,flat", "--trials", "1", "--explore-area", "tasks+10", "--out", str(out),
+                          "--cache", str(cache)],
                          capture_output=True, text=True, timeout=1700)
     text = run.stdout + run.stderr
     assert run.returncode == 0, text[-4000:]
@@ -40,7 +41,8 @@ def test_the_benchmark_explores_once_runs_episodes_and_writes_the_tables(tmp_pat
     assert len(list(cache.glob("graph-*.sqlite"))) == 1
     for variant in ("causalnav", "flat"):
         row = summary["table1"][variant]["small"]
-        assert row["episodes"] == 1 and set(row) == {"SR", "SPL", "CC", "TL", "episodes"}
+        assert row["episodes"] == 1 and {"SR", "SPL", "CC", "TL", "episodes", "SR_3m", "SPL_3m", "grounding_10m",
+                                         "grounding_3m", "targets_seen", "failures"} <= set(row)
     assert summary["table1"]["causalnav"]["small"]["SR"] == 100.0, text[-4000:]
     assert summary["realtime_factor"] > 0.2
     assert summary["table4"]["loop_sensor_to_command"]["samples"] > 0
@@ -57,7 +59,7 @@ def test_a_run_cut_short_goes_on_from_its_first_unscored_task_with_resume(tmp_pa
     tasks = small_tasks(tmp_path, per_range=2, count=2)
     out, cache = tmp_path / "out", tmp_path / "cache"
     command = [sys.executable, "-m", "shared.cli", "bench", "--tasks", str(tasks), "--variants", "causalnav",
-               "--trials", "1", "--no-ablation", "--out", str(out), "--cache", str(cache)]
+               "--trials", "1", "--no-ablation", "--explore-area", "tasks+10", "--out", str(out), "--cache", str(cache)]
     run = subprocess.run(command, capture_output=True, text=True, timeout=1100)
     assert run.returncode == 0, (run.stdout + run.stderr)[-4000:]
     record = out / "runs" / "causalnav-0" / "episodes.json"
