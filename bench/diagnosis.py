@@ -14,9 +14,10 @@ The classes, in the order they are decided:
 The truth is the scorer's alone: the episode's target (its lat/lon, and for a building its
 footprint from the map layer of the graph). Nothing here reaches the stack.
 
-Whether the target was seen: for an object, the explored graph holds an object node within the
-success radius whose labels name the target's kind (any object node there, when the task names
-no kind); for a building, the graph holds it (buildings come from the map).
+Whether the target was seen: for an object, the explored graph holds an object node (from
+perception) or a place (from the map: a stop) within the success radius whose labels name the
+target's kind (any such node there, when the task names no kind); for a building, the graph
+holds it (buildings come from the map).
 """
 
 from __future__ import annotations
@@ -69,7 +70,7 @@ class GraphIndex:
         with sqlite3.connect(f"file:{store}?mode=ro", uri=True) as db:
             if db.execute("SELECT 1 FROM sqlite_master WHERE type='table' AND name='nodes'").fetchone() is None:
                 return index
-            for kind, data in db.execute("SELECT kind, data FROM nodes WHERE kind IN ('object', 'building')"):
+            for kind, data in db.execute("SELECT kind, data FROM nodes WHERE kind IN ('object', 'building', 'place')"):
                 index.add(kind, json.loads(data))
         return index
 
@@ -79,8 +80,8 @@ class GraphIndex:
             return
         attributes = data.get("attributes") or {}
         labels = tuple(normalised(x) for x in [data.get("label"), *attributes.get("labels", []),
-                                               *attributes.get("names", [])] if x)
-        if kind == "object":
+                                               *attributes.get("names", []), attributes.get("place_kind")] if x)
+        if kind in ("object", "place"):  # a place (a stop, a cafe) the graph holds from the map
             self.objects.append(GraphNode(data["id"], kind, float(lat), float(lon), labels))
         elif kind == "building":
             flat = attributes.get("footprint_lonlat") or []

@@ -311,6 +311,8 @@ def modifies(kind: str, query: str) -> bool:
 
 WHOLE_NAME = 0.9  # a name spelled out in full in the query scores at least this (`Speller`)
 PART_OF_NAME = 0.85  # a name "A, B" of which the query says only A: another "A, ..." may be meant
+INSIDE_A_NAME = 0.5  # a name inside a longer one the query spells out ("A" in "A, B"): not what is asked for
+MORE_NAMES = 0.05  # each more name of a node the query spells out (its name and its code)
 
 
 class Speller:
@@ -514,6 +516,8 @@ class Retriever:
             # a sentence embedding knows words, not proper names ("Kasvimuseo" scores like any
             # Finnish word): a building whose name is spelled in the query scores by spelling
             speller = Speller.of(name_key(query))
+            said: dict[str, str] = {}  # node → the longest of its names the query spells out
+            spelled_out: dict[str, set[str]] = {}  # node → every name of it the query spells out
             for c in candidates:
                 node_id = c.id.split("\0", 1)[0]
                 if view.nodes[node_id].kind in NAMED and not c.id.endswith(f"\0{KIND}"):  # names, not kinds
@@ -525,10 +529,30 @@ class Retriever:
                     if "," in label:
                         # the whole name spelled out beats its first part: "Rautatientori, laituri 11"
                         # is not "Rautatientori, laituri 1", which shares "Rautatientori" with it
-                        whole = speller(" ".join(name_key(label).replace(",", " ").split()))
-                        spelled = whole if whole >= WHOLE_NAME else spelled * PART_OF_NAME
+                        whole_name = " ".join(name_key(label).replace(",", " ").split())
+                        whole = speller(whole_name)
+                        spelled, name = (whole, whole_name) if whole >= WHOLE_NAME else (spelled * PART_OF_NAME, "")
+                    if spelled >= WHOLE_NAME and not via_place:
+                        spelled_out.setdefault(node_id, set()).add(name)
+                        if len(name) > len(said.get(node_id, "")):
+                            said[node_id] = name
                     spelled *= PLACE_IN_BUILDING if via_place else 1.0
                     folded[node_id] = max(folded.get(node_id, 0.0), spelled)
+            # a name that is part of a longer one the query spells out is not what it names: the
+            # square "Rautatientori" when "Rautatientori, laituri 1" is asked for
+            for node_id, name in said.items():
+                if any(other != name and f" {name} " in f" {other} " for other in said.values()):
+                    folded[node_id] *= INSIDE_A_NAME
+            # and one the query names twice over ("the Rautatientori stop, number 2040": its name
+            # and its code) is that one of the many of the name
+            apart = {node_id: frozenset(n for n in names if not any(n != m and f" {n} " in f" {m} " for m in names))
+                     for node_id, names in spelled_out.items()}
+            fullest = [names for names in apart.values() if len(names) > 1]
+            for node_id, names in apart.items():
+                if len(names) > 1:
+                    folded[node_id] = min(1.0, folded[node_id] + MORE_NAMES * (len(names) - 1))
+                elif any(names < other for other in fullest):  # one of the many "Rautatientori" stops
+                    folded[node_id] *= INSIDE_A_NAME
             # and an object the detector called by the very words asked for ("traffic cone"
             # among "safety cone, pylon, road cone", whose embedding scores 0.72 for it, less
             # than a street sign's) is that thing, the more so the more often it was called so

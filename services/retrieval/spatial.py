@@ -21,8 +21,8 @@ nearer the kiosk win "the parking meter beside the kiosk"; squared (the default)
     side (north of X)   near, times 0.75 + 0.25 · max(0, cos(bearing seen from X − the side's))
     corner of A and B   g = f(d; 10 m, 15 m)               d: to the corner
     on S                g = f(d; 8 m, 10 m), none beyond 25 m
-    across from X       on the other side of X's street (of S: "across S from X"): f(|Δs|; 15 m, 20 m) · f(d_S; 8 m, 10 m)
-                        (Δs: how far apart along the street, d_S: from the street)
+    across from X       X's street (S: "across S from X") between it and X: f(Δs; 5 m, 10 m) · f(d_S; 8 m, 10 m)
+                        (Δs: along the street beyond X's frontage, d_S: to the street)
     in front of X       towards X's street from X: exp(−d / 10 m) · cos, cos > 0
     behind X            away from it: exp(−d / 10 m) · (−cos), cos < 0
     between X and Y     near the segment X–Y and not beyond either: exp(−d_seg / max(8 m, |XY| / 4))
@@ -408,11 +408,21 @@ class SpatialResolver:
         line = part_near(shapes.of(street), region.centroid)
         street_name = self._name(view, street)
         if kind == "across":
-            side_x, along_x, _ = side_of(line, region.centroid)
-            side_c, along_c, d_street = side_of(line, p)
-            if side_c == side_x or d_street > STREET_REACH_M:
+            # across: the straight line from the candidate to the anchor crosses the street, the
+            # candidate is by the street, and it faces the anchor's frontage along the street
+            # (what faces any of a station's 150 m front is across from the station; farther
+            # along the street, or diagonally past a small building's corner, it is not)
+            street_shape = shapes.of(street)
+            d_street = float(street_shape.distance(p))
+            if d_street > STREET_REACH_M:
                 return 0.0, ""
-            return (_falloff(abs(along_c - along_x), 15.0, 20.0) * _falloff(d_street, 8.0, 10.0),
+            facing = nearest_points(region, p)[0]
+            if not LineString([(x, y), (facing.x, facing.y)]).intersects(street_shape):
+                return 0.0, ""
+            part = part_near(street_shape, p)
+            lo, hi = _along_extent(part, region)
+            along = part.project(p)
+            return (_falloff(max(0.0, lo - along, along - hi), 5.0, 10.0) * _falloff(d_street, 8.0, 10.0),
                     f"across {street_name} from {name}")
         # front / behind: the building's street side is its front; what is inside it is neither
         if region.geom_type in ("Polygon", "MultiPolygon") and region.contains(p):
@@ -545,6 +555,14 @@ def search_tour(region, start: tuple[float, float], offset_m: float, spacing_m: 
         left.remove(here)
         tour.append(here)
     return tour
+
+
+def _along_extent(line, region) -> tuple[float, float]:
+    """Where along `line` the region lies: the range of its outline's feet on the line (a point's
+    foot, twice, for a point)."""
+    points = shapely.get_coordinates(region.boundary if region.geom_type in ("Polygon", "MultiPolygon") else region)
+    along = [line.project(Point(px, py)) for px, py in points] or [line.project(region.centroid)]
+    return min(along), max(along)
 
 
 def _falloff(d: float, flat_m: float, scale_m: float) -> float:

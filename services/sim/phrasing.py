@@ -23,16 +23,16 @@ Families (what each needs of the map):
 - `named`: "the Aleksis Kivi Memorial", "the Rautatientori bus stop", "the Otto ATM by the
   station" — a name (or brand) the map records, English first, with a landmark when the
   name alone is shared.
-- `attribute`: "the statue by Wäinö Aaltonen", "parking meter 129", "the building designed by
-  Eliel Saarinen", "the museum built in 1887" — a tag the map records that no other of its
-  kind in the area shares.
+- `attribute`: "bus stop 2047" — a stop's code, which the robot's map knowledge keeps and no
+  other stop in the area has (a parking meter's number, a statue's artist, a building's
+  architect or year are in the map but not in the robot's graph: not asked for).
 - `purpose`: "I need cash", "where can I lock my bike" — what the target is for, when it is
   the only thing in the area for it (or near a landmark: "I need cash, somewhere near Ateneum").
 - `question`: "is there a post box near Ateneum? take me there".
 - Buildings also by `english_name`, `local_name` (the map's own, often Finnish, name when
   it has an English one too), `other_name` (alt_name, loc_name, short_name, official_name,
   old_name: "Steissi" for the central station) and `kind_on_street` ("the museum on
-  Kaivokatu").
+  Kaivokatu", when no place of the map's knowledge of that kind is by the street either).
 
 Shops by brand are hardly in this map's data (few carry `brand`): an ATM is asked for by its
 operator's name. Pure: the map comes in as a `World` and its `MapKnowledge`.
@@ -102,6 +102,13 @@ KIND_WORDS: tuple[tuple[str, str, str], ...] = (
     ("building", "university", "university building"), ("building", "school", "school"),
 )
 
+# the map knowledge's place kinds a building's kind word also names
+PLACE_KINDS_OF: dict[str, set[str]] = {
+    "fast-food kiosk": {"fast food", "kiosk shop"}, "café": {"cafe"}, "museum": {"museum"}, "theatre": {"theatre"},
+    "library": {"library"}, "railway station": {"station"}, "hotel": {"hotel", "hostel"}, "church": {"church"},
+    "pharmacy": {"pharmacy"}, "shopping centre": {"mall", "department store shop"}, "kiosk": {"kiosk shop"},
+}
+
 OTHER_NAME_TAGS = ("alt_name", "loc_name", "short_name", "official_name", "old_name")
 
 
@@ -119,11 +126,6 @@ def kind_word(building: Building) -> str | None:
 
 def english_name(building: Building) -> str | None:
     return building.names.get("name:en") or building.name
-
-
-def year_of(text: str | None) -> str | None:
-    match = re.match(r"^\s*(\d{4})", text or "")
-    return match.group(1) if match else None
 
 
 @dataclass(frozen=True)
@@ -160,6 +162,7 @@ class MapIndex:
             corners.setdefault((a, b), []).append(corner.xy)
         self.corners = {k: np.array(v, float) for k, v in corners.items()}
         self.stops = [p for p in knowledge.places if p.is_stop and scope(*p.xy)]
+        self.places = [p for p in knowledge.places if scope(*p.xy)]
         self.building_tree = shapely.STRtree([b.footprint for b in self.buildings]) if self.buildings else None
 
     # --- what is where ---------------------------------------------------------------------
@@ -198,6 +201,17 @@ class MapIndex:
             return None
         found = min((self.buildings[int(i)].footprint.distance(point), self.buildings[int(i)].id, int(i)) for i in hits)
         return self.buildings[found[2]], float(found[0])
+
+    def places_of_kind(self, word: str, building: Building) -> list:
+        """The map's places (not in `building`) of the kind `word` names: what else the robot's
+        graph would take "the museum" or "a coffee" for."""
+        kinds = PLACE_KINDS_OF.get(word, {word})
+        return [p for p in self.places if p.kind in kinds and not building.footprint.buffer(2.0).contains(Point(p.xy))]
+
+    def places_of_kind_on(self, word: str, street: str, building: Building) -> list:
+        lines = [s.geometry for s in self.streets if s.name == street]
+        return [p for p in self.places_of_kind(word, building)
+                if any(line.distance(Point(p.xy)) <= ON_STREET_M * 2 for line in lines)]
 
     def kind_near(self, obj: MapObject, building: Building, within: float) -> list[int]:
         """Others of obj's kind within `within` of the building's outline."""
@@ -380,23 +394,19 @@ def _lines(obj: MapObject, index: MapIndex, add) -> None:
 
 
 def _object_attributes(obj: MapObject, index: MapIndex, add) -> None:
-    tags, label = obj.osm_tags, obj.label
-    others = [index.objects[i] for i in index.same_kind(obj)]
-    artist = tags.get("artist_name")
-    if artist and not any(o.osm_tags.get("artist_name") == artist for o in others):
-        word = "statue" if tags.get("memorial") == "statue" else label
-        add("attribute", (f"take me to the {word} by {artist}", f"the {word} made by {artist}, please"),
-            f"the only {label} by {artist} in the area (artist_name)")
-    year = year_of(tags.get("start_date"))
-    if year and tags.get("tourism") == "artwork" and not any(year_of(o.osm_tags.get("start_date")) == year for o in others):
-        add("attribute", (f"go to the {label} from {year}",), f"the only {label} from {year} in the area (start_date)")
-    ref = tags.get("ref")
-    if ref and obj.category in ("parking_meter", "bus_stop", "bike_share_station", "ticket_machine") \
-            and not any(o.osm_tags.get("ref") == ref for o in others):
-        add("attribute", (f"go to {label} number {ref}", f"take me to {label} {ref}"),
-            f"the only {label} numbered {ref} in the area (ref)")
-    if tags.get("shelter") == "yes" and obj.category == "bus_stop" and not any(o.osm_tags.get("shelter") == "yes" for o in others):
-        add("attribute", ("go to the bus stop with a shelter",), "the only bus stop in the area with a shelter")
+    """A stop by its code ("bus stop 2047"): the one attribute of a thing on the street that
+    the robot's graph holds (its map knowledge keeps a stop's `ref`; a parking meter's number
+    or a statue's artist it does not)."""
+    ref = obj.osm_tags.get("ref")
+    if not ref or len(ref) < 3 or obj.category not in ("bus_stop", "tram_stop") or not index.stops:
+        return
+    x, y = obj.position[0], obj.position[1]
+    if min(math.hypot(p.xy[0] - x, p.xy[1] - y) for p in index.stops) > STOP_M:
+        return
+    if any(o.osm_tags.get("ref") == ref for o in (index.objects[i] for i in index.same_kind(obj))):
+        return
+    add("attribute", (f"go to {obj.label} number {ref}", f"take me to {obj.label} {ref}"),
+        f"the only {obj.label} with the code {ref} in the area (ref)")
 
 
 def building_phrasings(building: Building, index: MapIndex) -> list[Phrasing]:
@@ -431,20 +441,10 @@ def building_phrasings(building: Building, index: MapIndex) -> list[Phrasing]:
     street = (building.osm_tags.get("addr:street") or "").split(",")[0].strip()
     others = [b for b in index.scoped_buildings if b is not building]
     if word and street and not any(kind_word(b) == word and (b.osm_tags.get("addr:street") or "").split(",")[0].strip() == street
-                                   for b in others):
+                                   for b in others) and not index.places_of_kind_on(word, street, building):
         add("kind_on_street", (f"go to the {word} on {street}", f"take me to the {word} on {street}"),
-            f"the only {word} in the area whose address is on {street}")
-    architect = building.osm_tags.get("architect")
-    if architect and not any(b.osm_tags.get("architect") == architect for b in others):
-        add("attribute", (f"take me to the building designed by {architect}",),
-            f"the only building in the area by {architect} (architect)")
-    year = year_of(building.osm_tags.get("start_date"))
-    if word and year and not any(kind_word(b) == word and year_of(b.osm_tags.get("start_date")) == year for b in others):
-        add("attribute", (f"go to the {word} built in {year}",), f"the only {word} in the area built in {year} (start_date)")
-    colour = building.osm_tags.get("building:colour")
-    if word and colour and not any(kind_word(b) == word and b.osm_tags.get("building:colour") == colour for b in others):
-        add("attribute", (f"take me to the {colour} {word}",), f"the only {colour} {word} in the area (building:colour)")
+            f"the only {word} in the area whose address is on {street}, and no place of its kind by that street")
     purposes = PURPOSES.get(word or "", ())
-    if purposes and not any(kind_word(b) == word for b in others):
+    if purposes and not any(kind_word(b) == word for b in others) and not index.places_of_kind(word, building):
         add("purpose", purposes, f"the only {word} in the area")
     return out

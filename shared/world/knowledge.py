@@ -22,7 +22,8 @@ routes that serve the stops. The graph service turns it into nodes; retrieval re
   its `route_ref` tag, without a direction.
 
 Every name a thing has (`name`, `name:en`, `name:fi`, `name:sv`, `alt_name`, `old_name`,
-`official_name`, `short_name` ...) is kept; `label` is the English one where there is one.
+`official_name`, `short_name` ...) is kept, and a stop's code (`ref`, as its sign shows it);
+`label` is the English one where there is one.
 Pure but for `load_knowledge`; coordinates are map-frame metres.
 """
 
@@ -267,6 +268,8 @@ def _places(points: Iterable[PointRecord], served: dict[str, list[TransitRoute]]
         names = names_from_tags(p.tags)
         if kind is None or (not names and kind not in STOP_KINDS):
             continue
+        if kind in STOP_KINDS and (ref := str(p.tags.get("ref") or "").strip()) and len(ref) >= 3:
+            names["ref"] = ref  # the stop's code, as its sign shows it ("bus stop 2047", "H2053")
         routes = list(served.get(p.id, ()))
         for ref in (p.tags.get("route_ref") or "").replace(",", ";").split(";"):
             if ref.strip() and not any(r.ref == ref.strip() for r in routes):

@@ -347,3 +347,31 @@ async def test_a_name_spelled_whole_beats_a_name_that_is_its_first_part(view, em
     assert answer.hits[0].node_id == "place/node/204", [(h.node_id, h.score) for h in answer.hits]
     answer = await Retriever().query(view, "take me to Kauppatori, laituri 1", embedded, k=3, location=ROBOT)
     assert answer.hits[0].node_id == "place/node/203", [(h.node_id, h.score) for h in answer.hits]
+
+
+async def test_a_name_inside_a_longer_name_asked_for_is_not_the_goal(tmp_path, embedded):
+    """"Kauppatori, laituri 11" spelled out: not the stop called "Kauppatori" alone, nearer."""
+    from shared.messages import GraphNode, NodeKind, Vec3
+
+    nodes, edges = town_graph(tmp_path)
+    nodes["place/node/299"] = GraphNode(id="place/node/299", kind=NodeKind.PLACE, label="Kauppatori",
+                                        position=Vec3(x=-5.0, y=-15.0),
+                                        attributes={"names": ["Kauppatori"], "place_kind": "bus stop"})
+    wider = GraphView(nodes, edges)
+    answer = await Retriever().query(wider, "take me to the Kauppatori, laituri 11 bus stop", embedded, k=3, location=ROBOT)
+    assert answer.hits[0].node_id == "place/node/204", [(h.node_id, h.score) for h in answer.hits]
+    answer = await Retriever().query(wider, "take me to Kauppatori", embedded, k=3, location=ROBOT)
+    assert answer.hits[0].node_id == "place/node/299", [(h.node_id, h.score) for h in answer.hits]
+
+
+async def test_a_stop_named_and_numbered_is_that_one_of_the_stops_of_its_name(tmp_path, embedded):
+    from shared.messages import GraphNode, NodeKind, Vec3
+
+    nodes, edges = town_graph(tmp_path)
+    for i, (x, code) in enumerate(((-20.0, "2040"), (-120.0, "2041"))):
+        nodes[f"place/node/31{i}"] = GraphNode(id=f"place/node/31{i}", kind=NodeKind.PLACE, label="Kauppahalli",
+                                               position=Vec3(x=x, y=-6.0),
+                                               attributes={"names": ["Kauppahalli", code], "place_kind": "bus stop"})
+    answer = await Retriever().query(GraphView(nodes, edges), "go to the Kauppahalli bus stop, number 2041", embedded,
+                                     k=3, location=ROBOT)
+    assert answer.hits[0].node_id == "place/node/311", [(h.node_id, h.score) for h in answer.hits]
