@@ -349,29 +349,30 @@ async def test_a_name_spelled_whole_beats_a_name_that_is_its_first_part(view, em
     assert answer.hits[0].node_id == "place/node/203", [(h.node_id, h.score) for h in answer.hits]
 
 
-async def test_a_name_inside_a_longer_name_asked_for_is_not_the_goal(tmp_path, embedded):
-    """"Kauppatori, laituri 11" spelled out: not the stop called "Kauppatori" alone, nearer."""
+def town_with_stops(directory, *stops: tuple[str, float, float, list[str]]) -> GraphView:
+    """The town's graph with more stops: (id, x, y, names), the first name its label."""
     from shared.messages import GraphNode, NodeKind, Vec3
 
-    nodes, edges = town_graph(tmp_path)
-    nodes["place/node/299"] = GraphNode(id="place/node/299", kind=NodeKind.PLACE, label="Kauppatori",
-                                        position=Vec3(x=-5.0, y=-15.0),
-                                        attributes={"names": ["Kauppatori"], "place_kind": "bus stop"})
-    wider = GraphView(nodes, edges)
-    answer = await Retriever().query(wider, "take me to the Kauppatori, laituri 11 bus stop", embedded, k=3, location=ROBOT)
-    assert answer.hits[0].node_id == "place/node/204", [(h.node_id, h.score) for h in answer.hits]
-    answer = await Retriever().query(wider, "take me to Kauppatori", embedded, k=3, location=ROBOT)
-    assert answer.hits[0].node_id == "place/node/299", [(h.node_id, h.score) for h in answer.hits]
+    nodes, edges = town_graph(directory)
+    for node_id, x, y, names in stops:
+        nodes[node_id] = GraphNode(id=node_id, kind=NodeKind.PLACE, label=names[0], position=Vec3(x=x, y=y),
+                                   attributes={"names": names, "place_kind": "bus stop"})
+    return GraphView(nodes, edges)
+
+
+async def ranked_first(view: GraphView, query: str, embedded) -> str:
+    answer = await Retriever().query(view, query, embedded, k=3, location=ROBOT)
+    return answer.hits[0].node_id
+
+
+async def test_a_name_inside_a_longer_name_asked_for_is_not_the_goal(tmp_path, embedded):
+    """"Kauppatori, laituri 11" spelled out: not the stop called "Kauppatori" alone, nearer."""
+    wider = town_with_stops(tmp_path, ("place/node/299", -5.0, -15.0, ["Kauppatori"]))
+    assert await ranked_first(wider, "take me to the Kauppatori, laituri 11 bus stop", embedded) == "place/node/204"
+    assert await ranked_first(wider, "take me to Kauppatori", embedded) == "place/node/299"
 
 
 async def test_a_stop_named_and_numbered_is_that_one_of_the_stops_of_its_name(tmp_path, embedded):
-    from shared.messages import GraphNode, NodeKind, Vec3
-
-    nodes, edges = town_graph(tmp_path)
-    for i, (x, code) in enumerate(((-20.0, "2040"), (-120.0, "2041"))):
-        nodes[f"place/node/31{i}"] = GraphNode(id=f"place/node/31{i}", kind=NodeKind.PLACE, label="Kauppahalli",
-                                               position=Vec3(x=x, y=-6.0),
-                                               attributes={"names": ["Kauppahalli", code], "place_kind": "bus stop"})
-    answer = await Retriever().query(GraphView(nodes, edges), "go to the Kauppahalli bus stop, number 2041", embedded,
-                                     k=3, location=ROBOT)
-    assert answer.hits[0].node_id == "place/node/311", [(h.node_id, h.score) for h in answer.hits]
+    wider = town_with_stops(tmp_path, ("place/node/310", -20.0, -6.0, ["Kauppahalli", "2040"]),
+                            ("place/node/311", -120.0, -6.0, ["Kauppahalli", "2041"]))
+    assert await ranked_first(wider, "go to the Kauppahalli bus stop, number 2041", embedded) == "place/node/311"
