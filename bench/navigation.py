@@ -371,7 +371,7 @@ async def run_stack(env: dict[str, str], log_file: Path, wall_limit_s: float, mo
                                           "resolved": target["label"] if target else None,
                                           "target": [target["lat"], target["lon"]] if target else None,
                                           "target_xy": [target["x"], target["y"]] if target else None,
-                                          "refused": reply.why or None})
+                                          "refused": reply.why or None, **what_resolved(goal)})
                     announced = EpisodeGoal(stamp=phase.stamp, index=phase.index, task_id=phase.task_id,
                                             goal_id=goal["goal_id"] if goal else "", refused=reply.why[:2000])
                     announcer.put(announced)
@@ -389,6 +389,22 @@ async def run_stack(env: dict[str, str], log_file: Path, wall_limit_s: float, mo
         sink.write(f"exit statuses: {codes}\n")
         sink.close()
     return session
+
+
+def what_resolved(goal: dict[str, Any] | None) -> dict[str, Any]:
+    """Of the API's answer, what the diagnosis of a miss needs: the node (id, kind, its score
+    and relevance: the answer's confidence), how it was found (the summary, the anchors of a
+    spatial phrase, the best three at each level of the descent) and whether it was degraded."""
+    if not goal:
+        return {}
+    target = goal.get("target") or {}
+    return {"node_id": target.get("node_id"), "kind": target.get("kind"), "score": target.get("score"),
+            "relevance": target.get("relevance"), "summary": goal.get("summary", ""),
+            "anchors": (goal.get("spatial") or {}).get("anchors"),
+            "levels": [{"depth": level.get("depth"), "candidates": level.get("candidates"),
+                        "top": [{k: t.get(k) for k in ("id", "label", "relevance")} for t in (level.get("top") or [])[:3]]}
+                       for level in goal.get("explanation") or []],
+            "degraded": bool(goal.get("degraded")), "reasons": list(goal.get("reasons") or [])}
 
 
 async def api_holds_the_graph(http_port: int, timeout: float) -> None:
@@ -823,7 +839,8 @@ def write_tables(summary: dict[str, Any], out: Path) -> list[Path]:
                  m.get("SPL_free", ""), m["CC"], m["TL"], m.get("grounding_10m"), m.get("grounding_3m"), m.get("targets_seen"),
                  failures_text(m.get("failures")), m["episodes"]]
                 for v, by_range in summary[table].items() for r, m in by_range.items()]
-        (out / f"{table}.md").write_text(markdown_table(rows, header) + "\n")
+        route = summary.get("exploration_labels", {}).get(table)
+        (out / f"{table}.md").write_text((f"Exploration: {route}.\n\n" if route else "") + markdown_table(rows, header) + "\n")
         with (out / f"{table}.csv").open("w", newline="") as f:
             csv.writer(f).writerows([header, *rows])
         figure, axes = plt.subplots(1, 2, figsize=(9, 3.2))
@@ -955,10 +972,11 @@ async def bench(args: argparse.Namespace) -> dict[str, Any]:
     except ValueError as exc:
         raise HarnessError(str(exc)) from exc
     log(f"== exploration: {plans['table1'].label}")
+    labels = {table: plan.label for table, plan in plans.items()}
     summary: dict[str, Any] = {"table1": {}, "table3": {}, "table4": {}, "ablation": {}, "realtime_factor": None,
                                "tasks": len(tasks), "trials": trials, "baseline_trials": baseline_trials,
                                "seed": args.seed, "exploration": {},
-                               "exploration_route": args.explore, "by_family": {}, "goals_resolved": {}, "unfinished_sessions": 0,
+                               "exploration_route": args.explore, "exploration_labels": labels, "by_family": {}, "goals_resolved": {}, "unfinished_sessions": 0,
                                "pace": args.pace}
     misses: list[dict[str, Any]] = []
     sessions: dict[str, list[Session]] = {}

@@ -407,3 +407,29 @@ def test_tables_carry_the_strict_radius_grounding_and_the_failures(tmp_path):
     assert "SR 3 m %" in table and "wrong target 1, target never seen 1" in table
     misses = write_failures([{"variant": "causalnav", **r} for r in records if r["failure"]], tmp_path).read_text()
     assert "go to c" in misses and "target never seen" in misses and "go to a" not in misses
+
+
+def test_a_goal_s_record_keeps_how_it_was_found():
+    from bench.navigation import what_resolved
+
+    reply = {"goal_id": "g1", "target": {"node_id": "object/7", "kind": "object", "label": "bin", "score": 0.8,
+                                         "relevance": 0.9, "x": 1.0, "y": 2.0, "z": 0.0, "lat": 60.0, "lon": 24.0},
+             "summary": "bin, across Main Street from Town Hall", "spatial": {"anchors": [{"node_id": "building/4"}]},
+             "explanation": [{"depth": 0, "candidates": 12, "top": [{"id": "a", "label": "A", "relevance": 0.5,
+                                                                       "probability": 0.2}] * 5}],
+             "degraded": False, "reasons": []}
+    record = what_resolved(reply)
+    assert record["node_id"] == "object/7" and record["kind"] == "object" and record["score"] == 0.8
+    assert record["anchors"] == [{"node_id": "building/4"}] and record["summary"].startswith("bin, across")
+    assert record["levels"] == [{"depth": 0, "candidates": 12, "top": [{"id": "a", "label": "A", "relevance": 0.5}] * 3}]
+    assert what_resolved(None) == {}
+
+
+def test_a_table_says_how_its_area_was_explored(tmp_path):
+    from bench.navigation import summarise
+
+    row = {"index": 0, "task_id": "a", "range": "small", "success": True, "spl": 1.0, "collisions": 0,
+           "path_length_m": 40.0, "shortest_path_m": 40.0, "timed_out": False, "final_distance_m": 1.0}
+    write_tables({"table1": {"causalnav": summarise([row])},
+                  "exploration_labels": {"table1": "past every target (the route knows the tasks)"}}, tmp_path)
+    assert (tmp_path / "table1.md").read_text().startswith("Exploration: past every target (the route knows the tasks).")
