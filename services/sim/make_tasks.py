@@ -18,6 +18,7 @@ from pathlib import Path
 
 import networkx as nx
 import numpy as np
+import shapely
 from shapely.geometry import Point
 from shapely.ops import nearest_points
 
@@ -49,6 +50,7 @@ SCOPE_MARGIN_M = 100.0  # a description must fit its target alone within the are
 # a start no nearer a road's centreline: the robot is put there with the crowd already
 # moving, and a start on a crossing can have a car on it (which brakes for nothing)
 ROAD_CLEARANCE_M = 4.0
+BUILDING_CLEARANCE_M = 1.0  # no start nearer a building's outline (or inside it)
 ROAMING = frozenset(c.name for label, *_ in QUASI_STATIC_TYPES if (c := category_for_text(label)))
 
 
@@ -62,7 +64,7 @@ def candidates_from_world(world: World, max_starts: int = 400, seed: int = 0,
     (`services.sim.phrasing`, checked against everything within `SCOPE_MARGIN_M` of the area);
     a thing no description singles out is no target. An object of a `roaming` kind (what the
     crowd parks and moves) is asked for only by the place it stands at. No start lies within
-    `ROAD_CLEARANCE_M` of a road."""
+    `ROAD_CLEARANCE_M` of a road or `BUILDING_CLEARANCE_M` of a building (or in one)."""
     walk = world.walk_network.largest_component()
 
     def inside(x: float, y: float) -> bool:
@@ -108,7 +110,15 @@ def candidates_from_world(world: World, max_starts: int = 400, seed: int = 0,
     def off_the_road(x: float, y: float) -> bool:
         return world.road_network.distance_to(Point(x, y)) >= ROAD_CLEARANCE_M
 
-    nodes = [n for n in walk.graph.nodes if inside(*walk.node_xy(n)) and off_the_road(*walk.node_xy(n))]
+    # a footpath can run through a station's hall or under a platform's roof: a robot put
+    # there stands in a wall, and the episode begins with a contact it never made
+    walls = shapely.STRtree([b.footprint for b in world.buildings]) if world.buildings else None
+
+    def clear_of_buildings(x: float, y: float) -> bool:
+        return walls is None or not len(walls.query(Point(x, y), predicate="dwithin", distance=BUILDING_CLEARANCE_M))
+
+    nodes = [n for n in walk.graph.nodes if inside(*walk.node_xy(n)) and off_the_road(*walk.node_xy(n))
+             and clear_of_buildings(*walk.node_xy(n))]
     rng = np.random.default_rng(seed)
     picked = rng.choice(len(nodes), size=min(max_starts, len(nodes)), replace=False)
     starts = []

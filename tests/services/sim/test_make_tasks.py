@@ -171,3 +171,21 @@ def test_a_building_task_is_as_long_as_the_way_to_the_nearest_side_of_it(campus_
         assert footprint.distance(Point(start)) >= 15.0  # not beside it from the start
         assert t.shortest_path_m <= walk.shortest_path(start, world.frame.xy_from_lonlat(
             [[t.target.lon, t.target.lat]])[0])[1] + 10.0
+
+
+def test_no_task_starts_the_robot_in_or_against_a_building():
+    """Central Helsinki's footpaths run along the railway station's walls and under platform
+    roofs: no start is there."""
+    import shapely
+    from shapely.geometry import Point
+
+    from services.sim.make_tasks import BUILDING_CLEARANCE_M
+
+    world = load_world(None, seed=0, synthetic_density=0.0)
+    walk = world.walk_network.largest_component()
+    walls = shapely.STRtree([b.footprint for b in world.buildings])
+    assert any(len(walls.query(Point(walk.node_xy(n)), predicate="dwithin", distance=0.5))
+               for n in walk.graph.nodes)  # there are such nodes
+    starts = candidates_from_world(world, area_m=150.0).starts
+    assert starts and all(min(b.footprint.distance(Point(s.xy)) for b in world.buildings) >= BUILDING_CLEARANCE_M
+                          for s in starts)
