@@ -41,6 +41,7 @@ The answer's `summary` says what was used: "trash can, 8 m across Main Street fr
 from __future__ import annotations
 
 import math
+import re
 import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -246,7 +247,7 @@ class SpatialResolver:
         else:
             region = shapes.of(anchors[0].node_id)
         reach = self._reach(relation, region, anchors, shapes)
-        ids = self._candidates(view, reach, {a.node_id for a in anchors})
+        ids = self._candidates(view, reach, {a.node_id for a in anchors}, shapes, query.target)
         if not ids:
             answer.reasons.append(f"nothing mapped {relation.kind.replace('_', ' ')} {', '.join(a.label for a in anchors)}")
             if query.target:  # nothing at all there yet (a sparse or new map): the anchor is where to look
@@ -350,12 +351,23 @@ class SpatialResolver:
             return region.buffer(60.0)
         return region.buffer(c.relation_radius_m)
 
-    def _candidates(self, view: GraphView, reach, exclude: set[str]) -> list[str]:
+    def _candidates(self, view: GraphView, reach, exclude: set[str], shapes: Shapes | None = None,
+                    target: str = "") -> list[str]:
+        """The objects and places in `reach`, and the buildings that reach into it whose kind
+        the target names ("the museum on Kaivokatu": a building, asked for by what it is)."""
         tree_ids, points = _target_index(view)
-        if not tree_ids:
-            return []
-        inside = shapely.contains_xy(reach, points[:, 0], points[:, 1])
-        return [tree_ids[i] for i in np.flatnonzero(inside) if tree_ids[i] not in exclude]
+        ids = []
+        if tree_ids:
+            inside = shapely.contains_xy(reach, points[:, 0], points[:, 1])
+            ids = [tree_ids[i] for i in np.flatnonzero(inside) if tree_ids[i] not in exclude]
+        words = set(_words(target))
+        if shapes is not None and words:
+            for node in view.nodes.values():
+                kind = str(node.attributes.get("building_kind") or "")
+                if (node.kind == NodeKind.BUILDING and node.id not in exclude and kind and set(_words(kind)) <= words
+                        and kind not in ("yes", "building") and shapes.of(node.id).intersects(reach)):
+                    ids.append(node.id)
+        return ids
 
     def _geometry(self, relation: Relation, view: GraphView, shapes: Shapes, node_id: str, region,
                   anchors: list[Anchor], street: str | None) -> tuple[float, str]:
@@ -363,6 +375,11 @@ class SpatialResolver:
         c = self.config
         x, y = view.position(node_id)
         p = Point(x, y)
+        if view.nodes[node_id].kind == NodeKind.BUILDING:
+            # a building is where its outline comes nearest the anchor: "the museum on
+            # Kaivokatu" has its front on the street, its centre 30 m from it
+            p = nearest_points(shapes.of(node_id), region)[0]
+            x, y = p.x, p.y
         name = self._name(view, anchors[0].node_id)
         d = float(region.distance(p))
         kind = relation.kind
@@ -569,6 +586,10 @@ def _falloff(d: float, flat_m: float, scale_m: float) -> float:
     """1 within `flat_m` (anything there is "at" it), then down to one half: a wrong kind
     of thing nearer never outweighs the right kind a little farther."""
     return 1.0 if d <= flat_m else 0.5 + 0.5 * math.exp(-(d - flat_m) / scale_m)
+
+
+def _words(text: str) -> list[str]:
+    return [w for w in re.split(r"[^\w]+", text.casefold().replace("_", " ")) if w]
 
 
 def _target_index(view: GraphView) -> tuple[list[str], np.ndarray]:

@@ -376,3 +376,14 @@ async def test_a_stop_named_and_numbered_is_that_one_of_the_stops_of_its_name(tm
     wider = town_with_stops(tmp_path, ("place/node/310", -20.0, -6.0, ["Kauppahalli", "2040"]),
                             ("place/node/311", -120.0, -6.0, ["Kauppahalli", "2041"]))
     assert await ranked_first(wider, "go to the Kauppahalli bus stop, number 2041", embedded) == "place/node/311"
+
+
+async def test_a_building_asked_for_by_its_kind_on_a_street_is_the_building(view, embedded):
+    """"The museum on Main Street": the Art Museum, whose front is on the street (its centre is
+    30 m from it), not a thing on the street."""
+    answer = await Retriever().query(view, "take me to the museum on Main Street", embedded, k=3, location=ROBOT)
+    assert view.nodes[answer.hits[0].node_id].label == "Art Museum", [(h.node_id, h.label, h.score) for h in answer.hits]
+    assert "on Main Street" in answer.summary
+    # a thing still wins where the thing is asked for
+    answer = await Retriever().query(view, "the post box on Fifth Avenue", embedded, k=3, location=ROBOT)
+    assert answer.hits[0].node_id == "object/1"
