@@ -219,6 +219,15 @@ class MapIndex:
                 if building.footprint.distance(Point(*self.xy[int(i)])) <= within]
 
 
+class Phrasings(list):
+    """The phrasings found for one target, each family's wordings without repeats."""
+
+    def add(self, family: str, texts: Iterable[str], evidence: str) -> None:
+        texts = tuple(dict.fromkeys(texts))
+        if texts:
+            self.append(Phrasing(family=family, texts=texts, evidence=evidence))
+
+
 def _label_words(obj: MapObject, paraphrases: dict[str, tuple[str, ...]]) -> tuple[str, ...]:
     return tuple(dict.fromkeys((obj.label, *paraphrases.get(obj.label.lower(), ()))))
 
@@ -230,12 +239,8 @@ def object_phrasings(obj: MapObject, index: MapIndex, roaming: bool,
     x, y = obj.position[0], obj.position[1]
     labels = _label_words(obj, paraphrases)
     kind_count = 1 + len(index.same_kind(obj))
-    out: list[Phrasing] = []
-
-    def add(family: str, texts: Iterable[str], evidence: str) -> None:
-        texts = tuple(dict.fromkeys(texts))
-        if texts:
-            out.append(Phrasing(family=family, texts=texts, evidence=evidence))
+    out = Phrasings()
+    add = out.add
 
     alone = kind_count == 1 and not roaming
     if alone:
@@ -411,12 +416,8 @@ def _object_attributes(obj: MapObject, index: MapIndex, add) -> None:
 
 def building_phrasings(building: Building, index: MapIndex) -> list[Phrasing]:
     """Every family that names `building` and no other."""
-    out: list[Phrasing] = []
-
-    def add(family: str, texts: Iterable[str], evidence: str) -> None:
-        texts = tuple(dict.fromkeys(texts))
-        if texts:
-            out.append(Phrasing(family=family, texts=texts, evidence=evidence))
+    out = Phrasings()
+    add = out.add
 
     def unique(name: str) -> bool:
         folded = name.casefold()
